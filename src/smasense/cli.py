@@ -1,0 +1,253 @@
+"""The ``smasense`` command line.
+
+Every user error (bad option, unknown preset, malformed file) ends in one line on stderr,
+``smasense: error: <where>: <field>: <what is wrong>``, and exit code 2, without a
+traceback and without leaving a half-written output file.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import InputError, SmasenseError
+
+EXIT_USAGE = 2
+
+
+def _parse_list(option: str, text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    values = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            raise InputError(option, None, f"empty value in {text!r}")
+        try:
+            values.append(float(item))
+        except ValueError:
+            raise InputError(option, None, f"not a number: {item!r}") from None
+    return values
+
+
+def _overrides(items: tuple[str, ...]) -> dict[str, str]:
+    from .parameters import parse_override
+
+    return dict(parse_override(t) for t in items)
+
+
+preset_option = click.option(
+    "--preset", default="wire-table4.3", show_default=True,
+    help="Shipped preset name (see `smasense params list`) or a path to a TOML file.",
+)
+set_option = click.option(
+    "--set", "sets", multiple=True, metavar="KEY=VALUE",
+    help="Override one preset value (repeatable), e.g. --set H=0.04.",
+)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="smasense")
+def cli() -> None:
+    """Model and self-sense shape-memory-alloy wire actuators."""
+
+
+# -- params -----------------------------------------------------------------------------
+@cli.group()
+def params() -> None:
+    """List and show parameter presets."""
+
+
+@params.command("list")
+def params_list() -> None:
+    """One line per shipped preset, with its source."""
+    from .parameters import available_presets
+
+    for p in available_presets():
+        click.echo(f"{p.name:<20} {p.source:<12} {p.description}")
+
+
+@params.command("show")
+@click.argument("name")
+@set_option
+@click.option("--json", "as_json", is_flag=True, help="Print as one JSON object.")
+@click.option("--derived", is_flag=True, help="Also print the derived model constants.")
+@click.option("--model", default="modified", show_default=True,
+              help="Model variant for --derived.")
+@click.option("--hardening", default=None, help="Hardening for --derived.")
+@click.option("--yield", "yield_function", default=None, help="Yield threshold for --derived.")
+def params_show(name, sets, as_json, derived, model, hardening, yield_function) -> None:
+    """Print every value of preset NAME (a shipped name or a TOML path)."""
+    from .material.constants import derive_constants
+    from .parameters import SCHEMA, load_preset
+
+    preset = load_preset(name, _overrides(sets))
+    info = preset.as_dict()
+    if derived:
+        info["derived"] = derive_constants(preset, model, hardening, yield_function).describe()
+    if as_json:
+        click.echo(json.dumps(info, indent=2))
+        return
+    click.echo(f"{preset.name}  ({preset.source})")
+    if preset.citation:
+        click.echo(f"  {preset.citation}")
+    if preset.description:
+        click.echo(f"  {preset.description}")
+    for key, value in info["values"].items():
+        spec = SCHEMA[key]
+        mark = " *" if key in preset.overridden else ""
+        click.echo(f"  {spec.group:<10} {key:<24} {value!s:<14} {spec.unit:<12} "
+                   f"{spec.description}{mark}")
+    for note in preset.notes:
+        click.echo(f"  note: {note}")
+    if derived:
+        click.echo("  derived constants:")
+        for key, value in info["derived"].items():
+            click.echo(f"    {key:<40} {value}")
+
+
+# -- material ---------------------------------------------------------------------------
+@cli.command()
+@preset_option
+@set_option
+@click.option("--model", default="modified", show_default=True,
+              help="modified | boyd-lagoudas | branco")
+@click.option("--hardening", default=None,
+              help="polynomial | cosine | smooth (default: the preset's, or polynomial for "
+                   "boyd-lagoudas)")
+@click.option("--yield", "yield_function", default=None,
+              help="constant | linear | exponential (modified model; default: the preset's)")
+@click.option("--temperature", type=float, default=None,
+              help="Temperature [K], held constant unless --temperature-path is given.")
+@click.option("--strain-path", default=None, metavar="LIST",
+              help="Comma-separated strain turning points [-].")
+@click.option("--stress-path", default=None, metavar="LIST",
+              help="Comma-separated stress turning points [Pa].")
+@click.option("--temperature-path", default=None, metavar="LIST",
+              help="Comma-separated temperature turning points [K].")
+@click.option("--steps-per-segment", type=int, default=200, show_default=True)
+@click.option("--initial-xi", type=float, default=None,
+              help="Initial martensite fraction (default 0 for strain paths; for stress paths "
+                   "1 below M_f(sigma), else 0).")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output CSV file.")
+def material(preset, sets, model, hardening, yield_function, temperature, strain_path,
+             stress_path, temperature_path, steps_per_segment, initial_xi, out) -> None:
+    """Drive one material point along a strain or stress path and write a CSV."""
+    from .fileio import atomic_path
+    from .material import Material, run_strain_path, run_stress_path
+
+    strains = _parse_list("--strain-path", strain_path)
+    stresses = _parse_list("--stress-path", stress_path)
+    temps = _parse_list("--temperature-path", temperature_path)
+    if (strains is None) == (stresses is None):
+        raise InputError("material", "--strain-path/--stress-path", "give exactly one of them")
+    if temps is None:
+        if temperature is None:
+            raise InputError("material", "--temperature", "missing (or give --temperature-path)")
+        if not temperature > 0:
+            raise InputError("--temperature", None, f"must be > 0 K, got {temperature:g}")
+        temps = [temperature]
+    elif temperature is not None and abs(temps[0] - temperature) > 1e-12:
+        raise InputError("--temperature-path", None,
+                         f"starts at {temps[0]:g} K but --temperature is {temperature:g} K")
+    if out.suffix.lower() != ".csv":
+        raise InputError("--out", str(out), "must end in .csv")
+    if initial_xi is not None and not 0.0 <= initial_xi <= 1.0:
+        raise InputError("--initial-xi", None, f"must lie in [0, 1], got {initial_xi:g}")
+
+    mat = Material.from_preset(preset, model, hardening, yield_function, _overrides(sets))
+    if strains is not None:
+        path = run_strain_path(mat, strains, temps, steps_per_segment,
+                               initial_xi=0.0 if initial_xi is None else initial_xi)
+    else:
+        path = run_stress_path(mat, stresses, temps, steps_per_segment, initial_xi=initial_xi)
+    frame = path.to_frame()
+    with atomic_path(out) as tmp:
+        frame.to_csv(tmp, index=False)
+    starts = path.transformation_starts()
+    click.echo(f"{mat.label}, preset {mat.preset.name}: {len(frame)} rows -> {out}")
+    for row in starts.itertuples():
+        click.echo(f"  {row.branch:<8} starts at step {row.step:>6}: "
+                   f"sigma = {row.stress_Pa / 1e6:9.3f} MPa, T = {row.temperature_K:.2f} K, "
+                   f"xi = {row.xi_at_start:.4f}")
+
+
+# -- reproduce --------------------------------------------------------------------------
+@cli.group()
+def reproduce() -> None:
+    """Regenerate the study's tables and figures."""
+
+
+@reproduce.command("ch2")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--steps-per-segment", type=int, default=600, show_default=True)
+def reproduce_ch2(out, steps_per_segment) -> None:
+    """Figs 2.4 and 2.5 (a, b), the effect of gamma, and the start-stress table."""
+    from .reproduce.ch2 import reproduce_ch2 as run
+
+    for line in run(out, steps_per_segment=steps_per_segment):
+        click.echo(line)
+
+
+@reproduce.command("flexinol")
+@click.option("--data", "data_dir", default="../shared/data/flexinol-isobaric",
+              show_default=True, type=click.Path(path_type=Path),
+              help="Folder with filtered_data_{50,100,200}MPa.txt.")
+@click.option("--preset", default="flexinol-isobaric", show_default=True)
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+def reproduce_flexinol(data_dir, preset, out) -> None:
+    """Model against the real Flexinol isobaric cycles at 50, 100 and 200 MPa."""
+    from .reproduce.flexinol import reproduce_flexinol as run
+
+    for line in run(data_dir, out, preset=preset):
+        click.echo(line)
+
+
+# -- demo -------------------------------------------------------------------------------
+@cli.command()
+@click.option("--out", default="smasense-demo", show_default=True,
+              type=click.Path(file_okay=False, path_type=Path))
+def demo(out) -> None:
+    """Run the main job on built-in defaults and write its figures and tables to OUT."""
+    from .demo import run_demo
+
+    for line in run_demo(out):
+        click.echo(line)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    try:
+        cli.main(args=argv, prog_name="smasense", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.exceptions.Abort:
+        click.echo("smasense: aborted", err=True)
+        return 1
+    except click.UsageError as exc:
+        cmd = exc.ctx.command_path if exc.ctx is not None else "smasense"
+        message = " ".join(exc.format_message().split())
+        click.echo(f"smasense: error: {cmd}: {message} (see {cmd} --help)", err=True)
+        return EXIT_USAGE
+    except click.ClickException as exc:
+        click.echo(f"smasense: error: {' '.join(exc.format_message().split())}", err=True)
+        return EXIT_USAGE
+    except InputError as exc:
+        click.echo(f"smasense: error: {' '.join(str(exc).split())}", err=True)
+        return EXIT_USAGE
+    except SmasenseError as exc:  # a model failure, not the user's input
+        click.echo(f"smasense: failed: {' '.join(str(exc).split())}", err=True)
+        return 1
+    except KeyboardInterrupt:
+        click.echo("smasense: interrupted", err=True)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Exceptions that the command line turns into one-line messages with exit code 2."""
+
+from __future__ import annotations
+
+
+class SmasenseError(Exception):
+    """Base class of every error smasense raises on purpose."""
+
+
+class InputError(SmasenseError, ValueError):
+    """Bad user input: names the source (file or option), the field and what is wrong.
+
+    ``str(error)`` is the one-line message the CLI prints, e.g.
+    ``presets/my.toml: E_A_Pa: must be > 0, got -7.5e+10``.
+    """
+
+    def __init__(self, source: str | None, field: str | None, problem: str):
+        self.source = source
+        self.field = field
+        self.problem = problem
+        parts = [p for p in (source, field) if p]
+        super().__init__(": ".join([*parts, problem]))
+
+
+class ParameterError(InputError):
+    """A parameter preset (shipped or user file) is invalid."""
+
+
+class ReturnMappingError(SmasenseError, RuntimeError):
+    """The return mapping did not converge; the message names the material state."""

@@ -1,0 +1,498 @@
+"""Compiled 1-D return mapping (Sec. 2.5.1) for the three model variants of Ch. 2.
+
+Everything here is a numba ``njit`` function over two flat float64 arrays, so that the
+actuator simulators and particle filters can call it from their own compiled loops:
+
+- ``p``: the packed material constants (layout ``P_*`` below, built by
+  :func:`smasense.material.constants.MaterialConstants.packed`);
+- a state vector (layout ``S_*``): stress, martensite fraction xi, transformation strain,
+  the reversal history (xi_r, last transformation direction, Y_f amplitude) and the strain
+  and temperature of the step that produced it.
+
+The material-update contract (as in NEML): state at step n and the inputs (strain and
+temperature, or stress and temperature) of step n+1 in; state at n+1 and the consistent
+tangent out. The return value is the branch the step took (0 elastic, 1 forward A->M,
+2 reverse M->A) or a negative error code (:data:`ERR_NO_CONVERGENCE`, :data:`ERR_INPUT`).
+
+Why a bracketed Newton instead of the plain cutting plane of Eq. (2.27): in 1-D the
+cutting-plane increment with the exact dσ/dξ *is* Newton's step on φ(ξ) at fixed strain,
+and φ(ξ) is monotone on each branch. The cosine hardening has an infinite slope at ξ = 0
+and ξ = 1, where Eq. (2.27) stalls (Δξ → 0); keeping a bracket and bisecting when a Newton
+step leaves it makes the update converge from every state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---------------------------------------------------------------------------------------
+# layout of the packed constants ``p``
+P_S_A = 0  # compliance of austenite 1/E_A [1/Pa]
+P_DS = 1  # ΔS = 1/E_M - 1/E_A [1/Pa]
+P_ALPHA_A = 2  # thermal expansion of austenite [1/K]
+P_DALPHA = 3  # Δα [1/K]
+P_H = 4  # maximum transformation strain [-]
+P_T0 = 5  # reference temperature [K]
+P_DCV = 6  # ΔC_v (volumetric) in Θ, 0 when the term is left out [J/(m^3 K)]
+P_GAMMA = 7  # exponent of the exponential Y_f (2.20) [-]
+P_HARD = 8  # hardening kind (HARD_*)
+P_YIELD = 9  # yield-threshold kind (YIELD_*)
+P_TOL = 10  # tolerance on φ, in units of P_PHI_SCALE
+P_MAXIT = 11  # iteration cap of the return mapping
+P_PHI_SCALE = 12  # H * 1 MPa: φ/P_PHI_SCALE is a driving stress in MPa [J/m^3]
+P_FWD = 13  # first index of the forward-branch block
+P_REV = 20  # first index of the reverse-branch block
+NP = 27
+
+# layout of one branch block (forward or reverse); the study's constants are branch
+# specific because ρΔs0 = -C H uses C_M forward and C_A reverse (NOTES 15)
+B_RDS0 = 0  # ρΔs0 [J/(m^3 K)]
+B_RDU0 = 1  # ρΔu0 [J/m^3]
+B_A3 = 2  # a3 [J/m^3]
+B_K = 3  # Y1 + a4: the only combination of Y1 and a4 that enters φ (NOTES 13) [J/m^3]
+B_C = 4  # coefficient of the hardening shape g(ξ) [J/m^3]
+B_NA = 5  # smooth exponent on ξ (n1 forward, n3 reverse)
+B_NB = 6  # smooth exponent on 1-ξ (n2 forward, n4 reverse)
+
+HARD_POLYNOMIAL = 0
+HARD_COSINE = 1
+HARD_SMOOTH = 2
+
+YIELD_CONSTANT = 0  # original Boyd-Lagoudas: Y_f = Y
+YIELD_LINEAR = 1  # Eq. (2.18)
+YIELD_EXPONENTIAL = 2  # Eq. (2.20)
+YIELD_BRANCO = 3  # reconstruction of Branco et al. (NOTES 11)
+
+# layout of the state vector
+S_SIG = 0  # stress [Pa]
+S_XI = 1  # martensite volume fraction [-]
+S_EPS_T = 2  # transformation strain [-]
+S_XI_R = 3  # ξ at the start of the current (last) transformation branch [-]
+S_DIR = 4  # last transformation direction: +1 forward, -1 reverse, 0 none yet
+S_AMP = 5  # amplitude of the Y_f shift of the last branch (Y2 ξ_r L(ξ_r) etc.) [J/m^3]
+S_EPS = 6  # total strain [-]
+S_T = 7  # temperature [K]
+S_AMP_OPP = 8  # Branco only: amplitude anchoring the opposite branch at the last state
+S_LAM = 9  # Λ of the last transforming step (defines the surface that step converged on)
+NS = 10
+
+# tangent layout for strain-driven updates
+T_DSIG_DEPS = 0
+T_DSIG_DT = 1
+T_DXI_DEPS = 2
+T_DXI_DT = 3
+# ... and for stress-driven updates
+T_DEPS_DSIG = 0
+T_DEPS_DT = 1
+T_DXI_DSIG = 2
+NT = 4
+
+ELASTIC = 0
+FORWARD = 1
+REVERSE = 2
+ERR_NO_CONVERGENCE = -1
+ERR_INPUT = -2
+
+_XI_EDGE = 1e-14  # ξ closer than this to 0 or 1 counts as fully transformed
+
+
+# ---------------------------------------------------------------------------------------
+# hardening shape g(ξ) = ∂h_f/∂ξ - (a3 ± a4), Eqs (2.17), (4.6) and NOTES 12
+@njit(cache=True, inline="always")
+def hardening_slope(kind, c, na, nb, xi):
+    if kind == HARD_POLYNOMIAL:
+        return c * xi
+    if kind == HARD_COSINE:
+        u = min(1.0, max(-1.0, 2.0 * xi - 1.0))
+        return c * (math.pi - math.acos(u))
+    return c * (xi**na - (1.0 - xi) ** nb)
+
+
+@njit(cache=True, inline="always")
+def hardening_curvature(kind, c, na, nb, xi):
+    """dg/dξ; for the cosine form it is infinite at ξ = 0 and 1 (capped, finite)."""
+    if kind == HARD_POLYNOMIAL:
+        return c
+    if kind == HARD_COSINE:
+        q = xi * (1.0 - xi)
+        return c / math.sqrt(max(q, 1e-300))
+    return c * (na * xi ** (na - 1.0) + nb * (1.0 - xi) ** (nb - 1.0))
+
+
+# ---------------------------------------------------------------------------------------
+# the ξ-dependence of Y_f: R(ξ) = L(ξ) / L(ξ_r), 1 at ξ = ξ_r, 0 where the branch ends
+@njit(cache=True, inline="always")
+def _yield_ratio(ykind, gamma, xi, xi_r, forward):
+    if forward:
+        den_x = 1.0 - xi_r
+        if den_x <= _XI_EDGE:
+            return 0.0, 0.0
+        if ykind == YIELD_EXPONENTIAL:
+            den = math.expm1(gamma * den_x)
+            return math.expm1(gamma * (1.0 - xi)) / den, -gamma * math.exp(gamma * (1.0 - xi)) / den
+        return (1.0 - xi) / den_x, -1.0 / den_x
+    if xi_r <= _XI_EDGE:
+        return 0.0, 0.0
+    if ykind == YIELD_EXPONENTIAL:
+        den = math.expm1(gamma * xi_r)
+        return math.expm1(gamma * xi) / den, gamma * math.exp(gamma * xi) / den
+    return xi / xi_r, 1.0 / xi_r
+
+
+@njit(cache=True, inline="always")
+def theta(p, base, sig, temp, xi, lam):
+    """Thermodynamic force Θ of Eq. (3.23) on one branch, without the a4 term.
+
+    Returns (Θ, ∂Θ/∂σ, ∂Θ/∂T). ``base`` is P_FWD or P_REV, ``lam`` the 1-D transformation
+    direction Λ (H sgn σ forward, ε^t/ξ reverse).
+    """
+    dt = temp - p[P_T0]
+    ds = p[P_DS]
+    da = p[P_DALPHA]
+    dcv = p[P_DCV]
+    kind = int(p[P_HARD])
+    g = hardening_slope(kind, p[base + B_C], p[base + B_NA], p[base + B_NB], xi)
+    th = (
+        sig * lam
+        + 0.5 * sig * sig * ds
+        + sig * da * dt
+        + p[base + B_RDS0] * temp
+        - p[base + B_RDU0]
+        - g
+        - p[base + B_A3]
+    )
+    dth_dsig = lam + ds * sig + da * dt
+    dth_dt = sig * da + p[base + B_RDS0]
+    if dcv != 0.0:
+        lnr = math.log(temp / p[P_T0])
+        th -= dcv * (dt - temp * lnr)
+        dth_dt += dcv * lnr
+    return th, dth_dsig, dth_dt
+
+
+@njit(cache=True, inline="always")
+def _phi(p, forward, sig, temp, xi, lam, xi_r, amp):
+    """Transformation function φ (2.13) of one branch and its partial derivatives.
+
+    Returns (φ, ∂φ/∂σ, ∂φ/∂T, ∂φ/∂ξ, ∂Θ/∂σ).
+    """
+    base = P_FWD if forward else P_REV
+    th, dth_dsig, dth_dt = theta(p, base, sig, temp, xi, lam)
+    kind = int(p[P_HARD])
+    gp = hardening_curvature(kind, p[base + B_C], p[base + B_NA], p[base + B_NB], xi)
+    r, dr = _yield_ratio(int(p[P_YIELD]), p[P_GAMMA], xi, xi_r, forward)
+    yf = p[base + B_K] + amp * r
+    if forward:
+        return th - yf, dth_dsig, dth_dt, -gp - amp * dr, dth_dsig
+    return -th - yf, -dth_dsig, -dth_dt, gp - amp * dr, dth_dsig
+
+
+@njit(cache=True, inline="always")
+def _lambda(p, forward, sig, xi, eps_t):
+    if forward:
+        return p[P_H] if sig >= 0.0 else -p[P_H]
+    if xi > 0.0:
+        return eps_t / xi
+    return p[P_H]
+
+
+@njit(cache=True, inline="always")
+def _new_branch_amp(p, forward, xi_start, s):
+    """Y_f amplitude of a branch that starts at ξ = xi_start (recomputed at each reversal).
+
+    Modified model: the amplitudes Y2 ξ_r L_f(ξ_r) and Y3 (1-ξ_r) L_r(ξ_r) of Eqs (2.19),
+    (2.21), (4.7), written for any hardening as g_f(0) - g_f(ξ_r) and g_r(ξ_r) - g_r(1)
+    (conditions 6 and 7 of Sec. 2.4). Branco reconstruction: the amplitude that puts the
+    last transforming state on the new branch's surface (stored in S_AMP_OPP).
+    """
+    ykind = int(p[P_YIELD])
+    if ykind == YIELD_CONSTANT:
+        return 0.0
+    if ykind == YIELD_BRANCO:
+        if s[S_DIR] != 0.0 and xi_start > _XI_EDGE and xi_start < 1.0 - _XI_EDGE:
+            return s[S_AMP_OPP]
+        return 0.0
+    kind = int(p[P_HARD])
+    if forward:
+        b = P_FWD
+        c, na, nb = p[b + B_C], p[b + B_NA], p[b + B_NB]
+        return hardening_slope(kind, c, na, nb, 0.0) - hardening_slope(kind, c, na, nb, xi_start)
+    b = P_REV
+    c, na, nb = p[b + B_C], p[b + B_NA], p[b + B_NB]
+    return hardening_slope(kind, c, na, nb, xi_start) - hardening_slope(kind, c, na, nb, 1.0)
+
+
+@njit(cache=True, inline="always")
+def _branch_history(p, forward, s):
+    """(ξ_r, amplitude) that a step on this branch would use, given the state s."""
+    direction = 1.0 if forward else -1.0
+    if s[S_DIR] == direction:
+        return s[S_XI_R], s[S_AMP]
+    xi = s[S_XI]
+    return xi, _new_branch_amp(p, forward, xi, s)
+
+
+@njit(cache=True, inline="always")
+def _branch_residual(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x):
+    """φ at ξ = x along the step's constraint, with its total derivative dφ/dξ.
+
+    Strain held: σ(ξ) = (ε - α(ξ)(T-T0) - ε^t_n - Λ(ξ-ξ_n)) / S(ξ), so dσ/dξ = -(∂Θ/∂σ)/S
+    (the cutting-plane direction of Eq. 2.24). Stress held: dφ/dξ = ∂φ/∂ξ.
+    Returns (φ, dφ/dξ, σ, ∂φ/∂σ, ∂φ/∂T, ∂φ/∂ξ, ∂Θ/∂σ).
+    """
+    s_x = p[P_S_A] + x * p[P_DS]
+    if strain_driven:
+        dt = temp - p[P_T0]
+        thermal = (p[P_ALPHA_A] + x * p[P_DALPHA]) * dt
+        sig = (x_in - thermal - s[S_EPS_T] - lam * (x - s[S_XI])) / s_x
+    else:
+        sig = x_in
+    f, fs, ft, fx, dth = _phi(p, forward, sig, temp, x, lam, xi_r, amp)
+    dfdx = fs * (-dth / s_x) + fx if strain_driven else fx
+    return f, dfdx, sig, fs, ft, fx, dth
+
+
+@njit(cache=True)
+def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp):
+    """Find ξ on [ξ_n, 1] (forward) or [0, ξ_n] (reverse) where φ = 0.
+
+    Newton's method in ξ inside a bracket that shrinks with every evaluation; a step that
+    leaves the bracket or does not halve the previous one is replaced by bisection. φ(ξ) is
+    monotone on each branch, so the bracket always holds the root. Returns
+    (status, ξ, σ, φ, ∂φ/∂σ, ∂φ/∂T, ∂φ/∂ξ, ∂Θ/∂σ, saturated).
+    """
+    tol = p[P_TOL] * p[P_PHI_SCALE]
+    maxit = int(p[P_MAXIT])
+    x_end = 1.0 if forward else 0.0
+    lo = s[S_XI]  # side where φ > 0
+    hi = x_end  # side where φ < 0 once the end is known not to be saturated
+    end_checked = False
+    x = lo
+    step_old = 1.0
+    for it in range(maxit):
+        f, dfdx, sig, fs, ft, fx, dth = _branch_residual(
+            p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x)
+        if abs(f) <= tol:
+            return 0, x, sig, f, fs, ft, fx, dth, False
+        if f > 0.0:
+            lo = x
+        else:
+            hi = x
+            end_checked = True
+        if abs(hi - lo) <= 4e-16 * max(1.0, abs(x)):
+            return 0, x, sig, f, fs, ft, fx, dth, False
+        x_new = x - f / dfdx if dfdx != 0.0 and math.isfinite(dfdx) else 0.5 * (lo + hi)
+        if not end_checked and ((x_new - x_end) * (x_end - s[S_XI]) >= 0.0 or it >= 2):
+            # the step reaches past the end of the branch (or progress is slow, as near the
+            # cosine form's infinite slope): is the branch saturated?
+            f_e, _, sig_e, fs_e, ft_e, fx_e, dth_e = _branch_residual(
+                p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x_end)
+            if f_e >= 0.0:
+                return 0, x_end, sig_e, f_e, fs_e, ft_e, fx_e, dth_e, True
+            end_checked = True
+        a = min(lo, hi)
+        b = max(lo, hi)
+        if not (a < x_new < b) or abs(x_new - x) > 0.5 * step_old:
+            x_new = 0.5 * (lo + hi)
+        step_old = abs(x_new - x)
+        x = x_new
+    return ERR_NO_CONVERGENCE, x, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+
+
+@njit(cache=True)
+def _elastic_tangent(p, xi, out_tan, strain_driven):
+    s_x = p[P_S_A] + xi * p[P_DS]
+    alpha = p[P_ALPHA_A] + xi * p[P_DALPHA]
+    if strain_driven:
+        out_tan[T_DSIG_DEPS] = 1.0 / s_x
+        out_tan[T_DSIG_DT] = -alpha / s_x
+    else:
+        out_tan[T_DEPS_DSIG] = s_x
+        out_tan[T_DEPS_DT] = alpha
+    out_tan[T_DXI_DEPS] = 0.0
+    out_tan[T_DXI_DT] = 0.0
+
+
+@njit(cache=True)
+def material_update(p, s, x_in, temp, out, out_tan, strain_driven):
+    for i in range(NS):
+        out[i] = s[i]
+    if not (math.isfinite(x_in) and math.isfinite(temp)) or temp <= 0.0:
+        return ERR_INPUT
+    xi = s[S_XI]
+    et = s[S_EPS_T]
+    s_x = p[P_S_A] + xi * p[P_DS]
+    alpha = p[P_ALPHA_A] + xi * p[P_DALPHA]
+    dt = temp - p[P_T0]
+    if strain_driven:
+        sig_tr = (x_in - alpha * dt - et) / s_x
+    else:
+        sig_tr = x_in
+    tol = p[P_TOL] * p[P_PHI_SCALE]
+
+    neg_inf = -math.inf
+    f_fwd = neg_inf
+    f_rev = neg_inf
+    lam_f = _lambda(p, True, sig_tr, xi, et)
+    lam_r = _lambda(p, False, sig_tr, xi, et)
+    xr_f, amp_f = _branch_history(p, True, s)
+    xr_r, amp_r = _branch_history(p, False, s)
+    if xi < 1.0 - _XI_EDGE:
+        f_fwd = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)[0]
+    if xi > _XI_EDGE:
+        f_rev = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)[0]
+
+    if f_fwd <= tol and f_rev <= tol:
+        out[S_SIG] = sig_tr
+        out[S_EPS] = sig_tr * s_x + alpha * dt + et if not strain_driven else x_in
+        out[S_T] = temp
+        _elastic_tangent(p, xi, out_tan, strain_driven)
+        return ELASTIC
+
+    forward = f_fwd > tol
+    if f_fwd > tol and f_rev > tol:
+        # both surfaces violated (possible where σ_As > σ_Ms, e.g. Table 2.1): take the
+        # branch whose φ this step increased most, i.e. the direction of loading
+        t_n = s[S_T] if s[S_T] > 0.0 else temp
+        fn_fwd = _phi(p, True, s[S_SIG], t_n, xi, lam_f, xr_f, amp_f)[0]
+        fn_rev = _phi(p, False, s[S_SIG], t_n, xi, lam_r, xr_r, amp_r)[0]
+        forward = (f_fwd - fn_fwd) >= (f_rev - fn_rev)
+
+    if forward:
+        lam, xi_r, amp = lam_f, xr_f, amp_f
+    else:
+        lam, xi_r, amp = lam_r, xr_r, amp_r
+    status, xi_new, sig, f, fs, ft, fx, dth, saturated = _solve_branch(
+        p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp
+    )
+    if status < 0:
+        return status
+
+    et_new = et + lam * (xi_new - xi)
+    s_new = p[P_S_A] + xi_new * p[P_DS]
+    a_new = p[P_ALPHA_A] + xi_new * p[P_DALPHA]
+    out[S_SIG] = sig
+    out[S_XI] = xi_new
+    out[S_EPS_T] = et_new
+    out[S_EPS] = x_in if strain_driven else sig * s_new + a_new * dt + et_new
+    out[S_T] = temp
+    out[S_LAM] = lam
+    direction = 1.0 if forward else -1.0
+    if s[S_DIR] != direction:
+        out[S_XI_R] = xi
+        out[S_DIR] = direction
+        out[S_AMP] = amp
+    ykind = int(p[P_YIELD])
+    if ykind == YIELD_BRANCO:
+        # anchor the opposite branch at this state: φ_opposite(this state) = 0
+        if forward:
+            lam_o = _lambda(p, False, sig, xi_new, et_new)
+            th = theta(p, P_REV, sig, temp, xi_new, lam_o)[0]
+            out[S_AMP_OPP] = -th - p[P_REV + B_K]
+        else:
+            lam_o = _lambda(p, True, sig, xi_new, et_new)
+            th = theta(p, P_FWD, sig, temp, xi_new, lam_o)[0]
+            out[S_AMP_OPP] = th - p[P_FWD + B_K]
+
+    if saturated or not math.isfinite(fx) or abs(fx) > 1e290:
+        _elastic_tangent(p, xi_new, out_tan, strain_driven)
+    elif strain_driven:
+        # consistent tangent from dφ = 0 and S dσ = dε - α dT - ∂Θ/∂σ dξ
+        d = s_new - dth * fs / fx
+        dsig_de = 1.0 / d
+        dsig_dt = -(a_new - dth * ft / fx) / d
+        out_tan[T_DSIG_DEPS] = dsig_de
+        out_tan[T_DSIG_DT] = dsig_dt
+        out_tan[T_DXI_DEPS] = -fs * dsig_de / fx
+        out_tan[T_DXI_DT] = -(fs * dsig_dt + ft) / fx
+    else:
+        dxi_ds = -fs / fx
+        dxi_dt = -ft / fx
+        out_tan[T_DEPS_DSIG] = s_new + dth * dxi_ds
+        out_tan[T_DEPS_DT] = a_new + dth * dxi_dt
+        out_tan[T_DXI_DSIG] = dxi_ds
+        out_tan[T_DXI_DT] = dxi_dt
+    return FORWARD if forward else REVERSE
+
+
+@njit(cache=True)
+def update_strain(p, s, eps, temp, out, out_tan):
+    """Strain-driven material update: (state_n, ε_{n+1}, T_{n+1}) -> state_{n+1}, tangent.
+
+    Tangent: [dσ/dε, dσ/dT, dξ/dε, dξ/dT], consistent with the discrete update.
+    """
+    return material_update(p, s, eps, temp, out, out_tan, True)
+
+
+@njit(cache=True)
+def update_stress(p, s, sig, temp, out, out_tan):
+    """Stress-driven material update: (state_n, σ_{n+1}, T_{n+1}) -> state_{n+1}, tangent.
+
+    Tangent: [dε/dσ, dε/dT, dξ/dσ, dξ/dT].
+    """
+    return material_update(p, s, sig, temp, out, out_tan, False)
+
+
+@njit(cache=True)
+def phi_of_state(p, s, forward):
+    """φ of one branch at a state, with the history that branch would use (for tests)."""
+    lam = _lambda(p, forward, s[S_SIG], s[S_XI], s[S_EPS_T])
+    xi_r, amp = _branch_history(p, forward, s)
+    return _phi(p, forward, s[S_SIG], s[S_T], s[S_XI], lam, xi_r, amp)[0]
+
+
+@njit(cache=True)
+def active_phi(p, s):
+    """φ of the branch the state last transformed on, with that branch's own history and Λ."""
+    if s[S_DIR] == 0.0:
+        return -math.inf
+    forward = s[S_DIR] > 0.0
+    return _phi(p, forward, s[S_SIG], s[S_T], s[S_XI], s[S_LAM], s[S_XI_R], s[S_AMP])[0]
+
+
+@njit(cache=True)
+def run_path(p, s0, drive, temps, strain_driven):
+    """Drive one material point along a path; returns (states[n+1, NS], branch[n+1], tangents).
+
+    Row 0 is the initial state. Stops at the first failing step and reports its index
+    through a negative branch code at that row (later rows stay zero).
+    """
+    n = drive.shape[0]
+    states = np.zeros((n + 1, NS))
+    tangents = np.zeros((n + 1, NT))
+    branch = np.zeros(n + 1, dtype=np.int64)
+    states[0, :] = s0
+    for k in range(n):
+        st = material_update(
+            p, states[k], drive[k], temps[k], states[k + 1], tangents[k + 1], strain_driven
+        )
+        branch[k + 1] = st
+        if st < 0:
+            return states, branch, tangents, k + 1
+    return states, branch, tangents, n + 1
+
+
+@njit(cache=True)
+def update_strain_many(p, states, eps, temps, out, out_tan, status):
+    """Vectorised strain-driven update of many independent material points (particles)."""
+    for i in range(states.shape[0]):
+        status[i] = material_update(p, states[i], eps[i], temps[i], out[i], out_tan[i], True)
+
+
+@njit(cache=True)
+def count_cycle_updates(p, s0, drive, temps, strain_driven):
+    """Run a long path without storing it (the speed benchmark); returns final ξ and #errors."""
+    s = s0.copy()
+    out = np.empty(NS)
+    tan = np.empty(NT)
+    errors = 0
+    for k in range(drive.shape[0]):
+        st = material_update(p, s, drive[k], temps[k], out, tan, strain_driven)
+        if st < 0:
+            errors += 1
+        else:
+            s[:] = out
+    return s[S_XI], errors

@@ -1,0 +1,394 @@
+"""Named, citable parameter presets whose keys carry their SI unit.
+
+A preset is a TOML file with a ``[preset]`` table (name, source, citation, notes) and
+tables that group the values (``[material]``, ``[model]``, ``[thermal]``, ``[electrical]``).
+Every key is unique across the groups, so a single value can be overridden by its bare
+name (``H=0.04``). Presets are validated on load: an unknown key, a missing value, a value
+of the wrong type or outside its physical range, or inconsistent transformation
+temperatures each give one :class:`~smasense.errors.ParameterError` naming the key.
+
+>>> from smasense.parameters import load_preset
+>>> p = load_preset("wire-table4.3", overrides={"H": 0.036})
+>>> p["H"], p.source
+(0.036, 'Table 4.3')
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from .errors import ParameterError
+
+__all__ = [
+    "SCHEMA",
+    "ParamSpec",
+    "Preset",
+    "available_presets",
+    "load_preset",
+    "parse_override",
+]
+
+HARDENING_KINDS = ("polynomial", "cosine", "smooth")
+YIELD_KINDS = ("constant", "linear", "exponential")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """What one preset key means and which values it may take."""
+
+    key: str
+    group: str
+    unit: str
+    description: str
+    kind: type = float
+    required: bool = False
+    check: Callable[[Any], str | None] | None = None
+    choices: tuple[str, ...] = ()
+
+
+def _positive(v: float) -> str | None:
+    return None if v > 0 else f"must be > 0, got {v:g}"
+
+
+def _non_negative(v: float) -> str | None:
+    return None if v >= 0 else f"must be >= 0, got {v:g}"
+
+
+def _strain(v: float) -> str | None:
+    return None if 0 < v <= 0.2 else f"must lie in (0, 0.2], got {v:g}"
+
+
+def _exponent(v: float) -> str | None:
+    return None if v >= 1 else f"must be >= 1 (smooth hardening exponent), got {v:g}"
+
+
+def _spec(key, group, unit, description, kind=float, required=False, check=None, choices=()):
+    return ParamSpec(key, group, unit, description, kind, required, check, tuple(choices))
+
+
+_SPECS: list[ParamSpec] = [
+    # -- material: Tables 2.1, 3.2, 4.3 --------------------------------------------------
+    _spec("E_A_Pa", "material", "Pa", "Young's modulus of austenite", required=True,
+          check=_positive),
+    _spec("E_M_Pa", "material", "Pa", "Young's modulus of detwinned martensite",
+          required=True, check=_positive),
+    _spec("alpha_A_per_K", "material", "1/K", "thermal expansion of austenite", required=True),
+    _spec("alpha_M_per_K", "material", "1/K", "thermal expansion of martensite",
+          required=True),
+    _spec("C_A_Pa_per_K", "material", "Pa/K",
+          "slope of the reverse (austenite) transformation boundaries", required=True,
+          check=_positive),
+    _spec("C_M_Pa_per_K", "material", "Pa/K",
+          "slope of the forward (martensite) transformation boundaries", required=True,
+          check=_positive),
+    _spec("M_f_K", "material", "K", "martensite finish temperature at zero stress",
+          required=True, check=_positive),
+    _spec("M_s_K", "material", "K", "martensite start temperature at zero stress",
+          required=True, check=_positive),
+    _spec("A_s_K", "material", "K", "austenite start temperature at zero stress",
+          required=True, check=_positive),
+    _spec("A_f_K", "material", "K", "austenite finish temperature at zero stress",
+          required=True, check=_positive),
+    _spec("H", "material", "-", "maximum (full detwinning) transformation strain",
+          required=True, check=_strain),
+    _spec("T0_K", "material", "K", "reference temperature of the Gibbs energy (2.1)",
+          required=True, check=_positive),
+    _spec("density_kg_per_m3", "material", "kg/m^3", "mass density (NiTi about 6450)",
+          check=_positive),
+    _spec("cv_A_J_per_m3K", "material", "J/(m^3 K)", "volumetric heat capacity, austenite",
+          check=_positive),
+    _spec("cv_M_J_per_m3K", "material", "J/(m^3 K)", "volumetric heat capacity, martensite",
+          check=_positive),
+    _spec("latent_heat_J_per_kg", "material", "J/kg",
+          "latent heat of transformation (lambda; times density per unit volume, NOTES 4)",
+          check=_non_negative),
+    _spec("gamma", "material", "-", "exponent of the exponential yield threshold (2.20)",
+          check=_positive),
+    _spec("n1", "material", "-", "smooth hardening exponent, forward, xi^n1 (4.6)",
+          check=_exponent),
+    _spec("n2", "material", "-", "smooth hardening exponent, forward, (1-xi)^n2 (4.6)",
+          check=_exponent),
+    _spec("n3", "material", "-", "smooth hardening exponent, reverse, xi^n3 (4.6)",
+          check=_exponent),
+    _spec("n4", "material", "-", "smooth hardening exponent, reverse, (1-xi)^n4 (4.6)",
+          check=_exponent),
+    _spec("calibration_stress_Pa", "material", "Pa",
+          "stress at which the phase diagram is met exactly despite the Delta-S terms "
+          "(absent: the study's choice, the phase-diagram stresses at T0)",
+          check=_non_negative),
+    # -- model options ---------------------------------------------------------------------
+    _spec("hardening", "model", "-", "default hardening function", kind=str,
+          choices=HARDENING_KINDS),
+    _spec("yield_function", "model", "-", "default yield threshold of the modified model",
+          kind=str, choices=YIELD_KINDS),
+    _spec("delta_cv_in_theta", "model", "-",
+          "keep the Delta-C_v term of Eq. (3.23) in Theta (default false, see docs/material.md)",
+          kind=bool),
+    # -- thermal (Eq. 3.11, NOTES 17) -----------------------------------------------------------
+    _spec("h0_W_per_m2K", "thermal", "W/(m^2 K)", "natural convection coefficient h0 (3.11)",
+          check=_non_negative),
+    _spec("h1_W_per_m2K3", "thermal", "W/(m^2 K^3)", "quadratic coefficient h1 (3.11)",
+          check=_non_negative),
+    _spec("h_temperature_scale", "thermal", "-",
+          "temperature scale of T in h0 + h1 T^2 (NOTES 17)", kind=str,
+          choices=("celsius", "kelvin")),
+    # -- electrical (Eqs 3.38, 4.9, 4.10) ------------------------------------------------------
+    _spec("rho_A0_ohm_m", "electrical", "ohm m", "austenite resistivity at A_f (4.10)",
+          check=_positive),
+    _spec("rho_A1_ohm_m_per_K", "electrical", "ohm m/K",
+          "temperature coefficient of austenite resistivity (4.10)"),
+    _spec("rho_M0_ohm_m", "electrical", "ohm m", "martensite resistivity at ambient (4.9)",
+          check=_positive),
+    _spec("rho_M1_ohm_m_per_K", "electrical", "ohm m/K",
+          "temperature coefficient of martensite resistivity (4.9)"),
+]
+
+SCHEMA: Mapping[str, ParamSpec] = MappingProxyType({s.key: s for s in _SPECS})
+GROUPS = ("material", "model", "thermal", "electrical")
+_META_KEYS = {"name", "source", "citation", "description", "notes"}
+
+
+def _close(word: str, candidates: Iterable[str]) -> str:
+    match = difflib.get_close_matches(word, list(candidates), n=1)
+    return f" (did you mean {match[0]!r}?)" if match else ""
+
+
+def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
+    if spec.kind is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise ParameterError(where, spec.key, f"must be true or false, got {value!r}")
+    if spec.kind is str:
+        if not isinstance(value, str):
+            raise ParameterError(where, spec.key, f"must be a string, got {value!r}")
+        if spec.choices and value not in spec.choices:
+            raise ParameterError(
+                where, spec.key, f"unknown value {value!r}; valid: {', '.join(spec.choices)}"
+            )
+        return value
+    if isinstance(value, bool):
+        raise ParameterError(where, spec.key, f"must be a number, got {value!r}")
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise ParameterError(where, spec.key, f"must be a number, got {value!r}") from None
+    if not isinstance(value, int | float):
+        raise ParameterError(where, spec.key, f"must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(where, spec.key, f"must be finite, got {value!r}")
+    if spec.check is not None:
+        problem = spec.check(value)
+        if problem:
+            raise ParameterError(where, spec.key, problem)
+    return value
+
+
+def _check_relations(values: Mapping[str, Any], where: str) -> None:
+    """Relations between keys that a physical material must satisfy."""
+    if values["M_f_K"] >= values["M_s_K"]:
+        raise ParameterError(
+            where, "M_f_K",
+            f"must be below M_s_K ({values['M_f_K']:g} K >= {values['M_s_K']:g} K)",
+        )
+    if values["A_s_K"] >= values["A_f_K"]:
+        raise ParameterError(
+            where, "A_s_K",
+            f"must be below A_f_K ({values['A_s_K']:g} K >= {values['A_f_K']:g} K)",
+        )
+    if values["A_f_K"] <= values["M_s_K"]:
+        # The derivation of Y1 (A.13) needs A_f > M_s for a positive threshold.
+        raise ParameterError(
+            where, "A_f_K",
+            f"must exceed M_s_K for a positive hysteresis ({values['A_f_K']:g} K <= "
+            f"{values['M_s_K']:g} K)",
+        )
+    for pair in (("cv_A_J_per_m3K", "cv_M_J_per_m3K"), ("rho_A0_ohm_m", "rho_M0_ohm_m"),
+                 ("h0_W_per_m2K", "h1_W_per_m2K3")):
+        present = [k in values for k in pair]
+        if any(present) and not all(present):
+            missing, given = pair[present.index(False)], pair[present.index(True)]
+            raise ParameterError(where, missing, f"missing value (needed with {given})")
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A validated parameter set. Index it by key: ``preset["E_A_Pa"]``."""
+
+    name: str
+    source: str
+    citation: str
+    description: str
+    values: Mapping[str, Any]
+    notes: tuple[str, ...] = ()
+    origin: str = ""
+    overridden: tuple[str, ...] = field(default=())
+
+    def __getitem__(self, key: str) -> Any:
+        try:
+            return self.values[key]
+        except KeyError:
+            if key in SCHEMA:
+                raise ParameterError(self.origin or self.name, key, "missing value") from None
+            raise ParameterError(
+                self.origin or self.name, key, f"unknown key{_close(key, SCHEMA)}"
+            ) from None
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.values
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return self.values.get(key, default)
+
+    def require(self, keys: Iterable[str], purpose: str) -> None:
+        """Raise one error naming the first missing key needed for ``purpose``."""
+        for key in keys:
+            if key not in self.values:
+                raise ParameterError(
+                    self.origin or self.name, key, f"missing value (needed by {purpose})"
+                )
+
+    def with_overrides(self, overrides: Mapping[str, Any], where: str = "override") -> Preset:
+        """A new, validated preset with single values replaced."""
+        if not overrides:
+            return self
+        values = dict(self.values)
+        for key, value in overrides.items():
+            if key not in SCHEMA:
+                raise ParameterError(where, key, f"unknown key{_close(key, SCHEMA)}")
+            values[key] = _coerce(SCHEMA[key], value, where)
+        _check_relations(values, where)
+        return Preset(
+            name=self.name, source=self.source, citation=self.citation,
+            description=self.description, values=MappingProxyType(values), notes=self.notes,
+            origin=self.origin, overridden=tuple(sorted(set(self.overridden) | set(overrides))),
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "source": self.source,
+            "citation": self.citation,
+            "description": self.description,
+            "notes": list(self.notes),
+            "overridden": list(self.overridden),
+            "values": {k: self.values[k] for k in SCHEMA if k in self.values},
+            "units": {k: SCHEMA[k].unit for k in SCHEMA if k in self.values},
+        }
+
+
+def _parse(data: Mapping[str, Any], where: str, default_name: str) -> Preset:
+    meta = data.get("preset", {})
+    if not isinstance(meta, Mapping):
+        raise ParameterError(where, "preset", "must be a table")
+    for key in meta:
+        if key not in _META_KEYS:
+            raise ParameterError(where, f"preset.{key}", f"unknown key{_close(key, _META_KEYS)}")
+    values: dict[str, Any] = {}
+    for group, table in data.items():
+        if group == "preset":
+            continue
+        if group not in GROUPS:
+            raise ParameterError(where, group, f"unknown table{_close(group, GROUPS)}; "
+                                 f"valid: {', '.join(GROUPS)}")
+        if not isinstance(table, Mapping):
+            raise ParameterError(where, group, "must be a table of key = value")
+        for key, value in table.items():
+            spec = SCHEMA.get(key)
+            if spec is None:
+                raise ParameterError(where, f"{group}.{key}", f"unknown key{_close(key, SCHEMA)}")
+            if spec.group != group:
+                raise ParameterError(where, f"{group}.{key}", f"belongs in table [{spec.group}]")
+            values[key] = _coerce(spec, value, where)
+    for spec in SCHEMA.values():
+        if spec.required and spec.key not in values:
+            raise ParameterError(where, spec.key, "missing value")
+    _check_relations(values, where)
+    notes = meta.get("notes", ())
+    if isinstance(notes, str):
+        notes = (notes,)
+    return Preset(
+        name=str(meta.get("name", default_name)),
+        source=str(meta.get("source", where)),
+        citation=str(meta.get("citation", "")),
+        description=str(meta.get("description", "")),
+        values=MappingProxyType(values),
+        notes=tuple(str(n) for n in notes),
+        origin=where,
+    )
+
+
+def _read_toml(path: Path, where: str) -> Mapping[str, Any]:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(where, None, f"malformed TOML: {exc}") from None
+    except OSError as exc:
+        raise ParameterError(where, None, f"cannot read: {exc.strerror}") from None
+
+
+def _shipped() -> dict[str, Any]:
+    return {
+        entry.name[: -len(".toml")]: entry
+        for entry in resources.files("smasense.presets").iterdir()
+        if entry.name.endswith(".toml")
+    }
+
+
+def available_presets() -> list[Preset]:
+    """Every shipped preset, sorted by name."""
+    out = []
+    for stem, entry in sorted(_shipped().items()):
+        with resources.as_file(entry) as path:
+            out.append(_parse(_read_toml(path, f"preset {stem}"), f"preset {stem}", stem))
+    return out
+
+
+def load_preset(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Preset:
+    """Load a shipped preset by name, or a user's TOML file by path, and apply overrides.
+
+    An unknown name raises a :class:`ParameterError` that lists the valid names.
+    """
+    if isinstance(name_or_path, Preset):
+        preset = name_or_path
+    else:
+        text = str(name_or_path)
+        shipped = _shipped()
+        if text in shipped:
+            with resources.as_file(shipped[text]) as path:
+                preset = _parse(_read_toml(path, f"preset {text}"), f"preset {text}", text)
+        elif text.endswith(".toml") or Path(text).exists():
+            path = Path(text)
+            if not path.is_file():
+                raise ParameterError(text, None, "no such preset file")
+            preset = _parse(_read_toml(path, text), text, path.stem)
+        else:
+            raise ParameterError(
+                "preset", text,
+                f"unknown preset{_close(text, shipped)}; valid: {', '.join(sorted(shipped))} "
+                "(or a path to a .toml file)",
+            )
+    return preset.with_overrides(overrides or {})
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``KEY=VALUE`` from the command line into a (key, raw value) pair."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ParameterError("--set", text, "expected KEY=VALUE")
+    if key not in SCHEMA:
+        raise ParameterError("--set", key, f"unknown key{_close(key, SCHEMA)}")
+    return key, value.strip()

@@ -1,0 +1,50 @@
+"""Shared fixtures and helpers for the test suite."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smasense.material import Material
+from smasense.material import kernels as K
+
+SHARED_DATA = Path(os.environ.get("SMASENSE_SHARED_DATA", Path(__file__).resolve().parents[2]
+                                  / "shared" / "data"))
+
+# (preset, hardening) pairs of the calibration tests: every hardening on a pseudoelastic
+# material (Table 2.1) and on the actuator wire (Table 4.3, which carries n1..n4).
+HARDENING_CASES = [
+    ("branco-table2.1", "polynomial"),
+    ("branco-table2.1", "cosine"),
+    ("wire-table4.3", "smooth"),
+    ("wire-table4.3", "cosine"),
+    ("wire-table4.3", "polynomial"),
+]
+
+
+def xi_after_stress(m: Material, state: np.ndarray, stress: float, temperature: float) -> float:
+    """ξ reached by one stress-driven update from ``state`` (ξ(σ) at fixed T is monotone)."""
+    out = np.empty(K.NS)
+    tan = np.empty(K.NT)
+    st = K.update_stress(m.p, state, stress, temperature, out, tan)
+    assert st >= 0
+    return out[K.S_XI]
+
+
+def bisect_stress(m, state, temperature, lo, hi, predicate, iterations=80):
+    """Smallest stress in [lo, hi] (or largest, if lo > hi) at which predicate(ξ) holds."""
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if predicate(xi_after_stress(m, state, mid, temperature)):
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
+@pytest.fixture(scope="session")
+def table21_cosine():
+    return Material.from_preset("branco-table2.1", "modified", "cosine", "exponential")

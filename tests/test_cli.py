@@ -1,0 +1,148 @@
+"""The command line: outputs, and bad input answered in one line with exit code 2."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from smasense.cli import main
+
+from .conftest import SHARED_DATA
+
+
+def run(capsys, *args):
+    code = main(list(args))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_help_lists_every_command(capsys):
+    code, out, _ = run(capsys, "--help")
+    assert code == 0
+    for command in ("params", "material", "reproduce", "demo"):
+        assert command in out
+
+
+def test_params_list_one_line_per_preset_with_source(capsys):
+    code, out, _ = run(capsys, "params", "list")
+    assert code == 0
+    lines = out.strip().splitlines()
+    assert any("wire-table4.3" in ln and "Table 4.3" in ln for ln in lines)
+    assert any("branco-table2.1" in ln and "Table 2.1" in ln for ln in lines)
+    assert any("wire-table3.2" in ln and "Table 3.2" in ln for ln in lines)
+
+
+def test_params_show_json_and_override(capsys):
+    code, out, _ = run(capsys, "params", "show", "wire-table4.3", "--json", "--set", "H=0.04",
+                       "--derived")
+    assert code == 0
+    info = json.loads(out)
+    assert info["values"]["H"] == 0.04 and info["units"]["E_A_Pa"] == "Pa"
+    assert info["overridden"] == ["H"]
+    assert info["derived"]["hardening"] == "smooth"
+    code, out, _ = run(capsys, "params", "show", "branco-table2.1")
+    assert code == 0 and "E_A_Pa" in out and "note:" in out
+
+
+def test_material_writes_csv_with_required_columns(tmp_path, capsys):
+    target = tmp_path / "loop.csv"
+    code, out, err = run(capsys, "material", "--preset", "branco-table2.1", "--model", "modified",
+                         "--hardening", "cosine", "--yield", "linear", "--temperature", "295",
+                         "--strain-path", "0,0.09,0,0.05,0", "--steps-per-segment", "100",
+                         "--out", str(target))
+    assert code == 0, err
+    frame = pd.read_csv(target)
+    for col in ("strain", "stress_Pa", "temperature_K", "xi", "branch"):
+        assert col in frame.columns
+    assert len(frame) == 401
+    assert set(frame.branch) >= {"initial", "elastic", "forward", "reverse"}
+    assert "reverse  starts" in out
+
+
+def test_material_stress_and_temperature_paths(tmp_path, capsys):
+    target = tmp_path / "thermal.csv"
+    code, _, err = run(capsys, "material", "--preset", "wire-table4.3", "--stress-path", "1.5e8",
+                       "--temperature-path", "300,400,300", "--out", str(target))
+    assert code == 0, err
+    frame = pd.read_csv(target)
+    assert frame.xi.iloc[0] == 1.0 and frame.xi.min() == 0.0 and frame.xi.iloc[-1] == 1.0
+
+
+@pytest.mark.parametrize(
+    "args,fragment",
+    [
+        (["--preset", "nope"], "unknown preset"),
+        (["--model", "lagoudas"], "unknown model"),
+        (["--hardening", "cubic"], "unknown hardening"),
+        (["--strain-path", "0,abc"], "not a number"),
+        (["--temperature", "-5"], "--temperature: must be > 0 K"),
+        (["--strain-path", "0,0.01", "--temperature-path", "295,-1"], "> 0 K"),
+        (["--set", "H=2"], "H: must lie in (0, 0.2]"),
+        (["--set", "Hmax=2"], "unknown key"),
+        (["--model", "boyd-lagoudas", "--yield", "linear"], "constant threshold"),
+        (["--bogus"], "No such option"),
+    ],
+)
+def test_bad_input_one_line_exit_2_no_file(tmp_path, capsys, args, fragment):
+    target = tmp_path / "out.csv"
+    base = {"--preset": "branco-table2.1", "--temperature": "295", "--strain-path": "0,0.05",
+            "--out": str(target)}
+    given = dict(zip(args[::2], args[1::2], strict=False))
+    argv = ["material"]
+    for key, value in {**base, **given}.items():
+        argv += [key, value]
+    if args == ["--bogus"]:
+        argv.append("--bogus")
+    code, out, err = run(capsys, *argv)
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("smasense: error:")
+    assert fragment in err
+    assert "Traceback" not in err
+    assert not target.exists()
+    assert not list(tmp_path.iterdir())
+
+
+def test_missing_drive_and_mismatched_paths(tmp_path, capsys):
+    target = tmp_path / "x.csv"
+    code, _, err = run(capsys, "material", "--temperature", "300", "--out", str(target))
+    assert code == 2 and "give exactly one" in err
+    code, _, err = run(capsys, "material", "--strain-path", "0,0.01,0", "--temperature-path",
+                       "300,310", "--out", str(target))
+    assert code == 2 and "same number of turning points" in err
+    assert not target.exists()
+
+
+def test_reproduce_ch2(tmp_path, capsys):
+    code, out, err = run(capsys, "reproduce", "ch2", "--out", str(tmp_path), "--steps-per-segment",
+                         "150")
+    assert code == 0, err
+    for name in ("fig2_4a.png", "fig2_4b.png", "fig2_5a.png", "fig2_5b.png", "gamma_effect.png",
+                 "table_start_stress.md", "table_start_stress.csv"):
+        assert (tmp_path / name).stat().st_size > 0
+    table = pd.read_csv(tmp_path / "table_start_stress.csv")
+    minor = table[(table.loop == "minor") & (table.figure == "fig2_5a")].set_index("model")
+    modified = minor.loc["Modified, exponential Y_f"]
+    assert modified.start_stress_MPa == pytest.approx(
+        table[(table.figure == "fig2_5a") & (table.branch == "reverse")].start_stress_MPa.iloc[0])
+    assert minor.loc["Boyd-Lagoudas [52]"].start_stress_MPa < modified.start_stress_MPa
+    assert minor.loc["Branco et al. [58] (reconstruction)"].start_stress_MPa > (
+        modified.start_stress_MPa)
+
+
+@pytest.mark.skipif(not (SHARED_DATA / "flexinol-isobaric").is_dir(),
+                    reason="../shared/data/flexinol-isobaric is not present")
+def test_reproduce_flexinol(tmp_path, capsys):
+    code, out, err = run(capsys, "reproduce", "flexinol", "--data",
+                         str(SHARED_DATA / "flexinol-isobaric"), "--out", str(tmp_path))
+    assert code == 0, err
+    table = pd.read_csv(tmp_path / "flexinol_rms.csv")
+    assert list(table.stress_MPa) == [50, 100, 200]
+    assert (table.rms_strain_error < 0.0015).all()  # below 0.15 % strain at every stress
+
+
+def test_reproduce_flexinol_missing_data(tmp_path, capsys):
+    code, _, err = run(capsys, "reproduce", "flexinol", "--data", str(tmp_path / "none"),
+                       "--out", str(tmp_path / "o"))
+    assert code == 2 and "file not found" in err
