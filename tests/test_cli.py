@@ -118,8 +118,8 @@ def test_reproduce_ch2(tmp_path, capsys):
     code, out, err = run(capsys, "reproduce", "ch2", "--out", str(tmp_path), "--steps-per-segment",
                          "150")
     assert code == 0, err
-    for name in ("fig2_4a.png", "fig2_4b.png", "fig2_5a.png", "fig2_5b.png", "gamma_effect.png",
-                 "table_start_stress.md", "table_start_stress.csv"):
+    for name in ("fig2_3.png", "fig2_4a.png", "fig2_4b.png", "fig2_5a.png", "fig2_5b.png",
+                 "gamma_effect.png", "table_start_stress.md", "table_start_stress.csv"):
         assert (tmp_path / name).stat().st_size > 0
     table = pd.read_csv(tmp_path / "table_start_stress.csv")
     minor = table[(table.loop == "minor") & (table.figure == "fig2_5a")].set_index("model")

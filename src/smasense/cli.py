@@ -68,7 +68,7 @@ def params_list() -> None:
     from .parameters import available_presets
 
     for p in available_presets():
-        click.echo(f"{p.name:<20} {p.source:<12} {p.description}")
+        click.echo(f"{p.name:<20} {p.source:<14} {p.description}")
 
 
 @params.command("show")
@@ -100,7 +100,8 @@ def params_show(name, sets, as_json, derived, model, hardening, yield_function) 
     for key, value in info["values"].items():
         spec = SCHEMA[key]
         mark = " *" if key in preset.overridden else ""
-        click.echo(f"  {spec.group:<10} {key:<24} {value!s:<14} {spec.unit:<12} "
+        shown = f"{value:.6g}" if isinstance(value, float) else str(value)
+        click.echo(f"  {spec.group:<10} {key:<24} {shown:<14} {spec.unit:<12} "
                    f"{spec.description}{mark}")
     for note in preset.notes:
         click.echo(f"  note: {note}")

@@ -83,7 +83,7 @@ def _figure(models, case: str, steps: int, title: str, rows: list, figure: str):
 
 
 def reproduce_ch2(out_dir: str | Path, steps_per_segment: int = 600) -> list[str]:
-    """Write Figs 2.4 a/b, 2.5 a/b, gamma_effect.png and the start-stress table."""
+    """Write Figs 2.3, 2.4 a/b, 2.5 a/b, gamma_effect.png and the start-stress table."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -99,6 +99,19 @@ def reproduce_ch2(out_dir: str | Path, steps_per_segment: int = 600) -> list[str
         target = out / f"{fig_name}{case}.png"
         save_figure(fig, target)
         written.append(target)
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    for ax, (case, spec) in zip(axes, CASES.items(), strict=True):
+        pts = [100 * x for x in spec["points"]]
+        ax.plot(range(len(pts)), pts, "k-o", ms=4)
+        ax.set_xticks(range(len(pts)))
+        ax.set_xlabel("turning point")
+        ax.set_ylabel("strain [%]")
+        ax.set_title(f"Fig. 2.3({case}): {spec['title']}, T = {TEMPERATURE_K:g} K", fontsize=10)
+        ax.grid(alpha=0.3)
+    target = out / "fig2_3.png"
+    save_figure(fig, target)
+    written.append(target)
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
     for ax, case in zip(axes, CASES, strict=True):
