@@ -178,6 +178,82 @@ def material(preset, sets, model, hardening, yield_function, temperature, strain
                    f"xi = {row.xi_at_start:.4f}")
 
 
+# -- virtual experiments ----------------------------------------------------------------
+def _scenario_from_arg(spec: str):
+    from .experiments import case_scenario, load_scenario
+
+    if spec.endswith(".toml") or Path(spec).exists():
+        return load_scenario(spec)
+    return case_scenario(spec)
+
+
+@cli.command()
+@click.option("--system", default="L", show_default=True, help="L: the V-wire actuator.")
+@click.option("--show", default=None, metavar="CASE",
+              help="Print one case's scenario as TOML (a starting point for your own).")
+def cases(system, show) -> None:
+    """List the named virtual experiments, one line each."""
+    from .experiments.cases import case_names, case_scenario, describe
+
+    if show is not None:
+        click.echo(case_scenario(show).to_toml(), nl=False)
+        return
+    for name in case_names(system):
+        click.echo(f"{name:<18} {describe(name)}")
+
+
+@cli.command()
+@click.argument("scenario", metavar="CASE|SCENARIO.toml")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Run file to write (.csv or .parquet).")
+@click.option("--seed", type=int, default=None, help="Noise seed (default: the scenario's).")
+def simulate(scenario, out, seed) -> None:
+    """Run a named case or a scenario file on the virtual rig and write a run file."""
+    from .experiments import run_scenario, write_run
+    from .experiments.runfile import _check_suffix
+
+    _check_suffix(out)
+    if seed is not None and seed < 0:
+        raise InputError("--seed", None, f"must be >= 0, got {seed}")
+    sc = _scenario_from_arg(scenario)
+    run = run_scenario(sc, seed=seed, command=" ".join(sys.argv))
+    write_run(run, out)
+    f = run.frame
+    click.echo(f"{sc.name}: {len(f)} samples over {f.time_s.iloc[-1]:g} s -> {out} "
+               f"(delta max {f.true_delta_m.max() * 1e3:.2f} mm, seed {run.meta['truth']['seed']})")
+
+
+@cli.command()
+@click.argument("data", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--mapping", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="TOML file naming the columns and their units (see README).")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
+def convert(data, mapping, out) -> None:
+    """Convert your own CSV, Parquet or TDMS measurements into a run file."""
+    from .experiments import import_measurements, load_mapping, write_run
+    from .experiments.runfile import _check_suffix
+
+    _check_suffix(out)
+    run = import_measurements(data, load_mapping(mapping))
+    write_run(run, out)
+    click.echo(f"{data}: {len(run.frame)} samples at {run.rig['sample_rate_Hz']:.4g} Hz -> {out}")
+
+
+@cli.command()
+@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="PNG file to write.")
+def plot(run_file, out) -> None:
+    """Plot a run: voltage, resistance, displacement and temperature, fan shaded."""
+    from .experiments import read_run
+    from .experiments.plots import plot_run
+
+    if out.suffix.lower() != ".png":
+        raise InputError("--out", str(out), "must end in .png")
+    plot_run(read_run(run_file), out)
+    click.echo(f"wrote {out}")
+
+
 # -- reproduce --------------------------------------------------------------------------
 @cli.group()
 def reproduce() -> None:

@@ -149,10 +149,23 @@ _SPECS: list[ParamSpec] = [
           check=_positive),
     _spec("rho_M1_ohm_m_per_K", "electrical", "ohm m/K",
           "temperature coefficient of martensite resistivity (4.9)"),
+    # -- spring-biased V-shaped wire (Table 3.1, Fig. 3.3, NOTES 7) --------------------------
+    _spec("wire_diameter_m", "v_wire", "m", "wire diameter d", check=_positive),
+    _spec("wire_length_m", "v_wire", "m", "installed (pre-strained) length of both halves",
+          check=_positive),
+    _spec("spring_stiffness_N_per_m", "v_wire", "N/m", "bias spring stiffness K_s",
+          check=_positive),
+    _spec("initial_stress_Pa", "v_wire", "Pa", "wire stress in the initial configuration",
+          check=_positive),
+    _spec("initial_temperature_K", "v_wire", "K", "wire temperature at the start, T_i",
+          check=_positive),
+    _spec("D1_m", "v_wire", "m",
+          "distance from the apex X to the supports' line along the spring axis (Fig. 3.3)",
+          check=_positive),
 ]
 
 SCHEMA: Mapping[str, ParamSpec] = MappingProxyType({s.key: s for s in _SPECS})
-GROUPS = ("material", "model", "thermal", "electrical")
+GROUPS = ("material", "model", "thermal", "electrical", "v_wire")
 _META_KEYS = {"name", "source", "citation", "description", "notes"}
 
 
@@ -214,6 +227,10 @@ def _check_relations(values: Mapping[str, Any], where: str) -> None:
             f"must exceed M_s_K for a positive hysteresis ({values['A_f_K']:g} K <= "
             f"{values['M_s_K']:g} K)",
         )
+    if "D1_m" in values and "wire_length_m" in values and (
+            values["D1_m"] >= 0.5 * values["wire_length_m"]):
+        raise ParameterError(where, "D1_m", f"must be shorter than half the wire length "
+                             f"({values['D1_m']:g} m >= {0.5 * values['wire_length_m']:g} m)")
     for pair in (("cv_A_J_per_m3K", "cv_M_J_per_m3K"), ("rho_A0_ohm_m", "rho_M0_ohm_m"),
                  ("h0_W_per_m2K", "h1_W_per_m2K3")):
         present = [k in values for k in pair]

@@ -93,6 +93,8 @@ NT = 4
 ELASTIC = 0
 FORWARD = 1
 REVERSE = 2
+ELASTIC_ONLY = 3  # value of ``allowed``: no transformation in this update (a predictor)
+ANY = 0  # value of ``allowed``: either branch
 ERR_NO_CONVERGENCE = -1
 ERR_INPUT = -2
 
@@ -227,12 +229,30 @@ def _new_branch_amp(p, forward, xi_start, s):
 
 @njit(cache=True, inline="always")
 def _branch_history(p, forward, s):
-    """(ξ_r, amplitude) that a step on this branch would use, given the state s."""
+    """(ξ_r, amplitude) that a step on this branch would use, given the state s.
+
+    A new branch of the modified model starts at a partial ξ_r with the phase-diagram
+    amplitude, raised if needed so that the reversal state lies on or inside the new
+    surface (φ(state) <= 0). Without this containment the new threshold could leave the
+    state outside it where σ_As > σ_Ms (e.g. Table 4.3 above 350 K), both surfaces would be
+    violated at once and the step's solution would not be unique; with it such a reversal
+    transforms at once, the only reading consistent with a threshold (docs/material.md).
+    """
     direction = 1.0 if forward else -1.0
     if s[S_DIR] == direction:
         return s[S_XI_R], s[S_AMP]
     xi = s[S_XI]
-    return xi, _new_branch_amp(p, forward, xi, s)
+    amp = _new_branch_amp(p, forward, xi, s)
+    ykind = int(p[P_YIELD])
+    if (ykind == YIELD_LINEAR or ykind == YIELD_EXPONENTIAL) and _XI_EDGE < xi < 1.0 - _XI_EDGE:
+        lam = _lambda(p, forward, s[S_SIG], xi, s[S_EPS_T])
+        if forward:
+            need = theta(p, P_FWD, s[S_SIG], s[S_T], xi, lam)[0] - p[P_FWD + B_K]
+        else:
+            need = -theta(p, P_REV, s[S_SIG], s[S_T], xi, lam)[0] - p[P_REV + B_K]
+        if need > amp:
+            amp = need
+    return xi, amp
 
 
 @njit(cache=True, inline="always")
@@ -317,7 +337,51 @@ def _elastic_tangent(p, xi, out_tan, strain_driven):
 
 
 @njit(cache=True)
-def material_update(p, s, x_in, temp, out, out_tan, strain_driven):
+def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_r, temp):
+    """Both surfaces violated (possible where σ_As > σ_Ms, e.g. Table 2.1): take the branch
+    whose φ the step increased most from the state n, i.e. the direction of loading."""
+    t_n = s[S_T] if s[S_T] > 0.0 else temp
+    xi = s[S_XI]
+    fn_fwd = _phi(p, True, s[S_SIG], t_n, xi, lam_f, xr_f, amp_f)[0]
+    fn_rev = _phi(p, False, s[S_SIG], t_n, xi, lam_r, xr_r, amp_r)[0]
+    return (f_fwd - fn_fwd) >= (f_rev - fn_rev)
+
+
+@njit(cache=True)
+def trial_branch(p, s, x_in, temp, strain_driven):
+    """The branch a thermo-elastic trial at (x_in, temp) from state s would take:
+    ELASTIC, FORWARD or REVERSE (the predictor step of the return mapping)."""
+    xi = s[S_XI]
+    et = s[S_EPS_T]
+    if strain_driven:
+        s_x = p[P_S_A] + xi * p[P_DS]
+        alpha = p[P_ALPHA_A] + xi * p[P_DALPHA]
+        sig_tr = (x_in - alpha * (temp - p[P_T0]) - et) / s_x
+    else:
+        sig_tr = x_in
+    tol = p[P_TOL] * p[P_PHI_SCALE]
+    lam_f = _lambda(p, True, sig_tr, xi, et)
+    lam_r = _lambda(p, False, sig_tr, xi, et)
+    xr_f, amp_f = _branch_history(p, True, s)
+    xr_r, amp_r = _branch_history(p, False, s)
+    f_fwd = -math.inf
+    f_rev = -math.inf
+    if xi < 1.0 - _XI_EDGE:
+        f_fwd = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)[0]
+    if xi > _XI_EDGE:
+        f_rev = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)[0]
+    if f_fwd <= tol and f_rev <= tol:
+        return ELASTIC
+    if f_fwd > tol and f_rev > tol:
+        fwd = _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_r, temp)
+        return FORWARD if fwd else REVERSE
+    return FORWARD if f_fwd > tol else REVERSE
+
+
+@njit(cache=True)
+def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed=ANY):
+    """The material update; ``allowed`` restricts it to one branch (FORWARD, REVERSE) or
+    to no transformation (ELASTIC_ONLY), for system solvers that pick the branch first."""
     for i in range(NS):
         out[i] = s[i]
     if not (math.isfinite(x_in) and math.isfinite(temp)) or temp <= 0.0:
@@ -340,9 +404,9 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven):
     lam_r = _lambda(p, False, sig_tr, xi, et)
     xr_f, amp_f = _branch_history(p, True, s)
     xr_r, amp_r = _branch_history(p, False, s)
-    if xi < 1.0 - _XI_EDGE:
+    if xi < 1.0 - _XI_EDGE and (allowed == ANY or allowed == FORWARD):
         f_fwd = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)[0]
-    if xi > _XI_EDGE:
+    if xi > _XI_EDGE and (allowed == ANY or allowed == REVERSE):
         f_rev = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)[0]
 
     if f_fwd <= tol and f_rev <= tol:
@@ -354,12 +418,8 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven):
 
     forward = f_fwd > tol
     if f_fwd > tol and f_rev > tol:
-        # both surfaces violated (possible where σ_As > σ_Ms, e.g. Table 2.1): take the
-        # branch whose φ this step increased most, i.e. the direction of loading
-        t_n = s[S_T] if s[S_T] > 0.0 else temp
-        fn_fwd = _phi(p, True, s[S_SIG], t_n, xi, lam_f, xr_f, amp_f)[0]
-        fn_rev = _phi(p, False, s[S_SIG], t_n, xi, lam_r, xr_r, amp_r)[0]
-        forward = (f_fwd - fn_fwd) >= (f_rev - fn_rev)
+        forward = _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_r,
+                                     temp)
 
     if forward:
         lam, xi_r, amp = lam_f, xr_f, amp_f

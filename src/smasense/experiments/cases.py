@@ -1,0 +1,132 @@
+"""The study's forced-cooling test matrix as named cases (Tables 4.1, 4.2; NOTES 9).
+
+Names: ``PH-L-natural``, ``PC-L-natural`` and ``{PH,PC}-L-{I..IX}-{low,medium,high}``
+(PH: the partial-heating protocol, PC: partial cooling, L: the linear V-wire system).
+
+Fan times are defined on the *natural* response of the same protocol (no fan), in the
+first partial transformation (the first partial-heating triangle, or the first cooling
+dip):
+
+- I-III, **peak**: the fan starts at the displacement maximum of that triangle (PH) or the
+  minimum of that dip (PC);
+- IV-VI, **transient**: it starts when the displacement, on its way to that extreme, has
+  covered half of the way from its value at the start of the window;
+- VII-IX, **boundary**: it starts half-way in time between the transient and peak instants;
+- within each group the fan runs 1 s, 3 s and 5 s (I, II, III; IV, V, VI; VII, VIII, IX),
+  at the level of the name: low, medium, high = the fan at 4, 8, 12 V (860, 1778,
+  2637 rpm).
+
+Every case also carries the same few-percent truth overrides (``TRUTH_OVERRIDES``): the
+virtual rig's wire is not exactly the nominal preset, and estimators are only ever given
+the nominal one. Each case's default noise seed is derived from its name.
+"""
+
+from __future__ import annotations
+
+import functools
+import zlib
+from dataclasses import replace
+
+import numpy as np
+
+from ..errors import InputError
+from . import protocols
+from .scenario import FAN_LEVELS, FanEvent, Scenario
+
+ROMAN = ("I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX")
+GROUPS = {"peak": ROMAN[0:3], "transient": ROMAN[3:6], "boundary": ROMAN[6:9]}
+DURATIONS_S = (1.0, 3.0, 5.0)
+PROTOCOL_OF = {"PH": "partial-heating", "PC": "partial-cooling"}
+SYSTEM_TAG = {"L": "v-wire"}
+TRUTH_OVERRIDES = (
+    ("h0_W_per_m2K", 1.04),
+    ("h1_W_per_m2K3", 0.95),
+    ("rho_A0_ohm_m", 1.01),
+    ("rho_M0_ohm_m", 0.995),
+)
+DEFAULT_PRESET = "wire-table4.3"
+
+
+def _seed(name: str) -> int:
+    return zlib.crc32(name.encode()) % (2**31)
+
+
+def natural_scenario(proto: str, system: str = "L") -> Scenario:
+    protocol = PROTOCOL_OF[proto]
+    name = f"{proto}-{system}-natural"
+    return Scenario(
+        name=name, system=SYSTEM_TAG[system], preset=DEFAULT_PRESET,
+        description=f"{protocol} protocol, natural cooling (no fan)",
+        voltage_protocol=protocol, voltage_points=tuple(protocols.protocol_points(protocol)),
+        seed=_seed(name), truth_overrides=TRUTH_OVERRIDES,
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def anchors(proto: str, system: str = "L") -> dict[str, float]:
+    """Fan start times (peak, transient, boundary) from the natural response's truth."""
+    from .simulate import simulate_truth
+
+    sc = natural_scenario(proto, system)
+    truth = simulate_truth(sc)
+    t, d = truth.time_s, truth.delta
+    t0, t1 = protocols.partial_windows(sc.voltage_protocol, sc.voltage_points)[0]
+    win = (t >= t0) & (t <= t1)
+    tw, dw = t[win], d[win]
+    d_start = dw[0]
+    k = int(np.argmax(dw)) if proto == "PH" else int(np.argmin(dw))
+    t_peak, d_peak = tw[k], dw[k]
+    half = d_start + 0.5 * (d_peak - d_start)
+    before = dw[: k + 1]
+    crossed = before >= half if proto == "PH" else before <= half
+    t_transient = tw[int(np.argmax(crossed))]
+    return {"peak": float(t_peak), "transient": float(t_transient),
+            "boundary": float(0.5 * (t_peak + t_transient))}
+
+
+def case_names(system: str = "L") -> list[str]:
+    names = []
+    for proto in PROTOCOL_OF:
+        names.append(f"{proto}-{system}-natural")
+        for roman in ROMAN:
+            for level in FAN_LEVELS:
+                names.append(f"{proto}-{system}-{roman}-{level}")
+    return names
+
+
+def describe(name: str) -> str:
+    proto, system, kind, *rest = name.split("-")
+    protocol = PROTOCOL_OF[proto]
+    if kind == "natural":
+        return f"{protocol}, natural cooling"
+    group = next(g for g, members in GROUPS.items() if kind in members)
+    duration = DURATIONS_S[GROUPS[group].index(kind)]
+    where = {"peak": "at the displacement " + ("maximum" if proto == "PH" else "minimum"),
+             "transient": "during the transformation",
+             "boundary": "between transformation and " + ("maximum" if proto == "PH"
+                                                          else "minimum")}[group]
+    return f"{protocol}, fan {rest[0]} for {duration:g} s {where} of the first partial " + (
+        "heating" if proto == "PH" else "cooling")
+
+
+def case_scenario(name: str) -> Scenario:
+    """The scenario of a named case (unknown names list the valid pattern)."""
+    parts = name.split("-")
+    valid = ("valid: PH-L-natural, PC-L-natural, {PH,PC}-L-{I..IX}-{low,medium,high}; "
+             "see `smasense cases`")
+    if len(parts) not in (3, 4) or parts[0] not in PROTOCOL_OF or parts[1] not in SYSTEM_TAG:
+        raise InputError("case", name, f"unknown case; {valid}")
+    proto, system = parts[0], parts[1]
+    base = natural_scenario(proto, system)
+    if len(parts) == 3:
+        if parts[2] != "natural":
+            raise InputError("case", name, f"unknown case; {valid}")
+        return base
+    roman, level = parts[2], parts[3]
+    if roman not in ROMAN or level not in FAN_LEVELS:
+        raise InputError("case", name, f"unknown case; {valid}")
+    group = next(g for g, members in GROUPS.items() if roman in members)
+    duration = DURATIONS_S[GROUPS[group].index(roman)]
+    start = round(anchors(proto, system)[group], 2)
+    return replace(base, name=name, description=describe(name), seed=_seed(name),
+                   fan=(FanEvent(start, duration, level),))

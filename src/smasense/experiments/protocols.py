@@ -1,0 +1,101 @@
+"""Voltage protocols of the study as concrete piecewise-linear profiles (NOTES 8).
+
+The study shows its protocols only as pictures (Figs 3.14, 4.6, 5.11). The profiles below
+are the voltage of the supply across wire plus R0 = 5 Ω (0-20 V), as turning points
+(time [s], voltage [V]) joined by straight lines:
+
+- ``partial-heating``: one full cycle (a 20 V plateau, full reverse and forward
+  transformation), then three heating triangles of decreasing amplitude (17, 15.5, 14 V)
+  that stop the reverse transformation part-way (on the Table 4.3 wire ξ falls to about
+  0.2, 0.45 and 0.7);
+- ``partial-cooling``: full heating to 20 V, then three cooling dips of increasing depth
+  (to 12.5, 11 and 9.5 V) that stop the forward transformation part-way (ξ rises to about
+  0.2, 0.35 and 0.55), then full heating again and a full cool-down.
+
+At rest the supply stays at 1 V, not 0 V: the divider then still measures the wire's
+resistance (R_sma = R0 (V_t - V_r)/V_r needs V_r > 0), while heating the wire by well under
+1 K. Every level is a keyword argument, so a scenario can scale or reshape a protocol.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+
+REST_V = 1.0
+FULL_V = 20.0
+
+
+def partial_heating(full_v: float = FULL_V, peaks_v=(17.0, 15.5, 14.0), rest_v: float = REST_V,
+                    ramp_s: float = 20.0, plateau_s: float = 10.0, pause_s: float = 5.0):
+    pts = [(0.0, rest_v), (pause_s, rest_v)]
+    t = pause_s
+    ramp_full = 0.75 * ramp_s
+    pts += [(t + ramp_full, full_v), (t + ramp_full + plateau_s, full_v),
+            (t + 2 * ramp_full + plateau_s, rest_v)]
+    t = t + 2 * ramp_full + plateau_s
+    for peak in peaks_v:
+        pts += [(t + pause_s, rest_v), (t + pause_s + ramp_s, peak),
+                (t + pause_s + 2 * ramp_s, rest_v)]
+        t += pause_s + 2 * ramp_s
+    pts.append((t + 3 * pause_s, rest_v))
+    return pts
+
+
+def partial_cooling(full_v: float = FULL_V, dips_v=(12.5, 11.0, 9.5), rest_v: float = REST_V,
+                    ramp_s: float = 15.0, plateau_s: float = 10.0, pause_s: float = 5.0):
+    pts = [(0.0, rest_v), (pause_s, rest_v), (pause_s + ramp_s, full_v),
+           (pause_s + ramp_s + plateau_s, full_v)]
+    t = pause_s + ramp_s + plateau_s
+    for dip in dips_v:
+        pts += [(t + ramp_s, dip), (t + 2 * ramp_s, full_v), (t + 2 * ramp_s + plateau_s, full_v)]
+        t += 2 * ramp_s + plateau_s
+    pts += [(t + ramp_s, rest_v), (t + ramp_s + 3 * pause_s, rest_v)]
+    return pts
+
+
+PROTOCOLS = {
+    "partial-heating": partial_heating,
+    "partial-cooling": partial_cooling,
+}
+
+
+def protocol_points(name: str, **levels) -> list[tuple[float, float]]:
+    try:
+        build = PROTOCOLS[name]
+    except KeyError:
+        raise InputError("voltage.protocol", name,
+                         f"unknown protocol; valid: {', '.join(PROTOCOLS)}") from None
+    return build(**levels)
+
+
+def evaluate(points, times: np.ndarray) -> np.ndarray:
+    """The piecewise-linear profile at the given times (held after the last point)."""
+    t = np.array([p[0] for p in points], dtype=float)
+    v = np.array([p[1] for p in points], dtype=float)
+    return np.interp(times, t, v)
+
+
+def partial_windows(name: str, points) -> list[tuple[float, float]]:
+    """Time windows of the partial transformations of a protocol, in order.
+
+    partial-heating: each heating triangle after the full cycle, from the rest point before
+    it to the rest point after it; partial-cooling: each cooling dip, from the full plateau
+    before it to the full voltage after it.
+    """
+    t = [p[0] for p in points]
+    v = [p[1] for p in points]
+    windows = []
+    if name == "partial-heating":
+        full = max(v)
+        after_full = max(i for i, x in enumerate(v) if x == full) + 1
+        for i in range(after_full + 1, len(v) - 1):
+            if v[i] > v[i - 1] and v[i] > v[i + 1]:
+                windows.append((t[i - 1], t[i + 1]))
+    elif name == "partial-cooling":
+        full = max(v)
+        for i in range(1, len(v) - 1):
+            if v[i] < v[i - 1] and v[i] < v[i + 1] and v[i - 1] == full and v[i + 1] == full:
+                windows.append((t[i - 1], t[i + 1]))
+    return windows

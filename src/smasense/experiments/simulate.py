@@ -1,0 +1,137 @@
+"""Run a scenario on the virtual rig: the simulated truth and what the rig measures of it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..material import kernels as K
+from ..parameters import load_preset
+from ..systems import vwire as W
+from ..systems.vwire import VWireActuator
+from . import protocols
+from .measurement import first_order_lag, measure
+from .runfile import FORMAT, RunData
+from .scenario import FAN_LEVEL_CODE, Scenario
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The simulated truth at every simulation step (row 0: the initial state)."""
+
+    time_s: np.ndarray
+    states: np.ndarray
+    v_total: np.ndarray
+    air_speed: np.ndarray
+    fan_level: np.ndarray
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self.states[:, W.W_DELTA]
+
+
+def truth_preset(scenario: Scenario):
+    """The preset with the scenario's truth-only factors applied."""
+    base = load_preset(scenario.preset)
+    factors = dict(scenario.truth_overrides)
+    changed = {}
+    for key, factor in factors.items():
+        if key not in base:
+            from ..errors import InputError
+
+            raise InputError("truth_overrides", key, f"preset {base.name} has no value to scale")
+        changed[key] = base[key] * factor
+    return base.with_overrides(changed, where=f"truth_overrides of {scenario.name}")
+
+
+def build_actuator(scenario: Scenario, truth: bool) -> VWireActuator:
+    preset = truth_preset(scenario) if truth else load_preset(scenario.preset)
+    return VWireActuator.from_preset(
+        preset, ambient_temperature=scenario.ambient_temperature_K,
+        series_resistor=scenario.rig.series_resistor_ohm, model=scenario.model,
+        hardening=scenario.hardening, yield_function=scenario.yield_function)
+
+
+def fan_schedule(scenario: Scenario, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Air speed at the wire per step (first-order spin-up/down) and the level code."""
+    target = np.zeros(times.size)
+    level = np.zeros(times.size, dtype=np.int64)
+    for ev in scenario.fan:
+        on = (times >= ev.start_s - 1e-12) & (times < ev.end_s - 1e-12)
+        target[on] = scenario.fan_model.air_speed(ev)
+        level[on] = FAN_LEVEL_CODE[ev.level if ev.level else "custom"]
+    tau = scenario.fan_model.time_constant_s
+    if tau <= 0:
+        return target, level
+    a = np.exp(-scenario.time_step_s / tau)
+    speed = np.empty_like(target)
+    u = 0.0
+    for i, goal in enumerate(target):
+        u = goal + (u - goal) * a
+        speed[i] = u
+    return speed, level
+
+
+def simulate_truth(scenario: Scenario, actuator: VWireActuator | None = None) -> Truth:
+    actuator = actuator or build_actuator(scenario, truth=True)
+    dt = scenario.time_step_s
+    n = int(round(scenario.end_s / dt))
+    times = np.arange(n + 1) * dt
+    v_total = protocols.evaluate(scenario.voltage_points, times)
+    air, level = fan_schedule(scenario, times)
+    # backward Euler: step k -> k+1 uses the inputs at t_{k+1}
+    states = actuator.simulate(v_total[1:], dt, air_speed=air[1:])
+    return Truth(times, states, v_total, air, level)
+
+
+def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "") -> RunData:
+    """Simulate the truth and sample it through the measurement chain."""
+    scenario = scenario.with_seed(seed)
+    truth = simulate_truth(scenario)
+    nominal = load_preset(scenario.preset)
+    m = scenario.steps_per_sample
+    idx = np.arange(0, truth.time_s.size, m)
+    s = truth.states
+    temp_lagged = first_order_lag(s[:, K.S_T], scenario.time_step_s,
+                                  scenario.rig.thermocouple_time_constant_s)
+    rng = np.random.default_rng(scenario.seed)
+    cols = measure(scenario.rig, rng, truth.v_total[idx], s[idx, W.W_R], s[idx, W.W_DELTA],
+                   temp_lagged[idx], scenario.sample_rate_Hz)
+    frame = pd.DataFrame({"time_s": truth.time_s[idx], **cols})
+    frame["true_delta_m"] = s[idx, W.W_DELTA]
+    frame["true_temperature_K"] = s[idx, K.S_T]
+    frame["true_stress_Pa"] = s[idx, K.S_SIG]
+    frame["true_xi"] = s[idx, K.S_XI]
+    frame["true_h_W_m2K"] = s[idx, W.W_H]
+    frame["true_r_sma_ohm"] = s[idx, W.W_R]
+    frame["true_power_W"] = s[idx, W.W_POWER]
+    frame["true_air_speed_m_per_s"] = truth.air_speed[idx]
+    frame["fan_level"] = truth.fan_level[idx]
+    actuator_q = build_actuator(scenario, truth=False).q
+    rig = {
+        "system": scenario.system,
+        "preset": nominal.name,
+        "preset_values": dict(nominal.values),
+        "model": scenario.model,
+        "hardening": scenario.hardening,
+        "yield": scenario.yield_function,
+        "series_resistor_ohm": scenario.rig.series_resistor_ohm,
+        "ambient_temperature_K": float(actuator_q[W.Q_TA]),
+        "sample_rate_Hz": scenario.sample_rate_Hz,
+        "v_total_noise_V": scenario.rig.v_total_noise_V,
+        "v_r0_noise_V": scenario.rig.v_r0_noise_V,
+        "adc_bits": scenario.rig.adc_bits,
+        "v_total_range_V": scenario.rig.v_total_range_V,
+        "v_r0_range_V": scenario.rig.v_r0_range_V,
+    }
+    meta = {
+        "format": FORMAT,
+        "rig": rig,
+        "truth": {"scenario": scenario.to_dict(), "seed": scenario.seed,
+                  "truth_overrides": dict(scenario.truth_overrides)},
+        "provenance": {"smasense": __version__, "command": command},
+    }
+    return RunData(frame, meta)
