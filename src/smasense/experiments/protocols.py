@@ -6,11 +6,11 @@ are the voltage of the supply across wire plus R0 = 5 Ω (0-20 V), as turning po
 
 - ``partial-heating``: one full cycle (a 20 V plateau, full reverse and forward
   transformation), then three heating triangles of decreasing amplitude (17, 15.5, 14 V)
-  that stop the reverse transformation part-way (on the Table 4.3 wire ξ falls to about
-  0.2, 0.45 and 0.7);
+  that stop the reverse transformation part-way (on the Table 4.3 wire ξ falls to 0.21,
+  0.47 and 0.73);
 - ``partial-cooling``: full heating to 20 V, then three cooling dips of increasing depth
-  (to 12.5, 11 and 9.5 V) that stop the forward transformation part-way (ξ rises to about
-  0.2, 0.35 and 0.55), then full heating again and a full cool-down.
+  (to 12.5, 11 and 9.5 V) that stop the forward transformation part-way (ξ rises to 0.07,
+  0.22 and 0.50), then full heating again and a full cool-down.
 
 At rest the supply stays at 1 V, not 0 V: the divider then still measures the wire's
 resistance (R_sma = R0 (V_t - V_r)/V_r needs V_r > 0), while heating the wire by well under

@@ -141,23 +141,29 @@ def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
             raise InputError(source, col, "missing column")
     if len(frame) < 2:
         raise InputError(source, None, f"needs at least 2 samples, got {len(frame)}")
-    for col in REQUIRED:
+
+    def finite(col):
         values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
         if bad.any():
-            row = int(np.argmax(bad))
-            raise InputError(source, col, f"NaN or non-numeric value at row {row}")
-    t = frame["time_s"].to_numpy(dtype=float)
+            raise InputError(source, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
+        return values
+
+    # the measured channels first, then what is derived from them
+    t = finite("time_s")
+    finite("v_total_V")
+    v_r = finite("v_r0_V")
     dt = np.diff(t)
     if (dt <= 0).any():
         row = int(np.argmax(dt <= 0)) + 1
         raise InputError(source, "time_s", f"time does not increase at row {row} "
                          f"({t[row]:g} s after {t[row - 1]:g} s)")
-    v_r = frame["v_r0_V"].to_numpy(dtype=float)
     if (v_r <= 0).any():
         row = int(np.argmax(v_r <= 0))
         raise InputError(source, "v_r0_V", f"divider voltage <= 0 at row {row} "
                          f"({v_r[row]:g} V): R_sma = R0 (V_t - V_r)/V_r is undefined")
+    finite("v_sma_V")
+    finite("r_sma_ohm")
 
 
 # -- users' own data ------------------------------------------------------------------------
