@@ -170,14 +170,20 @@ def test_wire_voltage_input_matches_total_voltage_input(actuator):
     assert np.max(np.abs(s2[:, K.S_T] - s[:, K.S_T])) < 1e-6
 
 
-def test_given_h_replaces_convection_model(actuator):
+def test_h_scale_replaces_convection_model(actuator):
+    """h = c (h0 + h1 T²): c = 1 is the natural model, c > 1 cools more (what -h filters
+    estimate), and it overrides the fan."""
     dt = 0.01
     volts = np.full(2000, 10.0)
     model = actuator.simulate(volts, dt)
-    fixed = actuator.simulate(volts, dt, h_given=model[1:, W.W_H])
-    assert np.max(np.abs(fixed[:, K.S_T] - model[:, K.S_T])) < 1e-6
-    hotter = actuator.simulate(volts, dt, h_given=np.full(2000, 150.0))
-    assert hotter[-1, K.S_T] > model[-1, K.S_T]
+    unit = actuator.simulate(volts, dt, h_scale=np.ones(2000))
+    assert np.max(np.abs(unit[:, K.S_T] - model[:, K.S_T])) < 1e-9
+    cooler = actuator.simulate(volts, dt, h_scale=np.full(2000, 1.5),
+                               air_speed=np.full(2000, 2.5))
+    assert cooler[-1, K.S_T] < model[-1, K.S_T]
+    h_nat = h_natural(actuator.q[W.Q_H0], actuator.q[W.Q_H1], cooler[-1, K.S_T],
+                      actuator.q[W.Q_HOFF])[0]
+    assert cooler[-1, W.W_H] == pytest.approx(1.5 * h_nat, rel=1e-12)
 
 
 def test_delta_from_stress_inverts_equilibrium(actuator):

@@ -34,6 +34,7 @@ __all__ = [
     "available_presets",
     "load_preset",
     "parse_override",
+    "preset_from_values",
 ]
 
 HARDENING_KINDS = ("polynomial", "cosine", "smooth")
@@ -398,6 +399,20 @@ def load_preset(name_or_path: str | Path, overrides: Mapping[str, Any] | None = 
                 "(or a path to a .toml file)",
             )
     return preset.with_overrides(overrides or {})
+
+
+def preset_from_values(name: str, values: Mapping[str, Any], where: str,
+                       source: str = "", citation: str = "") -> Preset:
+    """A validated preset from flat key = value pairs (e.g. recorded in a run file)."""
+    tables: dict[str, dict[str, Any]] = {}
+    for key, value in values.items():
+        spec = SCHEMA.get(key)
+        if spec is None:
+            raise ParameterError(where, key, f"unknown key{_close(key, SCHEMA)}")
+        tables.setdefault(spec.group, {})[key] = value
+    data = {"preset": {"name": name, "source": source or where, "citation": citation},
+            **tables}
+    return _parse(data, where, name)
 
 
 def parse_override(text: str) -> tuple[str, Any]:

@@ -17,8 +17,9 @@ dip):
   2637 rpm).
 
 Every case also carries the same few-percent truth overrides (``TRUTH_OVERRIDES``): the
-virtual rig's wire is not exactly the nominal preset, and estimators are only ever given
-the nominal one. Each case's default noise seed is derived from its name.
+virtual rig's wire is not exactly the nominal preset (h0 +5 %, h1 -6 %, ρ_A0 +3 %,
+ρ_M0 +2.5 %), and estimators are only ever given the nominal one. Each case's default
+noise seed is derived from its name.
 """
 
 from __future__ import annotations
@@ -38,11 +39,14 @@ GROUPS = {"peak": ROMAN[0:3], "transient": ROMAN[3:6], "boundary": ROMAN[6:9]}
 DURATIONS_S = (1.0, 3.0, 5.0)
 PROTOCOL_OF = {"PH": "partial-heating", "PC": "partial-cooling"}
 SYSTEM_TAG = {"L": "v-wire"}
+# The virtual wire is not the nominal one: natural convection a few percent off, and a
+# resistance a few percent higher than nominal -- mostly a common factor (diameter and
+# length tolerances, the batch's resistivity), with the two phases' ratio off by 0.5 %.
 TRUTH_OVERRIDES = (
-    ("h0_W_per_m2K", 1.04),
-    ("h1_W_per_m2K3", 0.95),
-    ("rho_A0_ohm_m", 1.01),
-    ("rho_M0_ohm_m", 0.995),
+    ("h0_W_per_m2K", 1.05),
+    ("h1_W_per_m2K3", 0.94),
+    ("rho_A0_ohm_m", 1.03),
+    ("rho_M0_ohm_m", 1.025),
 )
 DEFAULT_PRESET = "wire-table4.3"
 

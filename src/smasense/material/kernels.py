@@ -102,6 +102,23 @@ _XI_EDGE = 1e-14  # ξ closer than this to 0 or 1 counts as fully transformed
 
 
 # ---------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _pow(x, n):
+    """x**n, by repeated multiplication when n is a small whole number (the smooth
+    hardening's exponents usually are; a general pow costs several times more)."""
+    k = int(n)
+    if k == n and 0 <= k <= 16:
+        r = 1.0
+        b = x
+        while k > 0:
+            if k & 1:
+                r *= b
+            b *= b
+            k >>= 1
+        return r
+    return x**n
+
+
 # hardening shape g(ξ) = ∂h_f/∂ξ - (a3 ± a4), Eqs (2.17), (4.6) and NOTES 12
 @njit(cache=True, inline="always")
 def hardening_slope(kind, c, na, nb, xi):
@@ -110,7 +127,7 @@ def hardening_slope(kind, c, na, nb, xi):
     if kind == HARD_COSINE:
         u = min(1.0, max(-1.0, 2.0 * xi - 1.0))
         return c * (math.pi - math.acos(u))
-    return c * (xi**na - (1.0 - xi) ** nb)
+    return c * (_pow(xi, na) - _pow(1.0 - xi, nb))
 
 
 @njit(cache=True, inline="always")
@@ -121,7 +138,7 @@ def hardening_curvature(kind, c, na, nb, xi):
     if kind == HARD_COSINE:
         q = xi * (1.0 - xi)
         return c / math.sqrt(max(q, 1e-300))
-    return c * (na * xi ** (na - 1.0) + nb * (1.0 - xi) ** (nb - 1.0))
+    return c * (na * _pow(xi, na - 1.0) + nb * _pow(1.0 - xi, nb - 1.0))
 
 
 # ---------------------------------------------------------------------------------------
@@ -276,7 +293,7 @@ def _branch_residual(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x
 
 
 @njit(cache=True)
-def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp):
+def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, dfdx0):
     """Find ξ on [ξ_n, 1] (forward) or [0, ξ_n] (reverse) where φ = 0.
 
     Newton's method in ξ inside a bracket that shrinks with every evaluation; a step that
@@ -293,16 +310,22 @@ def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp):
     x = lo
     step_old = 1.0
     for it in range(maxit):
-        f, dfdx, sig, fs, ft, fx, dth = _branch_residual(
-            p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x)
-        if abs(f) <= tol:
+        if it == 0:
+            # the trial already evaluated φ and its slope at ξ_n
+            f, dfdx = f0, dfdx0
+            sig = 0.0
+            fs = ft = fx = dth = 0.0
+        else:
+            f, dfdx, sig, fs, ft, fx, dth = _branch_residual(
+                p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x)
+        if it > 0 and abs(f) <= tol:
             return 0, x, sig, f, fs, ft, fx, dth, False
         if f > 0.0:
             lo = x
         else:
             hi = x
             end_checked = True
-        if abs(hi - lo) <= 4e-16 * max(1.0, abs(x)):
+        if it > 0 and abs(hi - lo) <= 4e-16 * max(1.0, abs(x)):
             return 0, x, sig, f, fs, ft, fx, dth, False
         x_new = x - f / dfdx if dfdx != 0.0 and math.isfinite(dfdx) else 0.5 * (lo + hi)
         if not end_checked and ((x_new - x_end) * (x_end - s[S_XI]) >= 0.0 or it >= 2):
@@ -395,19 +418,30 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed=ANY):
         sig_tr = (x_in - alpha * dt - et) / s_x
     else:
         sig_tr = x_in
+    if allowed == ELASTIC_ONLY:
+        out[S_SIG] = sig_tr
+        out[S_EPS] = sig_tr * s_x + alpha * dt + et if not strain_driven else x_in
+        out[S_T] = temp
+        _elastic_tangent(p, xi, out_tan, strain_driven)
+        return ELASTIC
     tol = p[P_TOL] * p[P_PHI_SCALE]
 
     neg_inf = -math.inf
     f_fwd = neg_inf
     f_rev = neg_inf
+    d_fwd = 0.0
+    d_rev = 0.0
     lam_f = _lambda(p, True, sig_tr, xi, et)
     lam_r = _lambda(p, False, sig_tr, xi, et)
-    xr_f, amp_f = _branch_history(p, True, s)
-    xr_r, amp_r = _branch_history(p, False, s)
+    xr_f = xr_r = amp_f = amp_r = 0.0
     if xi < 1.0 - _XI_EDGE and (allowed == ANY or allowed == FORWARD):
-        f_fwd = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)[0]
+        xr_f, amp_f = _branch_history(p, True, s)
+        f_fwd, fs, ft, fx, dth = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)
+        d_fwd = fs * (-dth / s_x) + fx if strain_driven else fx
     if xi > _XI_EDGE and (allowed == ANY or allowed == REVERSE):
-        f_rev = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)[0]
+        xr_r, amp_r = _branch_history(p, False, s)
+        f_rev, fs, ft, fx, dth = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)
+        d_rev = fs * (-dth / s_x) + fx if strain_driven else fx
 
     if f_fwd <= tol and f_rev <= tol:
         out[S_SIG] = sig_tr
@@ -422,11 +456,11 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed=ANY):
                                      temp)
 
     if forward:
-        lam, xi_r, amp = lam_f, xr_f, amp_f
+        lam, xi_r, amp, f0, dfdx0 = lam_f, xr_f, amp_f, f_fwd, d_fwd
     else:
-        lam, xi_r, amp = lam_r, xr_r, amp_r
+        lam, xi_r, amp, f0, dfdx0 = lam_r, xr_r, amp_r, f_rev, d_rev
     status, xi_new, sig, f, fs, ft, fx, dth, saturated = _solve_branch(
-        p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp
+        p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, dfdx0
     )
     if status < 0:
         return status

@@ -64,7 +64,10 @@ Q_RM0 = 18
 Q_RM1 = 19
 Q_AF = 20  # A_f, reference of ρ_A (4.10) [K]
 Q_R0 = 21  # series resistor of the divider [ohm]
-NQ = 22
+Q_TOL_T = 22  # tolerance of the heat balance [K]
+Q_TOL_SIG = 23  # tolerance of the equilibrium [Pa]
+Q_TOL_D = 24  # a Newton correction of δ below this ends the iteration [m]
+NQ = 25
 
 # -- layout of the system state: the material state, then the actuator's own variables ---
 W_DELTA = K.NS  # spring compression δ [m]
@@ -116,7 +119,7 @@ def resistance(q, xi, temp, eps):
 
 
 @njit(cache=True)
-def _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, allowed, temp, delta, out, mat,
+def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta, out, mat,
                    tan):
     """Newton on (T, δ) with the material update restricted to ``allowed``."""
     t_n = s[K.S_T]
@@ -126,7 +129,7 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, allowed, temp, delta
     a_s = q[Q_ASURF]
     t_a = q[Q_TA]
     lat = q[Q_LATENT]
-    use_model_h = not math.isfinite(h_given)
+    scaled = math.isfinite(h_scale)
     t_scale = vol * cv  # J/K: F1 / t_scale is in kelvin
     s_scale = 1e7  # Pa: 10 MPa of equilibrium residual weigh like 1 K
     merit_old = math.inf
@@ -142,11 +145,11 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, allowed, temp, delta
         xi = mat[K.S_XI]
         r, r_xi, r_t, r_eps = resistance(q, xi, temp, eps)
         power, dp_dr = _power(v, r, q[Q_R0], mode)
-        if use_model_h:
-            hn, dhn = thermal.h_natural(q[Q_H0], q[Q_H1], temp, q[Q_HOFF])
-            h, dh = thermal.h_mixed(hn, dhn, h_forced)
+        hn, dhn = thermal.h_natural(q[Q_H0], q[Q_H1], temp, q[Q_HOFF])
+        if scaled:
+            h, dh = h_scale * hn, h_scale * dhn
         else:
-            h, dh = h_given, 0.0
+            h, dh = thermal.h_mixed(hn, dhn, h_forced)
         f1 = vol * (cv * (temp - t_n) - lat * (xi - xi_n)) - dt * (power - h * a_s * (temp - t_a))
         f2 = sig - sig_eq
         merit = (f1 / t_scale) ** 2 + (f2 / s_scale) ** 2
@@ -158,8 +161,9 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, allowed, temp, delta
             out[W_R] = r
             out[W_H] = h
             out[W_POWER] = power
-        # converged: heat balance to 1e-9 K and equilibrium to 1 Pa
-        if abs(f1 / t_scale) < 1e-9 and abs(f2) < 1.0:
+        # converged: heat balance and equilibrium within the tolerances (1e-9 K and 1 Pa for
+        # the simulated truth)
+        if abs(f1 / t_scale) < q[Q_TOL_T] and abs(f2) < q[Q_TOL_SIG]:
             return OK
         if merit > merit_old:
             # the last Newton step made things worse (a switch between elastic and
@@ -182,6 +186,10 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, allowed, temp, delta
             break
         d_t = -(f1 * j22 - j12 * f2) / det
         d_d = -(j11 * f2 - j21 * f1) / det
+        if abs(d_t) < q[Q_TOL_T] and abs(d_d) < q[Q_TOL_D]:
+            # the Newton correction is below the tolerances, so (quadratic convergence)
+            # is this iterate's error: it is the solution, no need to evaluate again
+            return OK
         merit_old = merit
         temp += d_t
         delta += d_d
@@ -195,12 +203,13 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, allowed, temp, delta
 
 
 @njit(cache=True)
-def wire_step(p, q, s, v, mode, air_speed, h_given, dt, out, mat, tan):
+def wire_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
     """Advance the actuator by one time step (see the module docstring).
 
     ``s``/``out``: system states (layout W_*), ``v``: the voltage of ``mode``,
-    ``air_speed``: the fan's air speed at the wire (0: still air), ``h_given``: a
-    heat-transfer coefficient to use instead of the convection model (NaN: use the model).
+    ``air_speed``: the fan's air speed at the wire (0: still air), ``h_scale``: a factor
+    c giving h = c (h0 + h1 T²) instead of the convection model with the fan (NaN: the
+    model; the ``-h`` estimators estimate c).
     ``mat`` (NS) and ``tan`` (NT) are scratch arrays. Returns 0 or a negative error code.
 
     Predictor-corrector at the system level, like the return mapping itself: first the
@@ -212,10 +221,10 @@ def wire_step(p, q, s, v, mode, air_speed, h_given, dt, out, mat, tan):
     chatter between them.
     """
     h_forced = 0.0
-    if not math.isfinite(h_given) and air_speed > 0.0:
+    if not math.isfinite(h_scale) and air_speed > 0.0:
         # air properties at the film temperature of the previous step (lagged by one step)
         h_forced = thermal.h_forced_cylinder(air_speed, q[Q_DIAM], s[K.S_T], q[Q_TA])
-    st = _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, K.ELASTIC_ONLY, s[K.S_T],
+    st = _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, K.ELASTIC_ONLY, s[K.S_T],
                         s[W_DELTA], out, mat, tan)
     if st < 0:
         return st
@@ -223,12 +232,12 @@ def wire_step(p, q, s, v, mode, air_speed, h_given, dt, out, mat, tan):
     branch = K.trial_branch(p, s, eps_e, out[K.S_T], True)
     if branch == K.ELASTIC:
         return OK
-    return _solve_coupled(p, q, s, v, mode, h_forced, h_given, dt, branch, out[K.S_T],
+    return _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, branch, out[K.S_T],
                           out[W_DELTA], out, mat, tan)
 
 
 @njit(cache=True)
-def simulate_wire(p, q, s0, volts, air_speed, h_given, dt, mode):
+def simulate_wire(p, q, s0, volts, air_speed, h_scale, dt, mode):
     """Run ``wire_step`` over input arrays; returns (states[n+1, NW], status, failed step)."""
     n = volts.shape[0]
     states = np.zeros((n + 1, NW))
@@ -236,7 +245,7 @@ def simulate_wire(p, q, s0, volts, air_speed, h_given, dt, mode):
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
     for k in range(n):
-        st = wire_step(p, q, states[k], volts[k], mode, air_speed[k], h_given[k], dt,
+        st = wire_step(p, q, states[k], volts[k], mode, air_speed[k], h_scale[k], dt,
                        states[k + 1], mat, tan)
         if st < 0:
             return states, st, k
@@ -267,10 +276,15 @@ class VWireActuator:
         hardening: str | None = None,
         yield_function: str | None = None,
         overrides: dict | None = None,
+        tolerances: tuple[float, float, float, float] = (1e-8, 1e-9, 1.0, 1e-13),
     ) -> VWireActuator:
+        """``tolerances``: return mapping (MPa of driving stress), heat balance (K),
+        equilibrium (Pa) and the δ correction that ends the iteration (m); the defaults are
+        those of the simulated truth."""
         pre = load_preset(preset, overrides)
         pre.require(cls.REQUIRED, "the V-wire actuator")
-        mat = Material.from_preset(pre, model, hardening, yield_function)
+        mat = Material.from_preset(pre, model, hardening, yield_function,
+                                   tolerance=tolerances[0])
         c = mat.constants
         d = pre["wire_diameter_m"]
         area = math.pi * d * d / 4.0
@@ -304,6 +318,9 @@ class VWireActuator:
         q[Q_RM0], q[Q_RM1] = pre["rho_M0_ohm_m"], pre.get("rho_M1_ohm_m_per_K", 0.0)
         q[Q_AF] = c.A_f
         q[Q_R0] = series_resistor
+        q[Q_TOL_T] = tolerances[1]
+        q[Q_TOL_SIG] = tolerances[2]
+        q[Q_TOL_D] = tolerances[3]
         q.setflags(write=False)
         s0 = np.zeros(NW)
         s0[: K.NS] = s_mat
@@ -327,13 +344,13 @@ class VWireActuator:
         return float(delta_from_stress(self.q, sigma))
 
     def simulate(self, volts: np.ndarray, dt: float, air_speed: np.ndarray | None = None,
-                 h_given: np.ndarray | None = None, mode: int = INPUT_TOTAL,
+                 h_scale: np.ndarray | None = None, mode: int = INPUT_TOTAL,
                  initial_state: np.ndarray | None = None) -> np.ndarray:
         """States after each step for the given per-step inputs (row 0: the initial state)."""
         volts = np.ascontiguousarray(volts, dtype=float)
         n = volts.size
         air = np.zeros(n) if air_speed is None else np.ascontiguousarray(air_speed, dtype=float)
-        hg = np.full(n, np.nan) if h_given is None else np.ascontiguousarray(h_given, dtype=float)
+        hg = np.full(n, np.nan) if h_scale is None else np.ascontiguousarray(h_scale, dtype=float)
         s0 = self.initial_state if initial_state is None else initial_state
         states, status, k = simulate_wire(self.p, self.q, np.array(s0, dtype=float), volts, air,
                                           hg, float(dt), mode)
@@ -347,13 +364,13 @@ class VWireActuator:
 
 
 @njit(cache=True)
-def delta_from_stress(q, sigma):
-    """δ with σ_eq(δ) = σ (monotone in δ; Newton from δ = 0)."""
-    delta = 0.0
+def delta_from_stress(q, sigma, guess=0.0):
+    """δ with σ_eq(δ) = σ (monotone in δ; Newton from ``guess``)."""
+    delta = guess
     for _ in range(50):
         _, _, sig_eq, dsig_eq, _ = _kinematics(q, delta)
         step = (sig_eq - sigma) / dsig_eq
         delta -= step
-        if abs(step) < 1e-15:
+        if abs(step) < 1e-14:
             break
     return delta

@@ -1,0 +1,176 @@
+"""One interface for every estimator: online (one ``step`` per sample, or the ``filter``
+iterator) and batch over a run file.
+
+Per sample an estimator gives the mean of its state (temperature, stress, and h where it
+is estimated), the derived displacement δ (from σ through the equilibrium 3.28), their
+standard deviations, the log-likelihood increment of the measurement and, for particle
+filters, the effective sample size. The model comes from the run's rig metadata
+(:class:`~smasense.estimators.model.FilterModel`); truth columns are dropped before an
+estimator sees the run.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from ..experiments.runfile import RunData
+from .model import FilterModel, check_inputs
+
+
+@dataclass
+class StepEstimate:
+    time_s: float
+    delta_m: float
+    delta_std: float
+    temperature_K: float
+    temperature_std: float
+    stress_Pa: float
+    stress_std: float
+    h_W_m2K: float = float("nan")
+    h_std: float = float("nan")
+    loglik: float = 0.0
+    ess: float = float("nan")
+    resampled: bool = False
+    recovered: bool = False
+
+
+@dataclass
+class EstimateResult:
+    """A whole run's estimates, one row per sample, with what produced them."""
+
+    frame: pd.DataFrame
+    estimator: str
+    seconds: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def loglik(self) -> float:
+        return float(self.frame["loglik"].sum())
+
+
+class Estimator(ABC):
+    """Base class: subclasses implement ``reset`` and ``_step``."""
+
+    name = "estimator"
+    estimates_h = False
+
+    calibration_s = 1.0  # the rest period at the start of a run used to scale R (see model)
+    default_model_noise_ohm = 0.05
+
+    def __init__(self, model: FilterModel, calibrate: bool = True,
+                 model_noise_ohm: float | None = None):
+        self.model_noise_ohm = (self.default_model_noise_ohm if model_noise_ohm is None
+                                else float(model_noise_ohm))
+        self.model = model
+        self.nominal_model = model
+        self.calibrate = calibrate
+        self.time = 0.0
+        self.reset()
+
+    def calibrate_resistance(self, r_rest: np.ndarray) -> None:
+        """Scale the model's resistance to the run's measured R at rest (the known initial
+        state); then back to that initial state."""
+        self.model = self.nominal_model.calibrated(np.asarray(r_rest, float))
+        self.reset()
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Back to the known initial state (T_i, σ_i) of the actuator."""
+
+    @abstractmethod
+    def _step(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
+        """Advance one sample period with input V_SMA and measurement R_sma."""
+
+    @abstractmethod
+    def current(self) -> StepEstimate:
+        """The estimate at the current time (before any step: the initial state)."""
+
+    def step(self, v_sma: float, r_sma: float, v_t: float | None = None,
+             v_r: float | None = None) -> StepEstimate:
+        """One online step. With the divider channels V_t and V_r the measurement noise is
+        that of the rig at this sample; without them, that of V_t = V_SMA (1 + R0/R)."""
+        if v_t is None or v_r is None:
+            i = v_sma / r_sma
+            v_r = i * self.model.r0
+            v_t = v_sma + v_r
+        var_r = float(self.model.channel_variance(np.float64(v_t), np.float64(v_r))
+                      + self.model_noise_ohm**2)
+        self.time += self.model.dt
+        est = self._step(float(v_sma), float(r_sma), var_r)
+        est.time_s = self.time
+        return est
+
+    def filter(self, run: RunData) -> Iterator[StepEstimate]:
+        """Online over a run: yields the estimate at every sample (memory does not grow)."""
+        f = run.without_truth().frame
+        v_sma = f.v_sma_V.to_numpy(float)
+        r_sma = f.r_sma_ohm.to_numpy(float)
+        check_inputs(v_sma, r_sma)
+        v_t = f.v_total_V.to_numpy(float)
+        v_r = f.v_r0_V.to_numpy(float)
+        if self.calibrate:
+            t = f.time_s.to_numpy(float)
+            rest = t <= t[0] + self.calibration_s
+            self.calibrate_resistance(r_sma[rest] if rest.sum() >= 1 else r_sma[:1])
+        self.reset()
+        t0 = float(f.time_s.iloc[0])
+        self.time = t0
+        first = self.current()
+        first.time_s = t0
+        yield first
+        for k in range(1, len(f)):
+            yield self.step(v_sma[k], r_sma[k], v_t[k], v_r[k])
+
+    def run(self, run: RunData) -> EstimateResult:
+        """Batch over a run file; the estimate table has one row per sample."""
+        t0 = time.perf_counter()
+        rows = [e.__dict__.copy() for e in self.filter(run)]
+        seconds = time.perf_counter() - t0
+        frame = pd.DataFrame(rows)
+        out = pd.DataFrame({
+            "time_s": frame.time_s,
+            "delta_m": frame.delta_m, "delta_m_std": frame.delta_std,
+            "temperature_K": frame.temperature_K, "temperature_K_std": frame.temperature_std,
+            "stress_Pa": frame.stress_Pa, "stress_Pa_std": frame.stress_std,
+        })
+        if self.estimates_h:
+            out["h_W_m2K"] = frame.h_W_m2K
+            out["h_W_m2K_std"] = frame.h_std
+        out["loglik"] = frame.loglik
+        if not frame.ess.isna().all():
+            out["ess"] = frame.ess
+            out["resampled"] = frame.resampled
+            out["recovered"] = frame.recovered
+        return EstimateResult(out, self.name, seconds, self.describe())
+
+    def describe(self) -> dict:
+        return {"estimator": self.name, "preset": self.model.preset_name,
+                "sample_period_s": self.model.dt,
+                "resistance_scale": self.model.resistance_scale,
+                "model_noise_ohm": self.model_noise_ohm}
+
+
+def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
+    """RMS and maximum δ error (true root mean square, NOTES 1), in metres and in % of
+    δ_max, the largest displacement of the run's reference (truth, else laser)."""
+    f = run.frame
+    if "true_delta_m" in f:
+        ref = f.true_delta_m.to_numpy(float)
+    elif "measured_delta_m" in f:
+        ref = f.measured_delta_m.to_numpy(float)
+    else:
+        return None
+    err = result.frame.delta_m.to_numpy(float) - ref
+    delta_max = float(np.max(np.abs(ref)))
+    rms = float(np.sqrt(np.mean(err**2)))
+    mx = float(np.max(np.abs(err)))
+    return {"rms_m": rms, "max_m": mx, "rms_pct": 100 * rms / delta_max,
+            "max_pct": 100 * mx / delta_max, "delta_max_m": delta_max,
+            "seconds": result.seconds, "reference": "true_delta_m" if "true_delta_m" in f
+            else "measured_delta_m"}

@@ -1,0 +1,209 @@
+"""EKF (Sec. 3.6) and UKF for the V-wire actuator, each with the state [T, σ] or, for the
+``-h`` variants (Sec. 4.9.1), [T, σ, c] with h = c (h0 + h1 T²) and c a random walk
+(Eq. 4.20; see :mod:`smasense.estimators.model` for why the factor).
+
+The EKF's Jacobians are the forward differences of Eqs (3.47) and (3.49); the UKF
+propagates 2n + 1 sigma points through the same process model. Every point is a full
+actuator state rebuilt from its (T, σ) with the history of the mean (NOTES 16), and after
+each measurement update the mean's internal state is rebuilt from the updated (T, σ).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..errors import SmasenseError
+from ..material import kernels as K
+from ..systems import vwire as W
+from .base import Estimator, StepEstimate
+from .gaussian import joseph_update, sigma_points
+from .model import FilterModel, reconstruct, step_state
+
+# The factor c of h = c (h0 + h1 T²) stays in [C_MIN, C_MAX]: a draught or a fan only adds
+# cooling to still air (C_MIN allows 30 % less than the nominal natural convection), and no
+# fan raises h of a thin wire more than fivefold (the rig's fan at 12 V: about 2.5 times).
+C_MIN = 0.7
+C_MAX = 5.0
+H_REVERSION_S = 10.0  # time constant of c's return to 1 (a fan is a passing event)
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@njit(cache=True)
+def propagate_points(p, q, s_ref, points, v_sma, dt, use_h, out_states, status):
+    """Rebuild each point (T, σ[, h]) on the reference history and step it once."""
+    tmp = np.empty(W.NW)
+    mat = np.empty(K.NS)
+    tan = np.empty(K.NT)
+    for j in range(points.shape[0]):
+        reconstruct(p, q, s_ref, points[j, 0], points[j, 1], tmp)
+        h = points[j, 2] if use_h else math.nan
+        status[j] = step_state(p, q, tmp, v_sma, h, dt, out_states[j], mat, tan)
+
+
+@njit(cache=True)
+def resistance_points(p, q, s_ref, points, out_r, out_states):
+    """R (4.8) of each point (T, σ) rebuilt on the reference history."""
+    for j in range(points.shape[0]):
+        reconstruct(p, q, s_ref, points[j, 0], points[j, 1], out_states[j])
+        out_r[j] = out_states[j, W.W_R]
+
+
+class _GaussianEstimator(Estimator):
+    """Shared state handling of the EKF and UKF."""
+
+    def __init__(self, model: FilterModel, estimate_h: bool = False,
+                 q_temperature: float = 0.05, q_stress: float = 0.3e6, q_h: float = 0.03,
+                 p0_h: float = 0.1, h_reversion_s: float = H_REVERSION_S,
+                 calibrate: bool = True, model_noise_ohm: float | None = None):
+        self.estimates_h = estimate_h
+        self.h_reversion = math.exp(-model.dt / h_reversion_s) if h_reversion_s > 0 else 1.0
+        self.n = 3 if estimate_h else 2
+        self.q_diag = np.array([q_temperature, q_stress, q_h][: self.n]) ** 2
+        s0 = model.initial_state
+        self.p0_diag = 1e-6 * np.array([s0[K.S_T], s0[K.S_SIG]])  # Algorithm 1, Eq. (4.15)
+        self.p0_h = p0_h  # std of the initial factor c
+        super().__init__(model, calibrate, model_noise_ohm)
+
+    def reset(self) -> None:
+        s0 = self.model.initial_state
+        self.s = np.array(s0, dtype=float)
+        x = [s0[K.S_T], s0[K.S_SIG]]
+        diag = list(self.p0_diag)
+        if self.estimates_h:
+            x.append(1.0)
+            diag.append(self.p0_h**2)
+        self.x = np.array(x)
+        self.P = np.diag(diag)
+        self.time = 0.0
+
+    def _points_state(self, x):
+        return np.atleast_2d(x)
+
+    def _fail(self, what):
+        raise SmasenseError(f"{self.name}: the process model failed {what} at t = "
+                            f"{self.time:.4g} s (T = {self.x[0]:.6g} K, "
+                            f"sigma = {self.x[1]:.6g} Pa)")
+
+    def _finish(self, x, P, s_ref, loglik) -> StepEstimate:
+        if self.estimates_h:
+            x[2] = min(max(x[2], C_MIN), C_MAX)
+        s = np.empty(W.NW)
+        reconstruct(self.model.p, self.model.q, s_ref, x[0], x[1], s)
+        # the reconstruction may clip ξ and move σ: keep the mean consistent with it
+        x[0], x[1] = s[K.S_T], s[K.S_SIG]
+        self.x, self.P, self.s = x, P, s
+        return self._estimate(loglik)
+
+    def _estimate(self, loglik=0.0) -> StepEstimate:
+        s, P = self.s, self.P
+        q = self.model.q
+        # δ(σ): first-order uncertainty through the equilibrium's slope
+        d_sig = W._kinematics(q, s[W.W_DELTA])[3]
+        est = StepEstimate(
+            time_s=self.time, delta_m=s[W.W_DELTA], delta_std=math.sqrt(max(P[1, 1], 0)) / d_sig,
+            temperature_K=s[K.S_T], temperature_std=math.sqrt(max(P[0, 0], 0)),
+            stress_Pa=s[K.S_SIG], stress_std=math.sqrt(max(P[1, 1], 0)), loglik=loglik)
+        if self.estimates_h:
+            h_nat = self.model.h_natural(s[K.S_T])
+            est.h_W_m2K = self.x[2] * h_nat
+            est.h_std = math.sqrt(max(P[2, 2], 0)) * h_nat
+        return est
+
+    def current(self) -> StepEstimate:
+        return self._estimate()
+
+
+class EKF(_GaussianEstimator):
+    """Extended Kalman filter with forward-difference Jacobians (3.47), (3.49)."""
+
+    def __init__(self, model: FilterModel, estimate_h: bool = False, fd_temperature=1e-3,
+                 fd_stress=1e3, fd_h=0.1, **kw):
+        self.name = "ekf-h" if estimate_h else "ekf"
+        self.fd = np.array([fd_temperature, fd_stress, fd_h][: 3 if estimate_h else 2])
+        super().__init__(model, estimate_h, **kw)
+
+    def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
+        m = self.model
+        n = self.n
+        pts = np.tile(self.x, (n + 1, 1))
+        for i in range(n):
+            pts[i + 1, i] += self.fd[i]
+        out = np.empty((n + 1, W.NW))
+        status = np.empty(n + 1, dtype=np.int64)
+        propagate_points(m.p, m.q, self.s, pts, v_sma, m.dt, self.estimates_h, out, status)
+        if status.min() < 0:
+            self._fail("in the time update")
+        fx = out[:, [K.S_T, K.S_SIG]]
+        if self.estimates_h:
+            fx = np.column_stack([fx, 1.0 + self.h_reversion * (pts[:, 2] - 1.0)])
+        x_pred = fx[0].copy()
+        J = ((fx[1:] - fx[0]) / self.fd[:, None]).T
+        P_pred = J @ self.P @ J.T + np.diag(self.q_diag)
+        s_pred = out[0]
+        # measurement Jacobian (3.49) at the a-priori state
+        mpts = np.tile(x_pred[:2], (3, 1))
+        mpts[1, 0] += self.fd[0]
+        mpts[2, 1] += self.fd[1]
+        r = np.empty(3)
+        tmp = np.empty((3, W.NW))
+        resistance_points(m.p, m.q, s_pred, mpts, r, tmp)
+        Hm = np.zeros((1, n))
+        Hm[0, 0] = (r[1] - r[0]) / self.fd[0]
+        Hm[0, 1] = (r[2] - r[0]) / self.fd[1]
+        innov = np.array([r_sma - r[0]])
+        x_new, P_new, _, S = joseph_update(x_pred, P_pred, innov, Hm, np.array([[var_r]]))
+        s_var = float(S[0, 0])
+        loglik = -0.5 * (innov[0] ** 2 / s_var + math.log(s_var) + LOG_2PI)
+        return self._finish(x_new, P_new, s_pred, loglik)
+
+
+class UKF(_GaussianEstimator):
+    """Unscented Kalman filter (not in the study): 2n + 1 sigma points per step."""
+
+    def __init__(self, model: FilterModel, estimate_h: bool = False, alpha=1.0, beta=2.0,
+                 kappa=None, **kw):
+        self.name = "ukf-h" if estimate_h else "ukf"
+        self.alpha, self.beta, self.kappa = alpha, beta, kappa
+        super().__init__(model, estimate_h, **kw)
+
+    def _sigma(self, x, P):
+        try:
+            return sigma_points(x, P, self.alpha, self.beta, self.kappa)
+        except np.linalg.LinAlgError:
+            jitter = np.diag(np.maximum(np.diag(P), 1e-12)) * 1e-9
+            return sigma_points(x, P + jitter, self.alpha, self.beta, self.kappa)
+
+    def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
+        m = self.model
+        X, wm, wc = self._sigma(self.x, self.P)
+        out = np.empty((X.shape[0], W.NW))
+        status = np.empty(X.shape[0], dtype=np.int64)
+        propagate_points(m.p, m.q, self.s, X, v_sma, m.dt, self.estimates_h, out, status)
+        if status.min() < 0:
+            self._fail("for a sigma point")
+        Y = out[:, [K.S_T, K.S_SIG]]
+        if self.estimates_h:
+            Y = np.column_stack([Y, 1.0 + self.h_reversion * (X[:, 2] - 1.0)])
+        x_pred = wm @ Y
+        dY = Y - x_pred
+        P_pred = (wc[:, None] * dY).T @ dY + np.diag(self.q_diag)
+        # the mean's history: the propagated central point
+        s_ref = out[0]
+        X2, wm, wc = self._sigma(x_pred, P_pred)
+        r = np.empty(X2.shape[0])
+        tmp = np.empty((X2.shape[0], W.NW))
+        resistance_points(m.p, m.q, s_ref, X2, r, tmp)
+        z = wm @ r
+        dZ = r - z
+        S = float(wc @ (dZ * dZ)) + var_r
+        C = (wc[:, None] * (X2 - x_pred)).T @ dZ
+        gain = C / S
+        innov = r_sma - z
+        x_new = x_pred + gain * innov
+        P_new = P_pred - np.outer(gain, gain) * S
+        P_new = 0.5 * (P_new + P_new.T)
+        loglik = -0.5 * (innov**2 / S + math.log(S) + LOG_2PI)
+        return self._finish(x_new, P_new, s_ref, loglik)

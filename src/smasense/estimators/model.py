@@ -1,0 +1,214 @@
+"""The estimators' model of the V-wire actuator: built from a run's rig metadata only.
+
+State. The filters' state is [T, σ] (Sec. 3.6, 4.6) or [T, σ, h] (Sec. 4.9). Each mean,
+sigma point or particle also carries the full internal state of the actuator (ξ, ε^t, the
+reversal history, δ, R; NOTES 16), because the response depends on history. Whenever a
+filter changes T or σ (a finite-difference perturbation, a sigma point, process noise, a
+measurement update) the internal state is rebuilt from (T, σ) so that it stays consistent:
+δ from the equilibrium (3.28), ε = ψ(σ) from the kinematics, then ξ from the constitutive
+equation (3.19) with ε^t = H ξ,
+
+    ξ = (ψ(σ) - S_A σ - α_A (T - T0)) / (ΔS σ + Δα (T - T0) + H),
+
+clipped to [0, 1] (if clipped, σ is re-solved with that ξ so that equilibrium holds);
+the reversal history (ξ_r, direction, Y_f amplitude) is kept from the state it came from.
+A state that was fully martensitic or fully austenitic stays so when the new ξ lies within
+``PURE_SNAP`` of it: in a pure phase σ follows from T through the equilibrium, and a small
+stress perturbation is not a partial transformation (it would only be undone by the next
+step's return mapping, at the cost of a transformation corrector every step).
+
+Process model: one time step of the actuator (``systems.vwire.wire_step``) with the
+measured wire voltage V_SMA as input and the sample period as step; h from h0 + h1 T² or,
+for the ``-h`` filters, h = c (h0 + h1 T²) with the state's factor c. Estimating the factor
+rather than h itself keeps the known temperature dependence of natural convection (3.11)
+in the model: the random walk (4.20) then only has to carry what the model does not know,
+a fan or a draught, and c = 1 is the nominal model. Measurement model: the wire's resistance (4.8).
+Measurement noise: the variance of R_sma that the rig's two divider channels produce
+(``experiments.measurement.resistance_noise_std``), plus each estimator's model-error floor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..errors import InputError
+from ..material import kernels as K
+from ..parameters import load_preset, preset_from_values
+from ..systems import vwire as W
+from ..systems.vwire import INPUT_WIRE, VWireActuator
+
+PURE_SNAP = 0.02
+# The estimators' process model needs far less precision than the simulated truth: its
+# process noise is 0.1 MPa and 0.01 K per step. Return mapping to 1e-4 MPa of driving
+# stress, heat balance to 1e-3 K, equilibrium to 1 kPa, δ to 0.1 µm: ten to a hundred
+# times below the noise.
+FILTER_TOLERANCES = (1e-4, 1e-3, 1000.0, 1e-7)
+
+
+@njit(cache=True)
+def reconstruct(p, q, s_ref, temp, sigma, out):
+    """A consistent system state at (T, σ) with the history of ``s_ref`` (NOTES 16)."""
+    for i in range(W.NW):
+        out[i] = s_ref[i]
+    delta = W.delta_from_stress(q, sigma, s_ref[W.W_DELTA])
+    eps = W._kinematics(q, delta)[0]
+    dt = temp - p[K.P_T0]
+    h_t = p[K.P_H]
+    den = p[K.P_DS] * sigma + p[K.P_DALPHA] * dt + h_t
+    xi = (eps - p[K.P_S_A] * sigma - p[K.P_ALPHA_A] * dt) / den
+    xi_ref = s_ref[K.S_XI]
+    pure = (xi_ref == 0.0 or xi_ref == 1.0) and abs(xi - xi_ref) < PURE_SNAP
+    if xi < 0.0 or xi > 1.0 or pure:
+        xi = xi_ref if pure else min(1.0, max(0.0, xi))
+        # σ with this ξ: solve σ_material(ε(δ), T, ξ) = σ_eq(δ) for δ
+        s_x = p[K.P_S_A] + xi * p[K.P_DS]
+        alpha = p[K.P_ALPHA_A] + xi * p[K.P_DALPHA]
+        for _ in range(50):
+            eps, deps, sig_eq, dsig_eq, _ = W._kinematics(q, delta)
+            sig_m = (eps - alpha * dt - h_t * xi) / s_x
+            f = sig_m - sig_eq
+            step = f / (deps / s_x - dsig_eq)
+            delta -= step
+            if abs(step) < 1e-15:
+                break
+        eps, _, sigma, _, _ = W._kinematics(q, delta)
+    out[K.S_SIG] = sigma
+    out[K.S_XI] = xi
+    out[K.S_EPS_T] = h_t * xi
+    out[K.S_EPS] = eps
+    out[K.S_T] = temp
+    out[W.W_DELTA] = delta
+    out[W.W_R] = W.resistance(q, xi, temp, eps)[0]
+    return out
+
+
+@njit(cache=True)
+def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
+    """One process-model step from a full state; returns the status of ``wire_step``.
+
+    ``h_scale``: NaN for the nominal convection h0 + h1 T², else the factor c of
+    h = c (h0 + h1 T²) that the ``-h`` filters estimate. A perturbed state (a sigma point,
+    a particle after process noise) can sit far off its transformation surface, and one
+    long step from it may fail to converge: the step is then retried as 2, 4, ... 32 equal
+    sub-steps with the same input.
+    """
+    st = W.wire_step(p, q, s, v_sma, INPUT_WIRE, 0.0, h_scale, dt, out, mat, tan)
+    if st >= 0:
+        return st
+    sub = np.empty(W.NW)
+    n = 2
+    while n <= 32:
+        for i in range(W.NW):
+            sub[i] = s[i]
+        ok = True
+        for _ in range(n):
+            st = W.wire_step(p, q, sub, v_sma, INPUT_WIRE, 0.0, h_scale, dt / n, out, mat, tan)
+            if st < 0:
+                ok = False
+                break
+            for i in range(W.NW):
+                sub[i] = out[i]
+        if ok:
+            return st
+        n *= 2
+    return st
+
+
+@dataclass(frozen=True)
+class FilterModel:
+    """What every estimator of the V-wire is built from (never from truth columns)."""
+
+    actuator: VWireActuator
+    dt: float
+    r0: float
+    v_total_noise: float
+    v_r0_noise: float
+    preset_name: str
+    resistance_scale: float = 1.0
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.actuator.p
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.actuator.q
+
+    @property
+    def initial_state(self) -> np.ndarray:
+        return self.actuator.initial_state
+
+    @property
+    def h_nominal(self) -> float:
+        return float(self.actuator.initial_state[W.W_H])
+
+    def h_natural(self, temperature: float) -> float:
+        q = self.q
+        return float(q[W.Q_H0] + q[W.Q_H1] * (temperature - q[W.Q_HOFF]) ** 2)
+
+    def channel_variance(self, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
+        """Var(R_sma) from the divider channels' noise (first order); the estimators add
+        their model-error floor."""
+        a = self.r0 / v_r * self.v_total_noise
+        b = self.r0 * v_t / v_r**2 * self.v_r0_noise
+        return a * a + b * b
+
+    def calibrated(self, r_rest: np.ndarray) -> FilterModel:
+        """The model with its resistance scaled to the run's resistance at rest.
+
+        At the start of a run the actuator is in its known initial state (T_i, σ_i, full
+        martensite), the state every filter starts from; the mean measured R_sma there,
+        over the model's R at that state, is the factor by which this wire's resistance per
+        length differs from the nominal one (diameter and length tolerances, the batch's
+        resistivity). Both phases' resistivities are scaled by it, in the measurement model
+        and in the Joule heating alike, as the laser is zeroed at rest (3.50).
+        """
+        import dataclasses
+
+        r_model = float(self.actuator.initial_state[W.W_R])
+        k = float(np.mean(r_rest)) / (r_model / self.resistance_scale)
+        q = np.array(self.actuator.q)
+        for i in (W.Q_RA0, W.Q_RA1, W.Q_RM0, W.Q_RM1):
+            q[i] = self.actuator.q[i] / self.resistance_scale * k
+        q.setflags(write=False)
+        s0 = np.array(self.actuator.initial_state)
+        s0[W.W_R] = r_model / self.resistance_scale * k
+        s0.setflags(write=False)
+        act = dataclasses.replace(self.actuator, q=q, initial_state=s0)
+        return dataclasses.replace(self, actuator=act, resistance_scale=k)
+
+    @classmethod
+    def from_rig(cls, rig: dict) -> FilterModel:
+        """The nominal model of a run: preset values and rig settings from its metadata."""
+        if rig.get("system", "v-wire") != "v-wire":
+            raise InputError("run metadata", "rig.system",
+                             f"no estimator model for system {rig.get('system')!r} yet")
+        name = rig.get("preset", "wire-table4.3")
+        values = rig.get("preset_values")
+        if values:
+            # the nominal values the run was recorded with (the truth's overrides are not
+            # in the rig metadata and never reach an estimator)
+            preset = preset_from_values(name, values, "run metadata rig.preset_values")
+        else:
+            preset = load_preset(name)
+        rate = rig.get("sample_rate_Hz")
+        if not rate or not rate > 0:
+            raise InputError("run metadata", "rig.sample_rate_Hz", "missing or not > 0")
+        r0 = float(rig.get("series_resistor_ohm", 5.0))
+        act = VWireActuator.from_preset(
+            preset, ambient_temperature=rig.get("ambient_temperature_K"), series_resistor=r0,
+            model=rig.get("model") or "modified", hardening=rig.get("hardening"),
+            yield_function=rig.get("yield"), tolerances=FILTER_TOLERANCES)
+        return cls(act, 1.0 / float(rate), r0, float(rig.get("v_total_noise_V", 2e-3)),
+                   float(rig.get("v_r0_noise_V", 5e-4)), preset.name)
+
+
+def check_inputs(v_sma: np.ndarray, r_sma: np.ndarray) -> None:
+    if not (np.all(np.isfinite(v_sma)) and np.all(np.isfinite(r_sma))):
+        raise InputError("run", "v_sma_V/r_sma_ohm", "NaN in the estimator's inputs")
+    if math.isnan(float(np.min(r_sma))) or np.min(r_sma) <= 0:
+        raise InputError("run", "r_sma_ohm", "resistance must be > 0")

@@ -1,0 +1,322 @@
+"""Bootstrap particle filter (Sec. 4.3, Algorithm 1) and PF-h (Sec. 4.9, Eq. 4.20).
+
+- Each particle is a full actuator state (NOTES 16), propagated by the compiled process
+  model; process noise on T and σ is added after the step and the particle's internal
+  state rebuilt consistently.
+- PF-h: each particle also carries the factor c of h = c (h0 + h1 T²) and performs a random
+  walk in it before the step (Eqs 4.20, 4.21) -- a switching one (:class:`CoolingPrior`):
+  with the fan off, c walks tightly around 1 (the nominal natural convection, a few percent
+  off at most); now and then a particle switches the fan on, jumps to a c drawn between
+  1.3 and 4 and walks there more freely, until it switches off again. A plain Gaussian walk
+  either cannot follow the abrupt change a fan makes or, where the resistance says nothing
+  about temperature (martensite at rest), drifts; the switching walk keeps the prior of an
+  unobserved c at "no fan" and still offers the weights particles that try one.
+- Weights are kept as logarithms; the log-likelihood increment of each sample is
+  logsumexp(log w + log p(y | x_i)) - logsumexp(log w).
+- Resampling when the effective sample size falls below ``ess_threshold`` × N, with any
+  scheme of :mod:`smasense.estimators.resampling` (multinomial as in Sec. 4.3.2).
+- If every particle fails (no finite log-weight), the filter keeps its particles with equal
+  weights, flags the sample ``recovered`` and goes on; it never returns NaN.
+- Defensive injection (PF-h): the resistance cannot tell hot austenite from cooler,
+  partly transformed wire, and once the particles have all taken one reading (say, a fan
+  that is still on) the bootstrap proposal cannot bring the other back. A plain EKF runs
+  alongside under the no-fan hypothesis, and at every step a small share of the particles
+  (``injection_rate``) is redrawn from its posterior, with the fan off and the mean
+  weight; when the wire is back in natural convection these particles fit and take over,
+  otherwise they die at the next weighting. ``injection_rate=0`` gives the bootstrap PF-h.
+
+Randomness: one ``numpy.random.Generator`` per filter, seeded; same seed, same estimates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .. import thermal
+from ..material import kernels as K
+from ..systems import vwire as W
+from .base import Estimator, StepEstimate
+from .kalman import C_MAX, C_MIN, H_REVERSION_S
+from .model import FilterModel, reconstruct, step_state
+from .resampling import get_resampler
+
+# the austenite resistivity's scale k_A (PF-h): the calibration at rest fixes the
+# martensite resistivity; the austenite one is known to a few percent
+KA_BOUNDS = (0.95, 1.05)
+
+
+@dataclass(frozen=True)
+class CoolingPrior:
+    """The switching random walk of c in h = c (h0 + h1 T²) (PF-h)."""
+
+    on_rate_per_s: float = 0.05  # how often a fan may start, per second
+    off_rate_per_s: float = 0.2  # a fan runs 5 s on average
+    off_walk: float = 0.005  # std of log c per sample with the fan off
+    on_walk: float = 0.02  # ... and with the fan on
+    off_bounds: tuple[float, float] = (0.8, 1.25)
+    on_bounds: tuple[float, float] = (1.15, C_MAX)
+    on_start: tuple[float, float] = (1.3, 4.0)  # c drawn log-uniformly when a fan starts
+    reversion_s: float = H_REVERSION_S  # an unobserved c with the fan off returns to 1
+
+    def packed(self, dt: float) -> np.ndarray:
+        return np.array([
+            -math.expm1(-self.on_rate_per_s * dt), -math.expm1(-self.off_rate_per_s * dt),
+            self.off_walk, self.on_walk, math.log(self.off_bounds[0]),
+            math.log(self.off_bounds[1]), math.log(self.on_bounds[0]),
+            math.log(self.on_bounds[1]), math.log(self.on_start[0]), math.log(self.on_start[1]),
+            math.exp(-dt / self.reversion_s) if self.reversion_s > 0 else 1.0,
+        ])
+
+
+@njit(cache=True, inline="always")
+def _reflect(u, lo, hi):
+    for _ in range(8):
+        if u < lo:
+            u = 2.0 * lo - u
+        elif u > hi:
+            u = 2.0 * hi - u
+        else:
+            return u
+    return min(max(u, lo), hi)
+
+
+@njit(cache=True)
+def cooling_walk(c, regime, prior, z, u_switch, u_start):
+    """One step of the switching walk: returns (c, regime)."""
+    if regime == 0:
+        if u_switch < prior[0]:
+            return math.exp(prior[8] + u_start * (prior[9] - prior[8])), 1
+        u = _reflect(prior[10] * math.log(c) + prior[2] * z, prior[4], prior[5])
+        return math.exp(u), 0
+    if u_switch < prior[1]:
+        return math.exp(_reflect(prior[2] * z, prior[4], prior[5])), 0
+    return math.exp(_reflect(math.log(c) + prior[3] * z, prior[6], prior[7])), 1
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@njit(cache=True)
+def measured_resistance(q, s, k_a):
+    """R of a state with its austenite resistivity scaled by k_a (1: the model's R)."""
+    if k_a == 1.0:
+        return s[W.W_R]
+    rho, drho_dxi, _ = thermal.resistivity(s[K.S_XI], s[K.S_T], q[W.Q_RA0], q[W.Q_RA1],
+                                           q[W.Q_RM0], q[W.Q_RM1], q[W.Q_AF], q[W.Q_TA])
+    rho_a = rho - s[K.S_XI] * drho_dxi
+    return s[W.W_R] * (rho + (k_a - 1.0) * rho_a * (1.0 - s[K.S_XI])) / rho
+
+
+@njit(cache=True)
+def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt, noise,
+                        uniforms, q_std, r_meas, var_r, out_states, out_hs, out_regimes,
+                        loglik):
+    """Step every particle, add process noise, rebuild its state and weigh it by R_sma."""
+    n = states.shape[0]
+    tmp = np.empty(W.NW)
+    mat = np.empty(K.NS)
+    tan = np.empty(K.NT)
+    log_var = math.log(var_r) + 1.8378770664093453  # + log(2π)
+    failed = 0
+    for i in range(n):
+        c_h = math.nan
+        if use_h:
+            c_h, reg = cooling_walk(hs[i], regimes[i], prior, noise[i, 2], uniforms[i, 0],
+                                    uniforms[i, 1])
+            out_hs[i] = c_h
+            out_regimes[i] = reg
+        st = step_state(p, q, states[i], v_sma, c_h, dt, tmp, mat, tan)
+        if st < 0:
+            for j in range(W.NW):
+                out_states[i, j] = states[i, j]
+            loglik[i] = -math.inf
+            failed += 1
+            continue
+        t_new = tmp[K.S_T] + q_std[0] * noise[i, 0]
+        s_new = tmp[K.S_SIG] + q_std[1] * noise[i, 1]
+        reconstruct(p, q, tmp, t_new, s_new, out_states[i])
+        if q_std[3] > 0.0:
+            kas[i] = _reflect(kas[i] + q_std[3] * noise[i, 3], KA_BOUNDS[0], KA_BOUNDS[1])
+        r_i = measured_resistance(q, out_states[i], kas[i])
+        resid = r_meas - r_i
+        loglik[i] = -0.5 * (log_var + resid * resid / var_r)
+    return failed
+
+
+def _logsumexp(a: np.ndarray) -> float:
+    m = np.max(a)
+    if not np.isfinite(m):
+        return m
+    return float(m + np.log(np.sum(np.exp(a - m))))
+
+
+class ParticleFilter(Estimator):
+    """Bootstrap PF on [T, σ] (``estimate_h=False``) or PF-h on [T, σ, h]."""
+
+    def __init__(self, model: FilterModel, n_particles: int = 20, estimate_h: bool = False,
+                 resampling: str = "systematic", ess_threshold: float = 0.5, seed: int = 0,
+                 q_temperature: float = 0.01, q_stress: float = 0.1e6, q_h: float = 0.05,
+                 p0_h: float = 0.02, cooling_prior: CoolingPrior | None = None,
+                 injection_rate: float | None = None, p0_ka: float = 0.005,
+                 q_ka: float = 2e-4, estimate_austenite_scale: bool | None = None,
+                 calibrate: bool = True, model_noise_ohm: float | None = 0.2):
+        if n_particles < 2:
+            from ..errors import InputError
+
+            raise InputError("--particles", None, f"must be >= 2, got {n_particles}")
+        self.name = "pf-h" if estimate_h else "pf"
+        self.estimates_h = estimate_h
+        self.n_particles = int(n_particles)
+        self.resampling = resampling
+        self._resample = get_resampler(resampling)
+        self.ess_threshold = float(ess_threshold)
+        self.seed = int(seed)
+        with_ka = estimate_h if estimate_austenite_scale is None else estimate_austenite_scale
+        self.estimates_ka = bool(with_ka)
+        self.p0_ka = p0_ka if with_ka else 0.0
+        self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0])
+        self.p0_h = p0_h  # std of the initial factor c
+        self.cooling_prior = cooling_prior or CoolingPrior()
+        self._prior = self.cooling_prior.packed(model.dt)
+        self.injection_rate = (0.02 if estimate_h else 0.0) if injection_rate is None else float(
+            injection_rate)
+        super().__init__(model, calibrate, model_noise_ohm)
+
+    def reset(self) -> None:
+        m = self.model
+        n = self.n_particles
+        self.rng = np.random.default_rng(self.seed)
+        s0 = m.initial_state
+        # Algorithm 1: X_i = X_0 + sqrt(Q) randn, Q = 1e-6 diag(T_i, σ_i) (4.15)
+        sd = np.sqrt(1e-6 * np.array([s0[K.S_T], s0[K.S_SIG]]))
+        z = self.rng.standard_normal((n, 2))
+        self.states = np.empty((n, W.NW))
+        for i in range(n):
+            reconstruct(m.p, m.q, s0, s0[K.S_T] + sd[0] * z[i, 0], s0[K.S_SIG] + sd[1] * z[i, 1],
+                        self.states[i])
+        self.hs = np.ones(n)  # the factors c of h = c (h0 + h1 T²)
+        if self.estimates_h:
+            self.hs = np.clip(1.0 + self.p0_h * self.rng.standard_normal(n), C_MIN, C_MAX)
+        self.regimes = np.zeros(n, dtype=np.int64)  # 0: no fan, 1: a fan
+        self.kas = np.clip(1.0 + self.p0_ka * self.rng.standard_normal(n), *KA_BOUNDS)
+        self._out_regimes = self.regimes.copy()
+        self.logw = np.zeros(n)
+        self._out_states = np.empty_like(self.states)
+        self._out_hs = self.hs.copy()
+        self._loglik = np.empty(n)
+        self.recoveries = 0
+        self.resamplings = 0
+        self.injections = 0
+        self.time = 0.0
+        self._companion = None
+        if self.injection_rate > 0:
+            from .kalman import EKF
+
+            self._companion = EKF(m, estimate_h=False, calibrate=False)
+
+    def _weights(self) -> np.ndarray:
+        w = np.exp(self.logw - np.max(self.logw))
+        return w / w.sum()
+
+    def _estimate(self, loglik=0.0, ess=None, resampled=False, recovered=False) -> StepEstimate:
+        w = self._weights()
+        s = self.states
+
+        def mean_std(col):
+            mu = float(w @ col)
+            return mu, math.sqrt(max(float(w @ (col - mu) ** 2), 0.0))
+
+        d, d_sd = mean_std(s[:, W.W_DELTA])
+        t, t_sd = mean_std(s[:, K.S_T])
+        sg, sg_sd = mean_std(s[:, K.S_SIG])
+        est = StepEstimate(self.time, d, d_sd, t, t_sd, sg, sg_sd, loglik=loglik,
+                           ess=float(1.0 / np.sum(w * w)) if ess is None else ess,
+                           resampled=resampled, recovered=recovered)
+        if self.estimates_h:
+            est.h_W_m2K, est.h_std = mean_std(s[:, W.W_H])
+        return est
+
+    def current(self) -> StepEstimate:
+        return self._estimate()
+
+    def _inject(self) -> None:
+        """Redraw a few particles from the companion EKF's posterior (fan off, c = 1)."""
+        ekf = self._companion
+        n = self.n_particles
+        k = int(self.rng.binomial(n, self.injection_rate))
+        if k == 0:
+            return
+        idx = self.rng.choice(n, size=k, replace=False)
+        try:
+            chol = np.linalg.cholesky(ekf.P[:2, :2])
+        except np.linalg.LinAlgError:
+            return
+        draws = ekf.x[:2] + self.rng.standard_normal((k, 2)) @ chol.T
+        m = self.model
+        mean_logw = _logsumexp(self.logw) - math.log(n)
+        # the parameter k_A is shared by every hypothesis: take it from the posterior
+        donors = self.rng.choice(n, size=k, p=self._weights())
+        self.kas[idx] = self.kas[donors]
+        for j, i in enumerate(idx):
+            reconstruct(m.p, m.q, ekf.s, draws[j, 0], draws[j, 1], self.states[i])
+            self.hs[i] = 1.0
+            self.regimes[i] = 0
+            self.logw[i] = mean_logw
+        self.injections += k
+
+    def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
+        m = self.model
+        n = self.n_particles
+        if self._companion is not None:
+            try:
+                self._companion._step(v_sma, r_sma, var_r)
+            except Exception:  # the companion is a helper: without it the PF goes on
+                self._companion = None
+        noise = self.rng.standard_normal((n, 4))
+        uniforms = self.rng.random((n, 2))
+        propagate_particles(m.p, m.q, self.states, self.hs, self.regimes, self.kas,
+                            self.estimates_h, self._prior, v_sma, m.dt, noise, uniforms,
+                            self.q_std, r_sma, var_r, self._out_states, self._out_hs,
+                            self._out_regimes, self._loglik)
+        self.states, self._out_states = self._out_states, self.states
+        if self.estimates_h:
+            self.hs, self._out_hs = self._out_hs, self.hs
+            self.regimes, self._out_regimes = self._out_regimes, self.regimes
+        prior = self.logw
+        post = prior + self._loglik
+        recovered = False
+        if not np.isfinite(np.max(post)):
+            # every particle failed or was impossible: keep them, equal weights, go on
+            recovered = True
+            self.recoveries += 1
+            post = np.zeros(n)
+            inc = -math.inf
+        else:
+            inc = _logsumexp(post) - _logsumexp(prior)
+        self.logw = post - np.max(post)
+        w = self._weights()
+        ess = float(1.0 / np.sum(w * w))
+        resampled = False
+        if ess < self.ess_threshold * n:
+            idx = self._resample(w, self.rng)
+            self.states = self.states[idx]
+            self.hs = self.hs[idx]
+            self.regimes = self.regimes[idx]
+            self.kas = self.kas[idx]
+            self.logw = np.zeros(n)
+            resampled = True
+            self.resamplings += 1
+        est = self._estimate(inc, ess, resampled, recovered)
+        if self._companion is not None:
+            self._inject()
+        return est
+
+    def describe(self) -> dict:
+        out = super().describe()
+        out.update(particles=self.n_particles, resampling=self.resampling,
+                   ess_threshold=self.ess_threshold, seed=self.seed,
+                   recoveries=self.recoveries, resamplings=self.resamplings,
+                   injection_rate=self.injection_rate, injections=self.injections)
+        return out
