@@ -39,9 +39,11 @@ def test_steady_state_energy_balance(actuator):
     q = actuator.q
     loss = end[W.W_H] * q[W.Q_ASURF] * (end[K.S_T] - q[W.Q_TA])
     assert abs(states[-1, K.S_T] - states[-2, K.S_T]) < 1e-9
-    # what is left is the last step's heat storage and the solver's 1e-9 K tolerance
+    # what is left is the last step's heat storage and the solver's tolerance: an iterate is
+    # accepted once its residual, or its Newton correction, is below 1e-9 K (the residual
+    # is then at most about twice that)
     heat_capacity = q[W.Q_VOL] * q[W.Q_CVM]
-    tol = heat_capacity * (abs(states[-1, K.S_T] - states[-2, K.S_T]) + 1e-9) / dt
+    tol = heat_capacity * (abs(states[-1, K.S_T] - states[-2, K.S_T]) + 3e-9) / dt
     assert abs(end[W.W_POWER] - loss) <= tol
     assert tol < 1e-6 * end[W.W_POWER]
     # and the Joule power is the divider's: V² R / (R0 + R)²

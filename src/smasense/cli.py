@@ -254,6 +254,54 @@ def plot(run_file, out) -> None:
     click.echo(f"wrote {out}")
 
 
+# -- estimators -------------------------------------------------------------------------
+@cli.command()
+@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--estimator", "name", required=True,
+              help="ekf | ukf | pf | ekf-h | ukf-h | pf-h")
+@click.option("--particles", type=int, default=20, show_default=True,
+              help="Particles of pf and pf-h (the study used 20).")
+@click.option("--resampling", default="systematic", show_default=True,
+              help="multinomial | systematic | stratified | residual")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Estimate file (.csv or .parquet).")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the errors and compute time as one JSON object.")
+def estimate(run_file, name, particles, resampling, seed, out, as_json) -> None:
+    """Estimate displacement, stress, temperature (and h) of a run from V_SMA and R_sma."""
+    from .estimators import FilterModel, errors_against_truth, make_estimator
+    from .experiments import RunData, read_run, write_run
+    from .experiments.runfile import _check_suffix
+
+    _check_suffix(out)
+    if particles < 2:
+        raise InputError("--particles", None, f"must be >= 2, got {particles}")
+    if seed < 0:
+        raise InputError("--seed", None, f"must be >= 0, got {seed}")
+    run = read_run(run_file)
+    model = FilterModel.from_rig(run.rig)
+    est = make_estimator(name, model, particles=particles, resampling=resampling, seed=seed)
+    result = est.run(run)
+    metrics = errors_against_truth(result, run)
+    meta = {"format": "smasense-estimate/1", "run": str(run_file), "estimator": result.meta,
+            "metrics": metrics}
+    write_run(RunData(result.frame, meta), out)
+    if as_json:
+        keys = ("rms_pct", "max_pct", "rms_m", "max_m")
+        obj = {k: (metrics[k] if metrics else None) for k in keys}
+        obj["seconds"] = result.seconds
+        click.echo(json.dumps(obj))
+        return
+    click.echo(f"{name} on {run_file}: {len(result.frame)} samples -> {out} "
+               f"({result.seconds:.2f} s)")
+    if metrics:
+        click.echo(f"  delta error ({metrics['reference']}): RMS {metrics['rms_m'] * 1e3:.3f} mm "
+                   f"({metrics['rms_pct']:.2f} % of delta_max = "
+                   f"{metrics['delta_max_m'] * 1e3:.2f} mm), max {metrics['max_m'] * 1e3:.3f} mm "
+                   f"({metrics['max_pct']:.2f} %)")
+
+
 # -- reproduce --------------------------------------------------------------------------
 @cli.group()
 def reproduce() -> None:

@@ -38,6 +38,7 @@ class StepEstimate:
     ess: float = float("nan")
     resampled: bool = False
     recovered: bool = False
+    delta_prior_m: float = float("nan")  # the a-priori δ of the time update (Gaussian filters)
 
 
 @dataclass
@@ -142,6 +143,8 @@ class Estimator(ABC):
         if self.estimates_h:
             out["h_W_m2K"] = frame.h_W_m2K
             out["h_W_m2K_std"] = frame.h_std
+        if not frame.delta_prior_m.isna().all():
+            out["delta_prior_m"] = frame.delta_prior_m
         out["loglik"] = frame.loglik
         if not frame.ess.isna().all():
             out["ess"] = frame.ess

@@ -1,6 +1,8 @@
-"""EKF (Sec. 3.6) and UKF for the V-wire actuator, each with the state [T, σ] or, for the
-``-h`` variants (Sec. 4.9.1), [T, σ, c] with h = c (h0 + h1 T²) and c a random walk
-(Eq. 4.20; see :mod:`smasense.estimators.model` for why the factor).
+"""EKF (Sec. 3.6) and UKF for the V-wire actuator.
+
+State: [T, σ] for ``ekf`` and ``ukf``; the ``-h`` variants (Sec. 4.9.1) append the factor
+c of h = c (h0 + h1 T²), a random walk (Eq. 4.20) that slowly returns to 1, and the scale
+k_A of the austenite resistivity (see :func:`~smasense.estimators.model.measured_resistance`).
 
 The EKF's Jacobians are the forward differences of Eqs (3.47) and (3.49); the UKF
 propagates 2n + 1 sigma points through the same process model. Every point is a full
@@ -20,7 +22,7 @@ from ..material import kernels as K
 from ..systems import vwire as W
 from .base import Estimator, StepEstimate
 from .gaussian import joseph_update, sigma_points
-from .model import FilterModel, reconstruct, step_state
+from .model import FilterModel, measured_resistance, reconstruct, step_state
 
 # The factor c of h = c (h0 + h1 T²) stays in [C_MIN, C_MAX]: a draught or a fan only adds
 # cooling to still air (C_MIN allows 30 % less than the nominal natural convection), and no
@@ -28,72 +30,82 @@ from .model import FilterModel, reconstruct, step_state
 C_MIN = 0.7
 C_MAX = 5.0
 H_REVERSION_S = 10.0  # time constant of c's return to 1 (a fan is a passing event)
+KA_BOUNDS = (0.95, 1.05)  # the austenite resistivity is known to a few percent
 LOG_2PI = math.log(2.0 * math.pi)
+IT, IS = 0, 1  # indices of T and σ in every state vector
 
 
 @njit(cache=True)
-def propagate_points(p, q, s_ref, points, v_sma, dt, use_h, out_states, status):
-    """Rebuild each point (T, σ[, h]) on the reference history and step it once."""
+def propagate_points(p, q, s_ref, points, v_sma, dt, ic, out_states, status):
+    """Rebuild each point (T, σ, ...) on the reference history and step it once; column
+    ``ic`` (if >= 0) holds the factor c of h."""
     tmp = np.empty(W.NW)
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
     for j in range(points.shape[0]):
-        reconstruct(p, q, s_ref, points[j, 0], points[j, 1], tmp)
-        h = points[j, 2] if use_h else math.nan
-        status[j] = step_state(p, q, tmp, v_sma, h, dt, out_states[j], mat, tan)
+        reconstruct(p, q, s_ref, points[j, IT], points[j, IS], tmp, 0.0)
+        c_h = points[j, ic] if ic >= 0 else math.nan
+        status[j] = step_state(p, q, tmp, v_sma, c_h, dt, out_states[j], mat, tan)
 
 
 @njit(cache=True)
-def resistance_points(p, q, s_ref, points, out_r, out_states):
-    """R (4.8) of each point (T, σ) rebuilt on the reference history."""
+def resistance_points(p, q, s_ref, points, ik, out_r, out_states):
+    """The measured resistance of each point (T, σ, ...) rebuilt on the reference history;
+    column ``ik`` (if >= 0) holds k_A."""
     for j in range(points.shape[0]):
-        reconstruct(p, q, s_ref, points[j, 0], points[j, 1], out_states[j])
-        out_r[j] = out_states[j, W.W_R]
+        reconstruct(p, q, s_ref, points[j, IT], points[j, IS], out_states[j], 0.0)
+        k_a = points[j, ik] if ik >= 0 else 1.0
+        out_r[j] = measured_resistance(q, out_states[j], k_a)
 
 
 class _GaussianEstimator(Estimator):
     """Shared state handling of the EKF and UKF."""
 
     def __init__(self, model: FilterModel, estimate_h: bool = False,
-                 q_temperature: float = 0.05, q_stress: float = 0.3e6, q_h: float = 0.03,
-                 p0_h: float = 0.1, h_reversion_s: float = H_REVERSION_S,
-                 calibrate: bool = True, model_noise_ohm: float | None = None):
+                 q_temperature: float = 0.05, q_stress: float = 0.3e6, q_h: float = 0.003,
+                 q_ka: float = 2e-4, p0_h: float = 0.02, p0_ka: float = 0.005,
+                 h_reversion_s: float = H_REVERSION_S, calibrate: bool = True,
+                 model_noise_ohm: float | None = None):
         self.estimates_h = estimate_h
         self.h_reversion = math.exp(-model.dt / h_reversion_s) if h_reversion_s > 0 else 1.0
-        self.n = 3 if estimate_h else 2
-        self.q_diag = np.array([q_temperature, q_stress, q_h][: self.n]) ** 2
+        self.ic = 2 if estimate_h else -1
+        self.ik = 3 if estimate_h else -1
+        self.n = 4 if estimate_h else 2
         s0 = model.initial_state
-        self.p0_diag = 1e-6 * np.array([s0[K.S_T], s0[K.S_SIG]])  # Algorithm 1, Eq. (4.15)
-        self.p0_h = p0_h  # std of the initial factor c
+        q = [q_temperature, q_stress] + ([q_h, q_ka] if estimate_h else [])
+        self.q_diag = np.array(q) ** 2
+        p0 = list(1e-6 * np.array([s0[K.S_T], s0[K.S_SIG]]))  # Algorithm 1, Eq. (4.15)
+        self.p0_diag = np.array(p0 + ([p0_h**2, p0_ka**2] if estimate_h else []))
         super().__init__(model, calibrate, model_noise_ohm)
 
     def reset(self) -> None:
         s0 = self.model.initial_state
         self.s = np.array(s0, dtype=float)
-        x = [s0[K.S_T], s0[K.S_SIG]]
-        diag = list(self.p0_diag)
-        if self.estimates_h:
-            x.append(1.0)
-            diag.append(self.p0_h**2)
+        x = [s0[K.S_T], s0[K.S_SIG]] + ([1.0, 1.0] if self.estimates_h else [])
         self.x = np.array(x)
-        self.P = np.diag(diag)
+        self.P = np.diag(self.p0_diag)
         self.time = 0.0
-
-    def _points_state(self, x):
-        return np.atleast_2d(x)
 
     def _fail(self, what):
         raise SmasenseError(f"{self.name}: the process model failed {what} at t = "
-                            f"{self.time:.4g} s (T = {self.x[0]:.6g} K, "
-                            f"sigma = {self.x[1]:.6g} Pa)")
+                            f"{self.time:.4g} s (T = {self.x[IT]:.6g} K, "
+                            f"sigma = {self.x[IS]:.6g} Pa)")
+
+    def _propagate_parameters(self, pts: np.ndarray) -> np.ndarray:
+        """The time update of the parameters: c returns slowly to 1, k_A stays."""
+        out = pts.copy()
+        if self.estimates_h:
+            out[:, self.ic] = 1.0 + self.h_reversion * (pts[:, self.ic] - 1.0)
+        return out
 
     def _finish(self, x, P, s_ref, loglik) -> StepEstimate:
         if self.estimates_h:
-            x[2] = min(max(x[2], C_MIN), C_MAX)
+            x[self.ic] = min(max(x[self.ic], C_MIN), C_MAX)
+            x[self.ik] = min(max(x[self.ik], KA_BOUNDS[0]), KA_BOUNDS[1])
         s = np.empty(W.NW)
-        reconstruct(self.model.p, self.model.q, s_ref, x[0], x[1], s)
+        reconstruct(self.model.p, self.model.q, s_ref, x[IT], x[IS], s, 0.0)
         # the reconstruction may clip ξ and move σ: keep the mean consistent with it
-        x[0], x[1] = s[K.S_T], s[K.S_SIG]
+        x[IT], x[IS] = s[K.S_T], s[K.S_SIG]
         self.x, self.P, self.s = x, P, s
         return self._estimate(loglik)
 
@@ -102,14 +114,15 @@ class _GaussianEstimator(Estimator):
         q = self.model.q
         # δ(σ): first-order uncertainty through the equilibrium's slope
         d_sig = W._kinematics(q, s[W.W_DELTA])[3]
+        sd_sig = math.sqrt(max(P[IS, IS], 0.0))
         est = StepEstimate(
-            time_s=self.time, delta_m=s[W.W_DELTA], delta_std=math.sqrt(max(P[1, 1], 0)) / d_sig,
-            temperature_K=s[K.S_T], temperature_std=math.sqrt(max(P[0, 0], 0)),
-            stress_Pa=s[K.S_SIG], stress_std=math.sqrt(max(P[1, 1], 0)), loglik=loglik)
+            time_s=self.time, delta_m=s[W.W_DELTA], delta_std=sd_sig / d_sig,
+            temperature_K=s[K.S_T], temperature_std=math.sqrt(max(P[IT, IT], 0.0)),
+            stress_Pa=s[K.S_SIG], stress_std=sd_sig, loglik=loglik)
         if self.estimates_h:
             h_nat = self.model.h_natural(s[K.S_T])
-            est.h_W_m2K = self.x[2] * h_nat
-            est.h_std = math.sqrt(max(P[2, 2], 0)) * h_nat
+            est.h_W_m2K = self.x[self.ic] * h_nat
+            est.h_std = math.sqrt(max(P[self.ic, self.ic], 0.0)) * h_nat
         return est
 
     def current(self) -> StepEstimate:
@@ -120,44 +133,53 @@ class EKF(_GaussianEstimator):
     """Extended Kalman filter with forward-difference Jacobians (3.47), (3.49)."""
 
     def __init__(self, model: FilterModel, estimate_h: bool = False, fd_temperature=1e-3,
-                 fd_stress=1e3, fd_h=0.1, **kw):
+                 fd_stress=1e3, fd_h=1e-3, fd_ka=1e-4, **kw):
         self.name = "ekf-h" if estimate_h else "ekf"
-        self.fd = np.array([fd_temperature, fd_stress, fd_h][: 3 if estimate_h else 2])
+        self.fd = np.array([fd_temperature, fd_stress] + ([fd_h, fd_ka] if estimate_h else []))
         super().__init__(model, estimate_h, **kw)
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
         m = self.model
         n = self.n
-        pts = np.tile(self.x, (n + 1, 1))
-        for i in range(n):
+        # time update: forward differences (3.47) in T, σ and c (k_A does not enter it)
+        n_proc = 3 if self.estimates_h else 2
+        pts = np.tile(self.x, (n_proc + 1, 1))
+        for i in range(n_proc):
             pts[i + 1, i] += self.fd[i]
-        out = np.empty((n + 1, W.NW))
-        status = np.empty(n + 1, dtype=np.int64)
-        propagate_points(m.p, m.q, self.s, pts, v_sma, m.dt, self.estimates_h, out, status)
+        out = np.empty((n_proc + 1, W.NW))
+        status = np.empty(n_proc + 1, dtype=np.int64)
+        propagate_points(m.p, m.q, self.s, pts, v_sma, m.dt, self.ic, out, status)
         if status.min() < 0:
             self._fail("in the time update")
-        fx = out[:, [K.S_T, K.S_SIG]]
-        if self.estimates_h:
-            fx = np.column_stack([fx, 1.0 + self.h_reversion * (pts[:, 2] - 1.0)])
+        fx = self._propagate_parameters(pts)
+        fx[:, IT] = out[:, K.S_T]
+        fx[:, IS] = out[:, K.S_SIG]
         x_pred = fx[0].copy()
-        J = ((fx[1:] - fx[0]) / self.fd[:, None]).T
+        J = np.eye(n)
+        J[:, :n_proc] = ((fx[1:] - fx[0]) / self.fd[:n_proc, None]).T
         P_pred = J @ self.P @ J.T + np.diag(self.q_diag)
         s_pred = out[0]
-        # measurement Jacobian (3.49) at the a-priori state
-        mpts = np.tile(x_pred[:2], (3, 1))
-        mpts[1, 0] += self.fd[0]
-        mpts[2, 1] += self.fd[1]
-        r = np.empty(3)
-        tmp = np.empty((3, W.NW))
-        resistance_points(m.p, m.q, s_pred, mpts, r, tmp)
+        # measurement update: forward differences (3.49) in T, σ and k_A
+        mpts = np.tile(x_pred, (3 + (1 if self.estimates_h else 0), 1))
+        mpts[1, IT] += self.fd[0]
+        mpts[2, IS] += self.fd[1]
+        if self.estimates_h:
+            mpts[3, self.ik] += self.fd[3]
+        r = np.empty(mpts.shape[0])
+        tmp = np.empty((mpts.shape[0], W.NW))
+        resistance_points(m.p, m.q, s_pred, mpts, self.ik, r, tmp)
         Hm = np.zeros((1, n))
-        Hm[0, 0] = (r[1] - r[0]) / self.fd[0]
-        Hm[0, 1] = (r[2] - r[0]) / self.fd[1]
+        Hm[0, IT] = (r[1] - r[0]) / self.fd[0]
+        Hm[0, IS] = (r[2] - r[0]) / self.fd[1]
+        if self.estimates_h:
+            Hm[0, self.ik] = (r[3] - r[0]) / self.fd[3]
         innov = np.array([r_sma - r[0]])
         x_new, P_new, _, S = joseph_update(x_pred, P_pred, innov, Hm, np.array([[var_r]]))
         s_var = float(S[0, 0])
         loglik = -0.5 * (innov[0] ** 2 / s_var + math.log(s_var) + LOG_2PI)
-        return self._finish(x_new, P_new, s_pred, loglik)
+        est = self._finish(x_new, P_new, s_pred, loglik)
+        est.delta_prior_m = float(s_pred[W.W_DELTA])
+        return est
 
 
 class UKF(_GaussianEstimator):
@@ -181,12 +203,12 @@ class UKF(_GaussianEstimator):
         X, wm, wc = self._sigma(self.x, self.P)
         out = np.empty((X.shape[0], W.NW))
         status = np.empty(X.shape[0], dtype=np.int64)
-        propagate_points(m.p, m.q, self.s, X, v_sma, m.dt, self.estimates_h, out, status)
+        propagate_points(m.p, m.q, self.s, X, v_sma, m.dt, self.ic, out, status)
         if status.min() < 0:
             self._fail("for a sigma point")
-        Y = out[:, [K.S_T, K.S_SIG]]
-        if self.estimates_h:
-            Y = np.column_stack([Y, 1.0 + self.h_reversion * (X[:, 2] - 1.0)])
+        Y = self._propagate_parameters(X)
+        Y[:, IT] = out[:, K.S_T]
+        Y[:, IS] = out[:, K.S_SIG]
         x_pred = wm @ Y
         dY = Y - x_pred
         P_pred = (wc[:, None] * dY).T @ dY + np.diag(self.q_diag)
@@ -195,7 +217,7 @@ class UKF(_GaussianEstimator):
         X2, wm, wc = self._sigma(x_pred, P_pred)
         r = np.empty(X2.shape[0])
         tmp = np.empty((X2.shape[0], W.NW))
-        resistance_points(m.p, m.q, s_ref, X2, r, tmp)
+        resistance_points(m.p, m.q, s_ref, X2, self.ik, r, tmp)
         z = wm @ r
         dZ = r - z
         S = float(wc @ (dZ * dZ)) + var_r
@@ -206,4 +228,8 @@ class UKF(_GaussianEstimator):
         P_new = P_pred - np.outer(gain, gain) * S
         P_new = 0.5 * (P_new + P_new.T)
         loglik = -0.5 * (innov**2 / S + math.log(S) + LOG_2PI)
-        return self._finish(x_new, P_new, s_ref, loglik)
+        est = self._finish(x_new, P_new, s_ref, loglik)
+        tmp_s = np.empty(W.NW)
+        reconstruct(m.p, m.q, s_ref, x_pred[IT], x_pred[IS], tmp_s, 0.0)
+        est.delta_prior_m = float(tmp_s[W.W_DELTA])
+        return est

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .. import thermal
 from ..errors import InputError
 from ..material import kernels as K
 from ..parameters import load_preset, preset_from_values
@@ -50,8 +51,13 @@ FILTER_TOLERANCES = (1e-4, 1e-3, 1000.0, 1e-7)
 
 
 @njit(cache=True)
-def reconstruct(p, q, s_ref, temp, sigma, out):
-    """A consistent system state at (T, σ) with the history of ``s_ref`` (NOTES 16)."""
+def reconstruct(p, q, s_ref, temp, sigma, out, snap=PURE_SNAP):
+    """A consistent system state at (T, σ) with the history of ``s_ref`` (NOTES 16).
+
+    ``snap``: how far from a pure phase of ``s_ref`` a new ξ is still snapped to it (the
+    particle filters' default; the Gaussian filters pass 0 so that their finite
+    differences see how σ moves ξ).
+    """
     for i in range(W.NW):
         out[i] = s_ref[i]
     delta = W.delta_from_stress(q, sigma, s_ref[W.W_DELTA])
@@ -61,7 +67,7 @@ def reconstruct(p, q, s_ref, temp, sigma, out):
     den = p[K.P_DS] * sigma + p[K.P_DALPHA] * dt + h_t
     xi = (eps - p[K.P_S_A] * sigma - p[K.P_ALPHA_A] * dt) / den
     xi_ref = s_ref[K.S_XI]
-    pure = (xi_ref == 0.0 or xi_ref == 1.0) and abs(xi - xi_ref) < PURE_SNAP
+    pure = (xi_ref == 0.0 or xi_ref == 1.0) and abs(xi - xi_ref) < snap
     if xi < 0.0 or xi > 1.0 or pure:
         xi = xi_ref if pure else min(1.0, max(0.0, xi))
         # σ with this ξ: solve σ_material(ε(δ), T, ξ) = σ_eq(δ) for δ
@@ -84,6 +90,22 @@ def reconstruct(p, q, s_ref, temp, sigma, out):
     out[W.W_DELTA] = delta
     out[W.W_R] = W.resistance(q, xi, temp, eps)[0]
     return out
+
+
+@njit(cache=True)
+def measured_resistance(q, s, k_a):
+    """R of a state with its austenite resistivity scaled by k_a (1: the model's R).
+
+    The ``-h`` estimators estimate k_a: the calibration at rest fixes the martensite
+    resistivity of the wire at hand, the austenite one is only known to a few percent, and
+    a wrong one would make hot austenite and cooler, partly transformed wire trade places.
+    """
+    if k_a == 1.0:
+        return s[W.W_R]
+    rho, drho_dxi, _ = thermal.resistivity(s[K.S_XI], s[K.S_T], q[W.Q_RA0], q[W.Q_RA1],
+                                           q[W.Q_RM0], q[W.Q_RM1], q[W.Q_AF], q[W.Q_TA])
+    rho_a = rho - s[K.S_XI] * drho_dxi
+    return s[W.W_R] * (rho + (k_a - 1.0) * rho_a * (1.0 - s[K.S_XI])) / rho
 
 
 @njit(cache=True)
@@ -153,9 +175,13 @@ class FilterModel:
     def channel_variance(self, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
         """Var(R_sma) from the divider channels' noise (first order); the estimators add
         their model-error floor."""
-        a = self.r0 / v_r * self.v_total_noise
-        b = self.r0 * v_t / v_r**2 * self.v_r0_noise
-        return a * a + b * b
+        # V_r is floored so that an absurd sample yields a huge (finite or inf) variance,
+        # never a division error; the filter then treats the sample as uninformative.
+        v_r = np.maximum(np.abs(v_r), 1e-12)
+        with np.errstate(over="ignore"):
+            a = self.r0 / v_r * self.v_total_noise
+            b = self.r0 * v_t / v_r**2 * self.v_r0_noise
+            return a * a + b * b
 
     def calibrated(self, r_rest: np.ndarray) -> FilterModel:
         """The model with its resistance scaled to the run's resistance at rest.

@@ -7,7 +7,7 @@
   walk in it before the step (Eqs 4.20, 4.21) -- a switching one (:class:`CoolingPrior`):
   with the fan off, c walks tightly around 1 (the nominal natural convection, a few percent
   off at most); now and then a particle switches the fan on, jumps to a c drawn between
-  1.3 and 4 and walks there more freely, until it switches off again. A plain Gaussian walk
+  1.15 and 3.5 and walks there more freely, until it switches off again. A plain Gaussian walk
   either cannot follow the abrupt change a fan makes or, where the resistance says nothing
   about temperature (martensite at rest), drifts; the switching walk keeps the prior of an
   unobserved c at "no fan" and still offers the weights particles that try one.
@@ -36,17 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .. import thermal
 from ..material import kernels as K
 from ..systems import vwire as W
 from .base import Estimator, StepEstimate
-from .kalman import C_MAX, C_MIN, H_REVERSION_S
-from .model import FilterModel, reconstruct, step_state
+from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
+from .model import FilterModel, measured_resistance, reconstruct, step_state
 from .resampling import get_resampler
-
-# the austenite resistivity's scale k_A (PF-h): the calibration at rest fixes the
-# martensite resistivity; the austenite one is known to a few percent
-KA_BOUNDS = (0.95, 1.05)
 
 
 @dataclass(frozen=True)
@@ -59,7 +54,7 @@ class CoolingPrior:
     on_walk: float = 0.02  # ... and with the fan on
     off_bounds: tuple[float, float] = (0.8, 1.25)
     on_bounds: tuple[float, float] = (1.15, C_MAX)
-    on_start: tuple[float, float] = (1.3, 4.0)  # c drawn log-uniformly when a fan starts
+    on_start: tuple[float, float] = (1.15, 3.5)  # c drawn log-uniformly when a fan starts
     reversion_s: float = H_REVERSION_S  # an unobserved c with the fan off returns to 1
 
     def packed(self, dt: float) -> np.ndarray:
@@ -99,17 +94,6 @@ LOG_2PI = math.log(2.0 * math.pi)
 
 
 @njit(cache=True)
-def measured_resistance(q, s, k_a):
-    """R of a state with its austenite resistivity scaled by k_a (1: the model's R)."""
-    if k_a == 1.0:
-        return s[W.W_R]
-    rho, drho_dxi, _ = thermal.resistivity(s[K.S_XI], s[K.S_T], q[W.Q_RA0], q[W.Q_RA1],
-                                           q[W.Q_RM0], q[W.Q_RM1], q[W.Q_AF], q[W.Q_TA])
-    rho_a = rho - s[K.S_XI] * drho_dxi
-    return s[W.W_R] * (rho + (k_a - 1.0) * rho_a * (1.0 - s[K.S_XI])) / rho
-
-
-@njit(cache=True)
 def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt, noise,
                         uniforms, q_std, r_meas, var_r, out_states, out_hs, out_regimes,
                         loglik):
@@ -145,11 +129,88 @@ def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt,
     return failed
 
 
+@njit(cache=True)
+def rebuild_particles(p, q, s_ref, draws, idx, states):
+    """Rebuild the particles ``idx`` at the (T, σ) of ``draws`` on the history ``s_ref``."""
+    for j in range(idx.shape[0]):
+        reconstruct(p, q, s_ref, draws[j, 0], draws[j, 1], states[idx[j]])
+
+
 def _logsumexp(a: np.ndarray) -> float:
     m = np.max(a)
     if not np.isfinite(m):
         return m
     return float(m + np.log(np.sum(np.exp(a - m))))
+
+
+def reweight(logw: np.ndarray, loglik: np.ndarray):
+    """Bayes' rule on log-weights: returns (normalised log-weights (max 0), the
+    log-likelihood increment of the measurement, the effective sample size, recovered).
+
+    If no particle has a finite posterior weight (every one failed, or every likelihood
+    underflowed to -inf), the weights are reset to equal, ``recovered`` is True and the
+    increment is -inf; nothing becomes NaN.
+    """
+    n = logw.size
+    post = logw + loglik
+    post = np.where(np.isnan(post), -np.inf, post)
+    if not np.isfinite(np.max(post)):
+        return np.zeros(n), -math.inf, float(n), True
+    inc = _logsumexp(post) - _logsumexp(logw)
+    post = post - np.max(post)
+    w = np.exp(post)
+    w /= w.sum()
+    return post, inc, float(1.0 / np.sum(w * w)), False
+
+
+def normalised(logw: np.ndarray) -> np.ndarray:
+    w = np.exp(logw - np.max(logw))
+    return w / w.sum()
+
+
+class BootstrapFilter:
+    """A bootstrap particle filter for any model, as an iterator: one ``next()`` per
+    measurement (like the ``particles`` library), weights kept as logarithms.
+
+    ``initial(rng, n)`` -> particles (n, d); ``transition(x, t, rng)`` -> particles;
+    ``loglik(x, y, t)`` -> (n,) log p(y | x). Each step yields a dict with the weighted
+    mean and standard deviation, the log-likelihood increment and the effective sample
+    size. Used to check the particle machinery against the Kalman filter and against the
+    ``particles`` library (benchmarks/compare_libraries.py).
+    """
+
+    def __init__(self, initial, transition, loglik, ys, n_particles: int = 1000,
+                 resampling: str = "systematic", ess_threshold: float = 0.5, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+        self.transition, self.loglik = transition, loglik
+        self.ys = ys
+        self.resample = get_resampler(resampling)
+        self.ess_threshold = ess_threshold
+        self.x = np.asarray(initial(self.rng, n_particles), float)
+        self.logw = np.zeros(n_particles)
+        self.t = 0
+        self.total_loglik = 0.0
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> dict:
+        if self.t >= len(self.ys):
+            raise StopIteration
+        if self.t > 0:
+            self.x = self.transition(self.x, self.t, self.rng)
+        self.logw, inc, ess, recovered = reweight(self.logw, self.loglik(self.x, self.ys[self.t],
+                                                                         self.t))
+        self.total_loglik += inc
+        w = normalised(self.logw)
+        mean = w @ self.x
+        std = np.sqrt(np.maximum(w @ (self.x - mean) ** 2, 0.0))
+        if ess < self.ess_threshold * w.size:
+            idx = self.resample(w, self.rng)
+            self.x = self.x[idx]
+            self.logw = np.zeros(w.size)
+        self.t += 1
+        return {"mean": mean, "std": std, "loglik": inc, "ess": ess, "recovered": recovered}
 
 
 class ParticleFilter(Estimator):
@@ -217,8 +278,7 @@ class ParticleFilter(Estimator):
             self._companion = EKF(m, estimate_h=False, calibrate=False)
 
     def _weights(self) -> np.ndarray:
-        w = np.exp(self.logw - np.max(self.logw))
-        return w / w.sum()
+        return normalised(self.logw)
 
     def _estimate(self, loglik=0.0, ess=None, resampled=False, recovered=False) -> StepEstimate:
         w = self._weights()
@@ -259,11 +319,10 @@ class ParticleFilter(Estimator):
         # the parameter k_A is shared by every hypothesis: take it from the posterior
         donors = self.rng.choice(n, size=k, p=self._weights())
         self.kas[idx] = self.kas[donors]
-        for j, i in enumerate(idx):
-            reconstruct(m.p, m.q, ekf.s, draws[j, 0], draws[j, 1], self.states[i])
-            self.hs[i] = 1.0
-            self.regimes[i] = 0
-            self.logw[i] = mean_logw
+        rebuild_particles(m.p, m.q, ekf.s, draws, idx, self.states)
+        self.hs[idx] = 1.0
+        self.regimes[idx] = 0
+        self.logw[idx] = mean_logw
         self.injections += k
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
@@ -284,20 +343,10 @@ class ParticleFilter(Estimator):
         if self.estimates_h:
             self.hs, self._out_hs = self._out_hs, self.hs
             self.regimes, self._out_regimes = self._out_regimes, self.regimes
-        prior = self.logw
-        post = prior + self._loglik
-        recovered = False
-        if not np.isfinite(np.max(post)):
-            # every particle failed or was impossible: keep them, equal weights, go on
-            recovered = True
+        self.logw, inc, ess, recovered = reweight(self.logw, self._loglik)
+        if recovered:
             self.recoveries += 1
-            post = np.zeros(n)
-            inc = -math.inf
-        else:
-            inc = _logsumexp(post) - _logsumexp(prior)
-        self.logw = post - np.max(post)
         w = self._weights()
-        ess = float(1.0 / np.sum(w * w))
         resampled = False
         if ess < self.ess_threshold * n:
             idx = self._resample(w, self.rng)

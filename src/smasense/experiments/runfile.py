@@ -104,11 +104,11 @@ def _json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def read_run(path: str | Path) -> RunData:
-    """Read a run file written by smasense (or any file with the run columns)."""
+def read_table(path: str | Path, what: str = "run file") -> RunData:
+    """Any smasense table (run or estimate file) with its metadata, unvalidated."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(str(path), None, "no such run file")
+        raise InputError(str(path), None, f"no such {what}")
     suffix = _check_suffix(path, "RUN")
     meta: dict[str, Any] = {}
     try:
@@ -129,9 +129,15 @@ def read_run(path: str | Path) -> RunData:
                 meta = json.loads(raw.decode())
             frame = table.to_pandas()
     except (ValueError, OSError, json.JSONDecodeError) as exc:
-        raise InputError(str(path), None, f"cannot read run file: {exc}") from None
-    validate_run_frame(frame, str(path))
+        raise InputError(str(path), None, f"cannot read {what}: {exc}") from None
     return RunData(frame, meta)
+
+
+def read_run(path: str | Path) -> RunData:
+    """Read a run file written by smasense (or any file with the run columns)."""
+    run = read_table(path)
+    validate_run_frame(run.frame, str(path))
+    return run
 
 
 def validate_run_frame(frame: pd.DataFrame, source: str) -> None:

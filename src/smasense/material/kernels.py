@@ -402,6 +402,36 @@ def trial_branch(p, s, x_in, temp, strain_driven):
 
 
 @njit(cache=True)
+def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
+    """Write a transforming step's end state into ``out`` (a copy of ``s``): the new ξ,
+    ε^t, σ, ε, T, the Λ of the step, and the reversal history (ξ_r, direction and Y_f
+    amplitude of a branch that starts here; Branco: the anchor of the opposite branch)."""
+    xi = s[S_XI]
+    et_new = s[S_EPS_T] + lam * (xi_new - xi)
+    out[S_SIG] = sig
+    out[S_XI] = xi_new
+    out[S_EPS_T] = et_new
+    out[S_EPS] = eps
+    out[S_T] = temp
+    out[S_LAM] = lam
+    direction = 1.0 if forward else -1.0
+    if s[S_DIR] != direction:
+        out[S_XI_R] = xi
+        out[S_DIR] = direction
+        out[S_AMP] = amp
+    if int(p[P_YIELD]) == YIELD_BRANCO:
+        # anchor the opposite branch at this state: φ_opposite(this state) = 0
+        if forward:
+            lam_o = _lambda(p, False, sig, xi_new, et_new)
+            th = theta(p, P_REV, sig, temp, xi_new, lam_o)[0]
+            out[S_AMP_OPP] = -th - p[P_REV + B_K]
+        else:
+            lam_o = _lambda(p, True, sig, xi_new, et_new)
+            th = theta(p, P_FWD, sig, temp, xi_new, lam_o)[0]
+            out[S_AMP_OPP] = th - p[P_FWD + B_K]
+
+
+@njit(cache=True)
 def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed=ANY):
     """The material update; ``allowed`` restricts it to one branch (FORWARD, REVERSE) or
     to no transformation (ELASTIC_ONLY), for system solvers that pick the branch first."""
@@ -468,28 +498,8 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed=ANY):
     et_new = et + lam * (xi_new - xi)
     s_new = p[P_S_A] + xi_new * p[P_DS]
     a_new = p[P_ALPHA_A] + xi_new * p[P_DALPHA]
-    out[S_SIG] = sig
-    out[S_XI] = xi_new
-    out[S_EPS_T] = et_new
-    out[S_EPS] = x_in if strain_driven else sig * s_new + a_new * dt + et_new
-    out[S_T] = temp
-    out[S_LAM] = lam
-    direction = 1.0 if forward else -1.0
-    if s[S_DIR] != direction:
-        out[S_XI_R] = xi
-        out[S_DIR] = direction
-        out[S_AMP] = amp
-    ykind = int(p[P_YIELD])
-    if ykind == YIELD_BRANCO:
-        # anchor the opposite branch at this state: φ_opposite(this state) = 0
-        if forward:
-            lam_o = _lambda(p, False, sig, xi_new, et_new)
-            th = theta(p, P_REV, sig, temp, xi_new, lam_o)[0]
-            out[S_AMP_OPP] = -th - p[P_REV + B_K]
-        else:
-            lam_o = _lambda(p, True, sig, xi_new, et_new)
-            th = theta(p, P_FWD, sig, temp, xi_new, lam_o)[0]
-            out[S_AMP_OPP] = th - p[P_FWD + B_K]
+    eps_new = x_in if strain_driven else sig * s_new + a_new * dt + et_new
+    finish_transformation(p, s, out, forward, xi_new, sig, eps_new, temp, lam, amp)
 
     if saturated or not math.isfinite(fx) or abs(fx) > 1e290:
         _elastic_tangent(p, xi_new, out_tan, strain_driven)

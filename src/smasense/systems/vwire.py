@@ -203,6 +203,89 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
 
 
 @njit(cache=True)
+def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, temp, delta, out):
+    """A transforming step as one Newton iteration in (T, δ, ξ).
+
+    Residuals: the heat balance, the equilibrium σ_material(ε(δ), T, ξ) = σ_eq(δ) and the
+    transformation function φ(σ, T, ξ) = 0 of the branch, all with analytic derivatives:
+    the nested scheme (a Newton on ξ inside every (T, δ) iterate) evaluates φ about three
+    times as often. Returns OK, or 1 when this fast path cannot decide (ξ reaching the end
+    of its branch, no convergence): the caller then uses the nested scheme.
+    """
+    xi_n = s[K.S_XI]
+    et_n = s[K.S_EPS_T]
+    t_n = s[K.S_T]
+    t0 = p[K.P_T0]
+    s_a, ds = p[K.P_S_A], p[K.P_DS]
+    a_a, da = p[K.P_ALPHA_A], p[K.P_DALPHA]
+    eps0 = _kinematics(q, delta)[0]
+    sig_tr = (eps0 - (a_a + xi_n * da) * (temp - t0) - et_n) / (s_a + xi_n * ds)
+    lam = K._lambda(p, forward, sig_tr, xi_n, et_n)
+    xi_r, amp = K._branch_history(p, forward, s)
+    lo, hi = (xi_n, 1.0) if forward else (0.0, xi_n)
+    cv = q[Q_CVA] + xi_n * (q[Q_CVM] - q[Q_CVA])
+    vol, a_s, t_a, lat = q[Q_VOL], q[Q_ASURF], q[Q_TA], q[Q_LATENT]
+    scaled = math.isfinite(h_scale)
+    t_scale = vol * cv
+    phi_tol = p[K.P_TOL] * p[K.P_PHI_SCALE]
+    xi = xi_n
+    for _ in range(25):
+        eps, deps, sig_eq, dsig_eq, _lc = _kinematics(q, delta)
+        s_x = s_a + xi * ds
+        dtt = temp - t0
+        sig = (eps - (a_a + xi * da) * dtt - et_n - lam * (xi - xi_n)) / s_x
+        f3, fs, ft, fx, dth = K._phi(p, forward, sig, temp, xi, lam, xi_r, amp)
+        r, r_xi, r_t, r_eps = resistance(q, xi, temp, eps)
+        power, dp_dr = _power(v, r, q[Q_R0], mode)
+        hn, dhn = thermal.h_natural(q[Q_H0], q[Q_H1], temp, q[Q_HOFF])
+        if scaled:
+            h, dh = h_scale * hn, h_scale * dhn
+        else:
+            h, dh = thermal.h_mixed(hn, dhn, h_forced)
+        f1 = vol * (cv * (temp - t_n) - lat * (xi - xi_n)) - dt * (power - h * a_s * (temp - t_a))
+        f2 = sig - sig_eq
+        if abs(f1 / t_scale) < q[Q_TOL_T] and abs(f2) < q[Q_TOL_SIG] and abs(f3) <= phi_tol:
+            if xi == xi_n:
+                return 1  # no transformation after all: let the general scheme decide
+            K.finish_transformation(p, s, out, forward, xi, sig, eps, temp, lam, amp)
+            out[W_DELTA] = delta
+            out[W_R] = r
+            out[W_H] = h
+            out[W_POWER] = power
+            return OK
+        # derivatives of σ_material
+        sg_d = deps / s_x
+        sg_t = -(a_a + xi * da) / s_x
+        sg_x = -dth / s_x
+        j11 = vol * cv - dt * (dp_dr * r_t - (h + dh * (temp - t_a)) * a_s)
+        j12 = -dt * dp_dr * r_eps * deps
+        j13 = -vol * lat - dt * dp_dr * r_xi
+        j21, j22, j23 = sg_t, sg_d - dsig_eq, sg_x
+        j31, j32, j33 = fs * sg_t + ft, fs * sg_d, fs * sg_x + fx
+        det = (j11 * (j22 * j33 - j23 * j32) - j12 * (j21 * j33 - j23 * j31)
+               + j13 * (j21 * j32 - j22 * j31))
+        if det == 0.0 or not math.isfinite(det):
+            return 1
+        # Cramer's rule for J d = -f
+        b1, b2, b3 = -f1, -f2, -f3
+        d_t = (b1 * (j22 * j33 - j23 * j32) - j12 * (b2 * j33 - j23 * b3)
+               + j13 * (b2 * j32 - j22 * b3)) / det
+        d_d = (j11 * (b2 * j33 - j23 * b3) - b1 * (j21 * j33 - j23 * j31)
+               + j13 * (j21 * b3 - b2 * j31)) / det
+        d_x = (j11 * (j22 * b3 - b2 * j32) - j12 * (j21 * b3 - b2 * j31)
+               + b1 * (j21 * j32 - j22 * j31)) / det
+        xi_new = xi + d_x
+        if xi_new <= lo or xi_new >= hi:
+            if (forward and xi_new >= hi) or (not forward and xi_new <= lo):
+                return 1  # the branch saturates in this step: the nested scheme handles it
+            xi_new = 0.5 * (xi + (lo if forward else hi))  # stay on the branch's side
+        temp += d_t
+        delta += d_d
+        xi = xi_new
+    return 1
+
+
+@njit(cache=True)
 def wire_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
     """Advance the actuator by one time step (see the module docstring).
 
@@ -232,8 +315,12 @@ def wire_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
     branch = K.trial_branch(p, s, eps_e, out[K.S_T], True)
     if branch == K.ELASTIC:
         return OK
-    return _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, branch, out[K.S_T],
-                          out[W_DELTA], out, mat, tan)
+    t_e, d_e = out[K.S_T], out[W_DELTA]
+    if _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, branch == K.FORWARD, t_e,
+                         d_e, out) == OK:
+        return OK
+    return _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, branch, t_e, d_e, out, mat,
+                          tan)
 
 
 @njit(cache=True)

@@ -1,0 +1,196 @@
+"""Chapter 4: the estimators on the virtual forced-cooling matrix (Tables 4.4-4.7, Figs
+4.7-4.33).
+
+Every case of ``smasense cases`` is simulated with its own noise seed and a truth that
+differs from the filters' nominal model (``experiments.cases.TRUTH_OVERRIDES``, the fan's
+h(t)); each estimator sees only V_SMA, R_sma and the rig metadata. Errors are the true
+RMS and the maximum of δ_est - δ_true, in % of δ_max (the run's largest true δ, 9.8 mm).
+The study's printed values (Tables 4.4-4.7, real measurements; their "RMS" lacks the square
+root, NOTES 1) are shown beside ours where it gives them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..experiments import case_names, case_scenario, run_scenario
+from ..experiments.cases import DURATIONS_S, GROUPS, ROMAN
+from ..plotting import plt, save_figure
+from .common import write_table
+from .grid import PF_PARTICLES, EstimationJob, run_grid
+from .study_values import study_value
+
+ESTIMATORS = ("ekf", "pf", "ekf-h", "pf-h", "ukf-h")
+QUICK_CASES = ("PH-L-natural", "PC-L-natural", "PH-L-II-medium", "PC-L-V-high")
+QUICK_PARTICLES = 200
+LABEL = {"ekf": "EKF", "pf": "PF", "ekf-h": "EKF-h", "pf-h": "PF-h", "ukf-h": "UKF-h",
+         "ukf": "UKF"}
+COLOR = {"ekf": "tab:blue", "pf": "tab:green", "ekf-h": "tab:orange", "pf-h": "tab:red",
+         "ukf-h": "tab:purple", "ukf": "tab:cyan"}
+LEVELS = ("low", "medium", "high")
+
+
+def figure_specs():
+    """(name, title, cases, estimators, quantity) like the study's Figs 4.7-4.33."""
+    specs = [("fig4_7", "natural cooling", ["PH-L-natural", "PC-L-natural"], ("ekf", "pf"),
+              "delta")]
+    specs.append(("fig4_8", "PH I-III, medium level", [f"PH-L-{r}-medium" for r in ROMAN[:3]],
+                  ("ekf", "pf"), "delta"))
+    number = 9
+    for proto, groups in (("PH", ("peak", "transient", "boundary")),
+                          ("PC", ("peak", "transient", "boundary"))):
+        for group in groups:
+            romans = GROUPS[group]
+            for level in LEVELS:
+                cases = [f"{proto}-L-{r}-{level}" for r in romans]
+                specs.append((f"fig4_{number}", f"{proto} {romans[0]}-{romans[-1]}, {level} level",
+                              cases, ("ekf-h", "pf-h"), "delta"))
+                number += 1
+            if group == "peak":
+                for level in LEVELS:
+                    cases = [f"{proto}-L-{r}-{level}" for r in romans]
+                    specs.append((f"fig4_{number}", f"normalised h, {proto} {romans[0]}-"
+                                  f"{romans[-1]}, {level} level", cases, ("ekf-h", "pf-h"), "h"))
+                    number += 1
+            if proto == "PH" and group == "transient":
+                number += 1  # Fig. 4.18 (estimated R) is not reproduced
+    return specs
+
+
+def _group(case: str) -> tuple[str, str, str]:
+    proto, _, kind, *rest = case.split("-")
+    if kind == "natural":
+        return proto, "natural", "-"
+    group = next(g for g, members in GROUPS.items() if kind in members)
+    return proto, group, rest[0]
+
+
+def _duration(case: str) -> float:
+    kind = case.split("-")[2]
+    for members in GROUPS.values():
+        if kind in members:
+            return DURATIONS_S[members.index(kind)]
+    return 0.0
+
+
+def _plot(spec, results, truths, out: Path) -> Path | None:
+    name, title, cases, estimators, quantity = spec
+    cases = [c for c in cases if c in truths]
+    if not cases:
+        return None
+    fig, axes = plt.subplots(len(cases), 1, figsize=(10, 2.6 * len(cases)), sharex=True,
+                             squeeze=False)
+    for ax, case in zip(axes[:, 0], cases, strict=True):
+        f = truths[case]
+        t = f.time_s.to_numpy()
+        fan = f.fan_level.to_numpy() > 0
+        if fan.any():
+            edges = np.flatnonzero(np.diff(np.r_[0, fan.astype(int), 0]))
+            for a, b in zip(edges[::2], edges[1::2], strict=True):
+                ax.axvspan(t[a], t[min(b, len(t) - 1)], color="tab:blue", alpha=0.15, lw=0)
+        h_i = float(f.true_h_W_m2K.iloc[0])
+        if quantity == "delta":
+            ax.plot(t, f.true_delta_m * 1e3, "k-", lw=1.4, label="true")
+            ax.set_ylabel("δ [mm]")
+        else:
+            ax.plot(t, f.true_h_W_m2K / h_i, "k-", lw=1.2, label="true h / h_i")
+            ax.set_ylabel("h / h_i")
+        for est in estimators:
+            r = results.get((case, est))
+            if r is None or r.frame is None:
+                continue
+            e = r.frame
+            if quantity == "delta":
+                ax.plot(e.time_s, e.delta_m * 1e3, color=COLOR[est], lw=1.0,
+                        label=f"{LABEL[est]} (RMS {r.metrics['rms_pct']:.2f} %)")
+            elif "h_W_m2K" in e:
+                ax.plot(e.time_s, e.h_W_m2K / h_i, color=COLOR[est], lw=1.0, label=LABEL[est])
+        ax.set_title(case, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(f"{name.replace('fig', 'Fig. ').replace('_', '.')}: {title}", fontsize=10)
+    target = out / f"{name}.png"
+    save_figure(fig, target)
+    return target
+
+
+def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None = None,
+                  particles: int | None = None) -> list[str]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cases = list(QUICK_CASES) if quick else case_names()
+    n_part = particles or (QUICK_PARTICLES if quick else PF_PARTICLES)
+    jobs = [EstimationJob(c, e, n_part) for c in cases for e in ESTIMATORS]
+    results = {(r.job.case, r.job.estimator): r for r in run_grid(jobs, workers, "Ch. 4 runs")}
+    rows = []
+    for (case, est), r in results.items():
+        proto, group, level = _group(case)
+        row = {"case": case, "protocol": proto, "stage": group, "level": level,
+               "fan_s": _duration(case), "estimator": est}
+        row.update(r.row())
+        ref = study_value(case, est)
+        row["study_rms_pct"] = ref[0] if ref else np.nan
+        row["study_max_pct"] = ref[1] if ref else np.nan
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    for col in ("rms_m", "max_m"):
+        table[col.replace("_m", "_mm")] = table[col] * 1e3
+    cmd = ("`smasense reproduce ch4 --out DIR" + (" --quick" if quick else "") + "`"
+           f" ({n_part} particles for pf and pf-h)")
+    note = ("RMS is the true root mean square of δ_est - δ_true over the run; % of δ_max. "
+            "study_*: the study's printed values (measured data; its RMS lacks the square "
+            f"root, NOTES 1). Command: {cmd}.")
+    cols = ["case", "estimator", "rms_mm", "rms_pct", "max_mm", "max_pct", "seconds",
+            "study_rms_pct", "study_max_pct", "error"]
+    written = write_table(table[cols], out, "table_all", "Every case and estimator", note=note)
+
+    def subset(names, ests, stem, title):
+        sub = table[table.case.isin(names) & table.estimator.isin(ests)]
+        if len(sub):
+            written.extend(write_table(sub[cols], out, stem, title, note=note))
+
+    subset(["PH-L-natural", "PC-L-natural"], ESTIMATORS, "table4_4",
+           "Table 4.4: natural cooling")
+    subset([f"PH-L-{r}-medium" for r in ROMAN[:3]], ("ekf", "pf"), "table4_5",
+           "Table 4.5: PH I-III, medium level, EKF and PF")
+    subset([f"PH-L-{r}-{lv}" for lv in LEVELS for r in ROMAN[:3]], ("ekf-h", "pf-h"),
+           "table4_6", "Table 4.6: PH I-III, EKF-h and PF-h")
+    subset([f"PC-L-{r}-{lv}" for lv in LEVELS for r in ROMAN[:3]], ("ekf-h", "pf-h"),
+           "table4_7", "Table 4.7: PC I-III, EKF-h and PF-h")
+
+    summary = (table.groupby(["protocol", "stage", "estimator"], sort=False)
+               .agg(cases=("case", "nunique"), mean_rms_pct=("rms_pct", "mean"),
+                    worst_rms_pct=("rms_pct", "max"), worst_max_pct=("max_pct", "max"))
+               .reset_index()
+               .pivot_table(index=["protocol", "stage"], columns="estimator",
+                            values="worst_rms_pct", sort=False)
+               .reset_index())
+    summary.columns = [str(c) if c in ("protocol", "stage") else f"worst RMS % {c}"
+                       for c in summary.columns]
+    written += write_table(summary, out, "table_groups", "Worst RMS error per case group",
+                           float_format="{:.2f}", note=note)
+
+    truths = {}
+    for case in cases:
+        truths[case] = run_scenario(case_scenario(case)).frame
+    for spec in figure_specs():
+        target = _plot(spec, results, truths, out)
+        if target is not None:
+            written.append(target)
+
+    lines = [f"wrote {p}" for p in written]
+    failures = table[table.error != ""]
+    for r in failures.itertuples():
+        lines.append(f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}")
+    forced = table[table.stage != "natural"]
+    for est in ESTIMATORS:
+        nat = table[(table.stage == "natural") & (table.estimator == est)]
+        frc = forced[forced.estimator == est]
+        lines.append(f"  {LABEL[est]:6s} natural RMS {nat.rms_pct.max():.2f} % (worst); forced "
+                     f"RMS mean {frc.rms_pct.mean():.2f} %, worst {frc.rms_pct.max():.2f} %"
+                     if len(frc) else f"  {LABEL[est]:6s} natural RMS {nat.rms_pct.max():.2f} %")
+    return lines

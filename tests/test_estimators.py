@@ -1,0 +1,221 @@
+"""Estimators: the Gaussian filters against the exact Kalman filter, the particle machinery
+against the Kalman likelihood, the resampling schemes, and the actuator estimators' contract
+(online = batch, determinism, no NaN, recovery, no truth)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from smasense.cli import main
+from smasense.estimators import ESTIMATORS, FilterModel, errors_against_truth, make_estimator
+from smasense.estimators.gaussian import ekf_filter, kalman_filter, ukf_filter
+from smasense.estimators.particle import BootstrapFilter, reweight
+from smasense.estimators.resampling import RESAMPLERS
+from smasense.experiments import case_scenario, read_run, read_table, run_scenario, write_run
+
+# -- a linear-Gaussian model -------------------------------------------------------------
+A = np.array([[0.95, 0.1], [-0.05, 0.9]])
+Q = np.diag([0.04, 0.02])
+H = np.array([[1.0, 0.5]])
+R = np.array([[0.3]])
+M0 = np.array([1.0, -0.5])
+P0 = np.diag([0.5, 0.5])
+
+
+def simulate_linear(n=120, seed=3):
+    rng = np.random.default_rng(seed)
+    x = M0 + rng.multivariate_normal(np.zeros(2), P0)
+    ys = []
+    for _ in range(n):
+        x = A @ x + rng.multivariate_normal(np.zeros(2), Q)
+        ys.append(H @ x + rng.normal(0.0, math.sqrt(R[0, 0]), 1))
+    return np.array(ys)
+
+
+def test_ekf_and_ukf_equal_kalman_on_a_linear_model():
+    ys = simulate_linear()
+    km, kp, kll = kalman_filter(A, Q, H, R, M0, P0, ys)
+    em, ep, ell = ekf_filter(lambda x, u: A @ x, lambda x: H @ x, Q, R, M0, P0, ys,
+                             fd_steps=[1e-3, 1e-3])
+    um, up, ull = ukf_filter(lambda x, u: A @ x, lambda x: H @ x, Q, R, M0, P0, ys)
+    for m, p, ll in ((em, ep, ell), (um, up, ull)):
+        assert np.max(np.abs(m - km)) < 1e-9
+        assert np.max(np.abs(p - kp)) < 1e-9
+        assert abs(ll - kll) < 1e-9
+
+
+def test_kalman_likelihood_against_direct_gaussian():
+    """The filter's log-likelihood is that of the joint Gaussian of all measurements."""
+    ys = simulate_linear(n=8)
+    _, _, kll = kalman_filter(A, Q, H, R, M0, P0, ys)
+    # joint Gaussian of y_1..y_n: x_k = A^k x_0 + noise, Cov(x_i, x_j) = A^(j-i) Cov(x_i)
+    n = len(ys)
+    means, covs = [], [P0]
+    mx = M0.copy()
+    for _ in range(n):
+        mx = A @ mx
+        means.append(H @ mx)
+        covs.append(A @ covs[-1] @ A.T + Q)
+    big = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            k, l_ = min(i, j), max(i, j)
+            c = np.linalg.matrix_power(A, l_ - k) @ covs[k + 1]
+            big[i, j] = (H @ c @ H.T)[0, 0] + (R[0, 0] if i == j else 0.0)
+    from scipy.stats import multivariate_normal
+
+    direct = multivariate_normal(np.array(means).ravel(), big).logpdf(ys.ravel())
+    assert kll == pytest.approx(direct, abs=1e-9)
+
+
+def test_particle_filter_likelihood_agrees_with_kalman():
+    ys = simulate_linear(n=60)
+    _, _, kll = kalman_filter(A, Q, H, R, M0, P0, ys)
+    chol_q = np.linalg.cholesky(Q)
+
+    def transition(x, t, rng):
+        return x @ A.T + rng.standard_normal(x.shape) @ chol_q.T
+
+    def loglik(x, y, t):
+        r = y[0] - x @ H[0]
+        return -0.5 * (r * r / R[0, 0] + math.log(2 * math.pi * R[0, 0]))
+
+    def initial_first(rng, n):  # x_1 = A x_0 + w
+        return transition((M0 + rng.standard_normal((n, 2)) @ np.linalg.cholesky(P0).T), 0,
+                          rng)
+
+    lls = []
+    for seed in range(8):
+        pf = BootstrapFilter(initial_first, transition, loglik, ys, n_particles=2000, seed=seed)
+        for _ in pf:
+            pass
+        lls.append(pf.total_loglik)
+    lls = np.array(lls)
+    # Monte-Carlo error: the spread over seeds; the bias of log-likelihood estimates is
+    # about -var/2, small here
+    assert abs(lls.mean() - kll) < 4 * lls.std(ddof=1) / math.sqrt(len(lls)) + 0.1
+    assert lls.std() < 0.5
+
+
+@pytest.mark.parametrize("scheme", sorted(RESAMPLERS))
+def test_resampling_schemes_are_unbiased(scheme):
+    rng = np.random.default_rng(11)
+    w = rng.random(20)
+    w /= w.sum()
+    counts = np.zeros(20)
+    for _ in range(4000):
+        counts += np.bincount(RESAMPLERS[scheme](w, rng), minlength=20)
+    expected = 4000 * 20 * w
+    assert np.all(np.abs(counts - expected) < 5 * np.sqrt(expected) + 5)
+    idx = RESAMPLERS[scheme](w, rng)
+    assert idx.size == 20 and idx.min() >= 0 and idx.max() < 20
+
+
+def test_reweight_survives_total_underflow():
+    """Likelihoods that all overflow to -inf (in linear weights: all zero) do not crash or
+    produce NaN: equal weights, flagged."""
+    logw = np.log(np.full(5, 0.2))
+    post, inc, ess, recovered = reweight(logw, np.full(5, -np.inf))
+    assert recovered and np.all(post == 0.0) and ess == 5.0 and inc == -np.inf
+    # very unlikely but finite measurements: log space keeps them apart
+    post, inc, ess, recovered = reweight(logw, np.array([-1e6, -1e6 - 1, -2e6, -3e6, -1e6]))
+    assert not recovered and np.isfinite(inc) and 1.0 <= ess <= 3.0
+
+
+# -- the actuator estimators --------------------------------------------------------------
+@pytest.fixture(scope="module")
+def natural_run():
+    sc = case_scenario("PH-L-natural")
+    from dataclasses import replace
+
+    return run_scenario(replace(sc, duration_s=60.0))
+
+
+@pytest.mark.parametrize("name", ESTIMATORS)
+def test_estimators_track_a_natural_cycle(natural_run, name):
+    model = FilterModel.from_rig(natural_run.rig)
+    est = make_estimator(name, model, particles=200, seed=2)
+    res = est.run(natural_run)
+    f = res.frame
+    assert len(f) == len(natural_run.frame)
+    cols = ["time_s", "delta_m", "delta_m_std", "temperature_K", "temperature_K_std",
+            "stress_Pa", "stress_Pa_std"]
+    if name.endswith("-h"):
+        cols += ["h_W_m2K", "h_W_m2K_std"]
+    for col in cols:
+        assert col in f and np.all(np.isfinite(f[col])), col
+    if name.startswith("pf"):
+        assert "ess" in f and (f.ess >= 1).all() and (f.ess <= 200).all()
+    err = errors_against_truth(res, natural_run)
+    assert err["rms_pct"] < 3.0, err  # the issue's bound for natural cooling
+    assert np.isfinite(f.loglik).all()
+
+
+def test_online_equals_batch_and_seed_determinism(natural_run):
+    model = FilterModel.from_rig(natural_run.rig)
+    a = make_estimator("pf-h", model, particles=50, seed=4).run(natural_run).frame
+    b = make_estimator("pf-h", model, particles=50, seed=4).run(natural_run).frame
+    assert a.equals(b)
+    c = make_estimator("pf-h", model, particles=50, seed=5).run(natural_run).frame
+    assert not np.array_equal(a.delta_m, c.delta_m)
+    online = list(make_estimator("pf-h", model, particles=50, seed=4).filter(natural_run))
+    assert np.allclose([e.delta_m for e in online], a.delta_m, rtol=0, atol=0)
+
+
+def test_online_memory_does_not_grow(natural_run):
+    model = FilterModel.from_rig(natural_run.rig)
+    pf = make_estimator("pf-h", model, particles=100, seed=1)
+    sizes = []
+    for k, _ in enumerate(pf.filter(natural_run)):
+        if k in (10, 1000):
+            sizes.append((pf.states.nbytes, pf.hs.nbytes, pf.logw.nbytes))
+    assert sizes[0] == sizes[1]
+
+
+def test_particle_filter_recovers_from_an_impossible_measurement(natural_run):
+    model = FilterModel.from_rig(natural_run.rig)
+    pf = make_estimator("pf", model, particles=50, seed=1)
+    # a resistance no particle can produce, with sane divider channels: every weight is 0
+    est = pf.step(0.9, 1e170, v_t=1.0, v_r=0.1)
+    assert est.recovered and np.isfinite(est.delta_m) and np.isfinite(est.temperature_K)
+    est = pf.step(0.9, float(natural_run.frame.r_sma_ohm[2]))
+    assert not est.recovered and np.isfinite(est.loglik)
+    assert pf.recoveries == 1
+
+
+def test_estimators_never_see_truth(natural_run):
+    """Truth columns and truth metadata are stripped before estimation: estimating the run
+    with its truth scrambled gives the same estimates."""
+    model = FilterModel.from_rig(natural_run.rig)
+    scrambled = read_run(write_run(natural_run, "/tmp/smasense_truth_test.parquet"))
+    for col in scrambled.frame.columns:
+        if col.startswith("true_"):
+            scrambled.frame[col] = 0.0
+    scrambled.meta["truth"] = {"scenario": "tampered"}
+    a = make_estimator("ekf-h", model).run(natural_run).frame
+    b = make_estimator("ekf-h", model).run(scrambled).frame
+    assert a.equals(b)
+
+
+def test_estimate_cli_json(tmp_path, natural_run, capsys):
+    run = write_run(natural_run, tmp_path / "run.parquet")
+    out = tmp_path / "est.csv"
+    code = main(["estimate", str(run), "--estimator", "ekf", "--out", str(out), "--json"])
+    assert code == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "seconds"}
+    assert obj["rms_pct"] < 3.0 and obj["rms_m"] < 0.3e-3
+    est = read_table(out, "estimate file")
+    assert est.meta["format"] == "smasense-estimate/1"
+    assert list(est.frame.columns[:3]) == ["time_s", "delta_m", "delta_m_std"]
+    code = main(["estimate", str(run), "--estimator", "kalman", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "unknown estimator" in err
+    code = main(["estimate", str(run), "--estimator", "pf", "--resampling", "best",
+                 "--out", str(tmp_path / "x.csv")])
+    assert code == 2 and "unknown scheme" in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
