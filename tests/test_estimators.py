@@ -8,32 +8,19 @@ import json
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from smasense.cli import main
 from smasense.estimators import ESTIMATORS, FilterModel, errors_against_truth, make_estimator
+from smasense.estimators.base import rest_samples
 from smasense.estimators.gaussian import ekf_filter, kalman_filter, ukf_filter
 from smasense.estimators.particle import BootstrapFilter, reweight
 from smasense.estimators.resampling import RESAMPLERS
+from smasense.estimators.toymodels import M0, P0, A, H, Q, R, simulate_linear
 from smasense.experiments import case_scenario, read_run, read_table, run_scenario, write_run
-
-# -- a linear-Gaussian model -------------------------------------------------------------
-A = np.array([[0.95, 0.1], [-0.05, 0.9]])
-Q = np.diag([0.04, 0.02])
-H = np.array([[1.0, 0.5]])
-R = np.array([[0.3]])
-M0 = np.array([1.0, -0.5])
-P0 = np.diag([0.5, 0.5])
-
-
-def simulate_linear(n=120, seed=3):
-    rng = np.random.default_rng(seed)
-    x = M0 + rng.multivariate_normal(np.zeros(2), P0)
-    ys = []
-    for _ in range(n):
-        x = A @ x + rng.multivariate_normal(np.zeros(2), Q)
-        ys.append(H @ x + rng.normal(0.0, math.sqrt(R[0, 0]), 1))
-    return np.array(ys)
+from smasense.reproduce.ch3 import reproduce_ch3
+from smasense.reproduce.ch4 import reproduce_ch4
 
 
 def test_ekf_and_ukf_equal_kalman_on_a_linear_model():
@@ -219,3 +206,59 @@ def test_estimate_cli_json(tmp_path, natural_run, capsys):
                  "--out", str(tmp_path / "x.csv")])
     assert code == 2 and "unknown scheme" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_rest_samples_stop_before_the_supply_moves():
+    t = np.arange(0.0, 20.0, 0.05)
+    v = np.where(t < 5.0, 1.0, 1.0 + (t - 5.0))  # a ramp from 5 s
+    v = v + np.random.default_rng(0).normal(0.0, 0.002, t.size)
+    n = rest_samples(t, v, 10.0)
+    assert 90 <= n <= 101 and t[n - 1] < 5.0
+    assert rest_samples(t, np.ones_like(t), 3.0) == int(round(3.0 / 0.05))
+    assert rest_samples(t, np.r_[1.0, np.full(t.size - 1, 5.0)], 10.0) == 1
+
+
+def test_pf_h_beats_the_ekf_on_a_forced_case():
+    """One case of the forced-cooling matrix at the reproduction's particle count (the
+    full matrix is `smasense reproduce ch4`): PF-h within the 4 % target and below the EKF."""
+    run = run_scenario(case_scenario("PC-L-V-high"))
+    model = FilterModel.from_rig(run.rig)
+    pf = errors_against_truth(make_estimator("pf-h", model, particles=1000, seed=1).run(run), run)
+    ekf = errors_against_truth(make_estimator("ekf", model).run(run), run)
+    assert pf["rms_pct"] < 4.0
+    assert pf["rms_pct"] < ekf["rms_pct"]
+
+
+def test_plot_overlays_estimate_files(tmp_path, natural_run):
+    run = write_run(natural_run, tmp_path / "run.parquet")
+    est = tmp_path / "est.parquet"
+    assert main(["estimate", str(run), "--estimator", "ekf", "--out", str(est)]) == 0
+    png = tmp_path / "fig.png"
+    assert main(["plot", str(run), "--estimate", str(est), "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    assert main(["plot", str(run), "--estimate", str(run), "--out", str(png)]) == 2
+
+
+def test_reproduce_ch3_posterior_corrects_the_prior(tmp_path):
+    """Fig. 3.6: with a 0.5 s time update the a-priori δ lags the fine-step truth; the
+    resistance measurement must pull the posterior closer."""
+    lines = reproduce_ch3(tmp_path)
+    table = pd.read_csv(tmp_path / "table3_validation.csv")
+    ekf = table[table.estimator == "ekf"].set_index("estimate").rms_pct
+    assert ekf["posterior"] < 0.95 * ekf["a-priori"]
+    assert (tmp_path / "fig3_6.png").exists() and (tmp_path / "fig3_5.png").exists()
+    assert any("posterior" in line for line in lines)
+
+
+def test_reproduce_ch4_quick(tmp_path):
+    """The CI version of Tables 4.4-4.7: four cases, every estimator, fewer particles."""
+    lines = reproduce_ch4(tmp_path, quick=True, workers=1, particles=200)
+    table = pd.read_csv(tmp_path / "table_all.csv")
+    assert set(table.estimator) == {"ekf", "pf", "ekf-h", "pf-h", "ukf-h", "ukf"}
+    assert table.error.isna().all()  # an empty error column: no task failed
+    natural = table[table.case.str.contains("natural")]
+    assert (natural.rms_pct < 3.0).all()
+    assert natural.study_rms_pct.notna().sum() == 4  # Table 4.4 beside ours
+    for name in ("table4_4.md", "table_groups.md", "fig4_7.png"):
+        assert (tmp_path / name).exists()
+    assert any("PF-h" in line for line in lines)

@@ -243,14 +243,27 @@ def convert(data, mapping, out) -> None:
 @click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="PNG file to write.")
-def plot(run_file, out) -> None:
-    """Plot a run: voltage, resistance, displacement and temperature, fan shaded."""
-    from .experiments import read_run
+@click.option("--estimate", "estimates", multiple=True,
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="An EST file of `smasense estimate` to overlay (repeatable).")
+def plot(run_file, out, estimates) -> None:
+    """Plot a run: voltage, resistance, displacement and temperature, fan shaded; with
+    --estimate, the estimated δ and T over them."""
+    from .experiments import read_run, read_table
     from .experiments.plots import plot_run
 
     if out.suffix.lower() != ".png":
         raise InputError("--out", str(out), "must end in .png")
-    plot_run(read_run(run_file), out)
+    run = read_run(run_file)
+    overlays = {}
+    for path in estimates:
+        est = read_table(path, "estimate file")
+        for col in ("time_s", "delta_m"):
+            if col not in est.frame:
+                raise InputError(str(path), col, "missing column (not an estimate file?)")
+        label = est.meta.get("estimator", {}).get("estimator", path.stem)
+        overlays[label if label not in overlays else f"{label} ({path.stem})"] = est.frame
+    plot_run(run, out, estimates=overlays)
     click.echo(f"wrote {out}")
 
 
@@ -316,6 +329,38 @@ def reproduce_ch2(out, steps_per_segment) -> None:
     from .reproduce.ch2 import reproduce_ch2 as run
 
     for line in run(out, steps_per_segment=steps_per_segment):
+        click.echo(line)
+
+
+@reproduce.command("ch3")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--seed", type=int, default=3, show_default=True, help="Sensor-noise seed.")
+def reproduce_ch3(out, seed) -> None:
+    """Figs 3.5 and 3.6: fine-step truth (0.01 s) against the EKF at a 0.5 s step."""
+    from .reproduce.ch3 import reproduce_ch3 as run
+
+    if seed < 0:
+        raise InputError("--seed", None, f"must be >= 0, got {seed}")
+    for line in run(out, seed=seed):
+        click.echo(line)
+
+
+@reproduce.command("ch4")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--quick", is_flag=True, help="A small subset (4 cases), for CI.")
+@click.option("--workers", type=int, default=None,
+              help="Processes for the grid (default: the machine's cores).")
+@click.option("--particles", type=int, default=None,
+              help="Particles for pf and pf-h (default 1000).")
+def reproduce_ch4(out, quick, workers, particles) -> None:
+    """Tables 4.4-4.7 and Figs 4.7-4.33: EKF, PF, EKF-h, PF-h, UKF-h on the fan matrix."""
+    from .reproduce.ch4 import reproduce_ch4 as run
+
+    if workers is not None and workers < 1:
+        raise InputError("--workers", None, f"must be >= 1, got {workers}")
+    if particles is not None and particles < 2:
+        raise InputError("--particles", None, f"must be >= 2, got {particles}")
+    for line in run(out, quick=quick, workers=workers, particles=particles):
         click.echo(line)
 
 

@@ -55,13 +55,24 @@ class EstimateResult:
         return float(self.frame["loglik"].sum())
 
 
+def rest_samples(time_s: np.ndarray, v_total: np.ndarray, max_s: float) -> int:
+    """How many leading samples the actuator is at rest in its initial state: the supply
+    still at its first level (within 2 % + 20 mV, well inside the noise of the channel and
+    well below any heating step), for at most ``max_s``; at least one sample."""
+    moved = np.abs(v_total - v_total[0]) > 0.02 * abs(v_total[0]) + 0.02
+    moved |= time_s > time_s[0] + max_s
+    first = int(np.argmax(moved)) if moved.any() else len(v_total)
+    # the last samples before the supply moves can already see the edge: leave them out
+    return max(1, first - 1)
+
+
 class Estimator(ABC):
     """Base class: subclasses implement ``reset`` and ``_step``."""
 
     name = "estimator"
     estimates_h = False
 
-    calibration_s = 1.0  # the rest period at the start of a run used to scale R (see model)
+    calibration_max_s = 10.0  # the longest leading rest period used to scale R (see model)
     default_model_noise_ohm = 0.05
 
     def __init__(self, model: FilterModel, calibrate: bool = True,
@@ -116,9 +127,8 @@ class Estimator(ABC):
         v_t = f.v_total_V.to_numpy(float)
         v_r = f.v_r0_V.to_numpy(float)
         if self.calibrate:
-            t = f.time_s.to_numpy(float)
-            rest = t <= t[0] + self.calibration_s
-            self.calibrate_resistance(r_sma[rest] if rest.sum() >= 1 else r_sma[:1])
+            n = rest_samples(f.time_s.to_numpy(float), v_t, self.calibration_max_s)
+            self.calibrate_resistance(r_sma[:n])
         self.reset()
         t0 = float(f.time_s.iloc[0])
         self.time = t0

@@ -130,8 +130,17 @@ def unscented_update(Y, Z, wm, wc, Q, R, y):
     return m, 0.5 * (P + P.T), innov, S
 
 
-def ukf_filter(f, h, Q, R, m0, P0, ys, us=None, alpha=1.0, beta=2.0, kappa=None):
-    """Unscented Kalman filter (additive noise; measurement from the propagated points)."""
+def ukf_filter(f, h, Q, R, m0, P0, ys, us=None, alpha=1.0, beta=2.0, kappa=None,
+               redraw=True):
+    """Unscented Kalman filter (additive noise).
+
+    ``redraw=True``: the measurement is predicted from sigma points redrawn around the
+    predicted mean and covariance, so that the process noise enters it too (what the
+    actuator UKF does); ``False``: from the propagated points themselves, as filterpy's
+    ``UnscentedKalmanFilter`` does. Only the first is the Kalman filter on a linear model:
+    the propagated points do not carry the process noise, so without the redraw the
+    cross-covariance and the innovation covariance both miss Q.
+    """
     m, P = np.asarray(m0, float), np.asarray(P0, float)
     ys = np.atleast_2d(np.asarray(ys, float).T).T
     means, covs, ll = [], [], 0.0
@@ -139,14 +148,16 @@ def ukf_filter(f, h, Q, R, m0, P0, ys, us=None, alpha=1.0, beta=2.0, kappa=None)
         u = None if us is None else us[k]
         X, wm, wc = sigma_points(m, P, alpha, beta, kappa)
         Y = np.array([np.atleast_1d(f(x, u)) for x in X])
-        # re-draw the points around the predicted mean and covariance so that the process
-        # noise enters the measurement prediction too (the standard UKF)
-        m_pred = wm @ Y
-        dY = Y - m_pred
-        P_pred = (wc[:, None] * dY).T @ dY + Q
-        X2, wm, wc = sigma_points(m_pred, P_pred, alpha, beta, kappa)
-        Z = np.array([np.atleast_1d(h(x)) for x in X2])
-        m, P, innov, S = unscented_update(X2, Z, wm, wc, np.zeros_like(Q), R, y)
+        if redraw:
+            m_pred = wm @ Y
+            dY = Y - m_pred
+            P_pred = (wc[:, None] * dY).T @ dY + Q
+            X2, wm, wc = sigma_points(m_pred, P_pred, alpha, beta, kappa)
+            Z = np.array([np.atleast_1d(h(x)) for x in X2])
+            m, P, innov, S = unscented_update(X2, Z, wm, wc, np.zeros_like(Q), R, y)
+        else:
+            Z = np.array([np.atleast_1d(h(x)) for x in Y])
+            m, P, innov, S = unscented_update(Y, Z, wm, wc, Q, R, y)
         ll += gaussian_loglik(innov, S)
         means.append(m)
         covs.append(P)

@@ -22,7 +22,7 @@ from ..material import kernels as K
 from ..systems import vwire as W
 from .base import Estimator, StepEstimate
 from .gaussian import joseph_update, sigma_points
-from .model import FilterModel, measured_resistance, reconstruct, step_state
+from .model import PRECISE_TOLERANCES, FilterModel, measured_resistance, reconstruct, step_state
 
 # The factor c of h = c (h0 + h1 T²) stays in [C_MIN, C_MAX]: a draught or a fan only adds
 # cooling to still air (C_MIN allows 30 % less than the nominal natural convection), and no
@@ -76,7 +76,7 @@ class _GaussianEstimator(Estimator):
         self.q_diag = np.array(q) ** 2
         p0 = list(1e-6 * np.array([s0[K.S_T], s0[K.S_SIG]]))  # Algorithm 1, Eq. (4.15)
         self.p0_diag = np.array(p0 + ([p0_h**2, p0_ka**2] if estimate_h else []))
-        super().__init__(model, calibrate, model_noise_ohm)
+        super().__init__(model.with_tolerances(PRECISE_TOLERANCES), calibrate, model_noise_ohm)
 
     def reset(self) -> None:
         s0 = self.model.initial_state

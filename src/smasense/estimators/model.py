@@ -48,6 +48,9 @@ PURE_SNAP = 0.02
 # stress, heat balance to 1e-3 K, equilibrium to 1 kPa, δ to 0.1 µm: ten to a hundred
 # times below the noise.
 FILTER_TOLERANCES = (1e-4, 1e-3, 1000.0, 1e-7)
+# the Gaussian filters differentiate the model by finite differences (1 mK, 1 kPa): their
+# model must be converged far below those steps, or the Jacobians are solver noise
+PRECISE_TOLERANCES = (1e-8, 1e-9, 1.0, 1e-13)
 
 
 @njit(cache=True)
@@ -206,6 +209,19 @@ class FilterModel:
         s0.setflags(write=False)
         act = dataclasses.replace(self.actuator, q=q, initial_state=s0)
         return dataclasses.replace(self, actuator=act, resistance_scale=k)
+
+    def with_tolerances(self, tolerances) -> FilterModel:
+        """The same model solved to other tolerances (see ``VWireActuator.from_preset``)."""
+        import dataclasses
+
+        mat = self.actuator.material
+        mat = dataclasses.replace(mat, constants=dataclasses.replace(mat.constants,
+                                                                     tolerance=tolerances[0]))
+        q = np.array(self.actuator.q)
+        q[W.Q_TOL_T], q[W.Q_TOL_SIG], q[W.Q_TOL_D] = tolerances[1:]
+        q.setflags(write=False)
+        act = dataclasses.replace(self.actuator, material=mat, q=q)
+        return dataclasses.replace(self, actuator=act)
 
     @classmethod
     def from_rig(cls, rig: dict) -> FilterModel:

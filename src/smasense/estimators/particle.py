@@ -56,14 +56,21 @@ class CoolingPrior:
     on_bounds: tuple[float, float] = (1.15, C_MAX)
     on_start: tuple[float, float] = (1.15, 3.5)  # c drawn log-uniformly when a fan starts
     reversion_s: float = H_REVERSION_S  # an unobserved c with the fan off returns to 1
+    # Fan starts are proposed at this rate and weighted by prior/proposal, so that the
+    # filter tries a fan far more often than one is expected without changing the prior
+    # (a rare fan would otherwise be found by a handful of particles at best).
+    proposal_on_rate_per_s: float = 1.0
 
     def packed(self, dt: float) -> np.ndarray:
+        p_on = -math.expm1(-self.on_rate_per_s * dt)
+        q_on = max(-math.expm1(-self.proposal_on_rate_per_s * dt), p_on)
         return np.array([
-            -math.expm1(-self.on_rate_per_s * dt), -math.expm1(-self.off_rate_per_s * dt),
+            q_on, -math.expm1(-self.off_rate_per_s * dt),
             self.off_walk, self.on_walk, math.log(self.off_bounds[0]),
             math.log(self.off_bounds[1]), math.log(self.on_bounds[0]),
             math.log(self.on_bounds[1]), math.log(self.on_start[0]), math.log(self.on_start[1]),
             math.exp(-dt / self.reversion_s) if self.reversion_s > 0 else 1.0,
+            math.log(p_on / q_on), math.log1p(-p_on) - math.log1p(-q_on),
         ])
 
 
@@ -81,15 +88,15 @@ def _reflect(u, lo, hi):
 
 @njit(cache=True)
 def cooling_walk(c, regime, prior, z, u_switch, u_start):
-    """One step of the switching walk: returns (c, regime)."""
+    """One step of the switching walk: returns (c, regime, log prior/proposal)."""
     if regime == 0:
         if u_switch < prior[0]:
-            return math.exp(prior[8] + u_start * (prior[9] - prior[8])), 1
+            return math.exp(prior[8] + u_start * (prior[9] - prior[8])), 1, prior[11]
         u = _reflect(prior[10] * math.log(c) + prior[2] * z, prior[4], prior[5])
-        return math.exp(u), 0
+        return math.exp(u), 0, prior[12]
     if u_switch < prior[1]:
-        return math.exp(_reflect(prior[2] * z, prior[4], prior[5])), 0
-    return math.exp(_reflect(math.log(c) + prior[3] * z, prior[6], prior[7])), 1
+        return math.exp(_reflect(prior[2] * z, prior[4], prior[5])), 0, 0.0
+    return math.exp(_reflect(math.log(c) + prior[3] * z, prior[6], prior[7])), 1, 0.0
 LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -106,9 +113,10 @@ def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt,
     failed = 0
     for i in range(n):
         c_h = math.nan
+        correction = 0.0
         if use_h:
-            c_h, reg = cooling_walk(hs[i], regimes[i], prior, noise[i, 2], uniforms[i, 0],
-                                    uniforms[i, 1])
+            c_h, reg, correction = cooling_walk(hs[i], regimes[i], prior, noise[i, 2],
+                                                uniforms[i, 0], uniforms[i, 1])
             out_hs[i] = c_h
             out_regimes[i] = reg
         st = step_state(p, q, states[i], v_sma, c_h, dt, tmp, mat, tan)
@@ -125,7 +133,7 @@ def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt,
             kas[i] = _reflect(kas[i] + q_std[3] * noise[i, 3], KA_BOUNDS[0], KA_BOUNDS[1])
         r_i = measured_resistance(q, out_states[i], kas[i])
         resid = r_meas - r_i
-        loglik[i] = -0.5 * (log_var + resid * resid / var_r)
+        loglik[i] = correction - 0.5 * (log_var + resid * resid / var_r)
     return failed
 
 

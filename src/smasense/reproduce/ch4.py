@@ -25,7 +25,7 @@ from .study_values import study_value
 
 ESTIMATORS = ("ekf", "pf", "ekf-h", "pf-h", "ukf-h")
 QUICK_CASES = ("PH-L-natural", "PC-L-natural", "PH-L-II-medium", "PC-L-V-high")
-QUICK_PARTICLES = 200
+QUICK_PARTICLES = 1000
 LABEL = {"ekf": "EKF", "pf": "PF", "ekf-h": "EKF-h", "pf-h": "PF-h", "ukf-h": "UKF-h",
          "ukf": "UKF"}
 COLOR = {"ekf": "tab:blue", "pf": "tab:green", "ekf-h": "tab:orange", "pf-h": "tab:red",
@@ -125,6 +125,8 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     cases = list(QUICK_CASES) if quick else case_names()
     n_part = particles or (QUICK_PARTICLES if quick else PF_PARTICLES)
     jobs = [EstimationJob(c, e, n_part) for c in cases for e in ESTIMATORS]
+    # the plain UKF is run where every method is compared: natural cooling (Table 4.4)
+    jobs += [EstimationJob(c, "ukf", n_part) for c in cases if c.endswith("natural")]
     results = {(r.job.case, r.job.estimator): r for r in run_grid(jobs, workers, "Ch. 4 runs")}
     rows = []
     for (case, est), r in results.items():
@@ -153,7 +155,7 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
         if len(sub):
             written.extend(write_table(sub[cols], out, stem, title, note=note))
 
-    subset(["PH-L-natural", "PC-L-natural"], ESTIMATORS, "table4_4",
+    subset(["PH-L-natural", "PC-L-natural"], (*ESTIMATORS, "ukf"), "table4_4",
            "Table 4.4: natural cooling")
     subset([f"PH-L-{r}-medium" for r in ROMAN[:3]], ("ekf", "pf"), "table4_5",
            "Table 4.5: PH I-III, medium level, EKF and PF")
@@ -187,7 +189,7 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     for r in failures.itertuples():
         lines.append(f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}")
     forced = table[table.stage != "natural"]
-    for est in ESTIMATORS:
+    for est in (*ESTIMATORS, "ukf"):
         nat = table[(table.stage == "natural") & (table.estimator == est)]
         frc = forced[forced.estimator == est]
         lines.append(f"  {LABEL[est]:6s} natural RMS {nat.rms_pct.max():.2f} % (worst); forced "
