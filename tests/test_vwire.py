@@ -9,7 +9,7 @@ import pytest
 from smasense.experiments import case_scenario, simulate_truth
 from smasense.material import kernels as K
 from smasense.systems import INPUT_WIRE, VWireActuator
-from smasense.systems import vwire as W
+from smasense.systems import coupled as W
 from smasense.thermal import h_forced_cylinder, h_natural
 
 
@@ -20,7 +20,7 @@ def actuator():
 
 def test_initial_state_is_in_equilibrium(actuator):
     s = actuator.initial_state
-    eps, _, sig_eq, _, _ = W._kinematics(actuator.q, 0.0)
+    eps, _, sig_eq, _ = W.kinematics(actuator.q, 0.0, 0.0, 0.0, 0.0, 0.0)
     assert s[K.S_SIG] == pytest.approx(109.05e6)
     assert sig_eq == pytest.approx(s[K.S_SIG], rel=1e-12)
     assert eps == pytest.approx(s[K.S_EPS], rel=1e-12)
@@ -191,4 +191,4 @@ def test_h_scale_replaces_convection_model(actuator):
 def test_delta_from_stress_inverts_equilibrium(actuator):
     for sigma in (109.05e6, 150e6, 250e6):
         d = actuator.delta_from_stress(sigma)
-        assert W._kinematics(actuator.q, d)[2] == pytest.approx(sigma, rel=1e-12)
+        assert W.kinematics(actuator.q, d, 0.0, 0.0, 0.0, 0.0)[2] == pytest.approx(sigma, rel=1e-12)

@@ -19,7 +19,7 @@ from numba import njit
 
 from ..errors import SmasenseError
 from ..material import kernels as K
-from ..systems import vwire as W
+from ..systems import coupled as W
 from .base import Estimator, StepEstimate
 from .gaussian import joseph_update, sigma_points
 from .model import PRECISE_TOLERANCES, FilterModel, measured_resistance, reconstruct, step_state
@@ -113,7 +113,7 @@ class _GaussianEstimator(Estimator):
         s, P = self.s, self.P
         q = self.model.q
         # δ(σ): first-order uncertainty through the equilibrium's slope
-        d_sig = W._kinematics(q, s[W.W_DELTA])[3]
+        d_sig = W.kinematics(q, s[W.W_X], s[W.W_XP], s[W.W_VP], s[W.W_AP], s[W.W_DT])[3]
         sd_sig = math.sqrt(max(P[IS, IS], 0.0))
         est = StepEstimate(
             time_s=self.time, delta_m=s[W.W_DELTA], delta_std=sd_sig / d_sig,

@@ -17,7 +17,7 @@ A state that was fully martensitic or fully austenitic stays so when the new ξ 
 stress perturbation is not a partial transformation (it would only be undone by the next
 step's return mapping, at the cost of a transformation corrector every step).
 
-Process model: one time step of the actuator (``systems.vwire.wire_step``) with the
+Process model: one time step of the actuator (``systems.coupled.system_step``) with the
 measured wire voltage V_SMA as input and the sample period as step; h from h0 + h1 T² or,
 for the ``-h`` filters, h = c (h0 + h1 T²) with the state's factor c. Estimating the factor
 rather than h itself keeps the known temperature dependence of natural convection (3.11)
@@ -39,8 +39,9 @@ from .. import thermal
 from ..errors import InputError
 from ..material import kernels as K
 from ..parameters import load_preset, preset_from_values
-from ..systems import vwire as W
-from ..systems.vwire import INPUT_WIRE, VWireActuator
+from ..systems import coupled as W
+from ..systems.coupled import INPUT_WIRE
+from ..systems.vwire import VWireActuator
 
 PURE_SNAP = 0.02
 # The estimators' process model needs far less precision than the simulated truth: its
@@ -63,8 +64,11 @@ def reconstruct(p, q, s_ref, temp, sigma, out, snap=PURE_SNAP):
     """
     for i in range(W.NW):
         out[i] = s_ref[i]
-    delta = W.delta_from_stress(q, sigma, s_ref[W.W_DELTA])
-    eps = W._kinematics(q, delta)[0]
+    # the equilibrium of the step that led to s_ref (for the manipulator, its Newmark rule
+    # from the previous step: the rebuilt state keeps the same history)
+    xp, vp, ap, step_dt = s_ref[W.W_XP], s_ref[W.W_VP], s_ref[W.W_AP], s_ref[W.W_DT]
+    x = W.coordinate_from_stress(q, sigma, s_ref[W.W_X], xp, vp, ap, step_dt)
+    eps = W.kinematics(q, x, xp, vp, ap, step_dt)[0]
     dt = temp - p[K.P_T0]
     h_t = p[K.P_H]
     den = p[K.P_DS] * sigma + p[K.P_DALPHA] * dt + h_t
@@ -73,24 +77,26 @@ def reconstruct(p, q, s_ref, temp, sigma, out, snap=PURE_SNAP):
     pure = (xi_ref == 0.0 or xi_ref == 1.0) and abs(xi - xi_ref) < snap
     if xi < 0.0 or xi > 1.0 or pure:
         xi = xi_ref if pure else min(1.0, max(0.0, xi))
-        # σ with this ξ: solve σ_material(ε(δ), T, ξ) = σ_eq(δ) for δ
+        # σ with this ξ: solve σ_material(ε(x), T, ξ) = σ_eq(x) for x
         s_x = p[K.P_S_A] + xi * p[K.P_DS]
         alpha = p[K.P_ALPHA_A] + xi * p[K.P_DALPHA]
         for _ in range(50):
-            eps, deps, sig_eq, dsig_eq, _ = W._kinematics(q, delta)
+            eps, deps, sig_eq, dsig_eq = W.kinematics(q, x, xp, vp, ap, step_dt)
             sig_m = (eps - alpha * dt - h_t * xi) / s_x
             f = sig_m - sig_eq
             step = f / (deps / s_x - dsig_eq)
-            delta -= step
+            x -= step
             if abs(step) < 1e-15:
                 break
-        eps, _, sigma, _, _ = W._kinematics(q, delta)
+        eps, _, sigma, _ = W.kinematics(q, x, xp, vp, ap, step_dt)
     out[K.S_SIG] = sigma
     out[K.S_XI] = xi
     out[K.S_EPS_T] = h_t * xi
     out[K.S_EPS] = eps
     out[K.S_T] = temp
-    out[W.W_DELTA] = delta
+    out[W.W_X] = x
+    if q[W.Q_KIND] == W.KIND_MANIPULATOR and step_dt > 0.0:
+        out[W.W_VEL], out[W.W_ACC] = W.newmark(x, xp, vp, ap, step_dt)[:2]
     out[W.W_R] = W.resistance(q, xi, temp, eps)[0]
     return out
 
@@ -113,7 +119,7 @@ def measured_resistance(q, s, k_a):
 
 @njit(cache=True)
 def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
-    """One process-model step from a full state; returns the status of ``wire_step``.
+    """One process-model step from a full state; returns the status of ``system_step``.
 
     ``h_scale``: NaN for the nominal convection h0 + h1 T², else the factor c of
     h = c (h0 + h1 T²) that the ``-h`` filters estimate. A perturbed state (a sigma point,
@@ -121,7 +127,7 @@ def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
     long step from it may fail to converge: the step is then retried as 2, 4, ... 32 equal
     sub-steps with the same input.
     """
-    st = W.wire_step(p, q, s, v_sma, INPUT_WIRE, 0.0, h_scale, dt, out, mat, tan)
+    st = W.system_step(p, q, s, v_sma, INPUT_WIRE, 0.0, h_scale, dt, out, mat, tan)
     if st >= 0:
         return st
     sub = np.empty(W.NW)
@@ -131,7 +137,7 @@ def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
             sub[i] = s[i]
         ok = True
         for _ in range(n):
-            st = W.wire_step(p, q, sub, v_sma, INPUT_WIRE, 0.0, h_scale, dt / n, out, mat, tan)
+            st = W.system_step(p, q, sub, v_sma, INPUT_WIRE, 0.0, h_scale, dt / n, out, mat, tan)
             if st < 0:
                 ok = False
                 break

@@ -37,7 +37,7 @@ import numpy as np
 from numba import njit
 
 from ..material import kernels as K
-from ..systems import vwire as W
+from ..systems import coupled as W
 from .base import Estimator, StepEstimate
 from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
 from .model import FilterModel, measured_resistance, reconstruct, step_state

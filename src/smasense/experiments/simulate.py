@@ -10,7 +10,7 @@ import pandas as pd
 from .. import __version__
 from ..material import kernels as K
 from ..parameters import load_preset
-from ..systems import vwire as W
+from ..systems import coupled as W
 from ..systems.vwire import VWireActuator
 from . import protocols
 from .measurement import first_order_lag, measure

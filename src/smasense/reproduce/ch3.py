@@ -62,7 +62,7 @@ def scenario(seed: int = 3):
 def open_loop_delta(model: FilterModel, v_sma: np.ndarray) -> np.ndarray:
     """The filter's own model stepped at the filter's step with no measurement update."""
     from ..material import kernels as K
-    from ..systems import vwire as W
+    from ..systems import coupled as W
 
     s = np.array(model.initial_state, dtype=float)
     nxt, mat, tan = np.empty(W.NW), np.empty(K.NS), np.empty(K.NT)
