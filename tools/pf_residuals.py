@@ -29,6 +29,8 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=1000)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--margin", type=float, default=4.0, help="seconds shown around the fan")
+    ap.add_argument("--start", type=float, default=0.0, help="without a fan: first time shown")
+    ap.add_argument("--end", type=float, default=1e9, help="without a fan: last time shown")
     args = ap.parse_args()
     run = run_scenario(case_scenario(args.case))
     f = run.frame
@@ -39,28 +41,33 @@ def main() -> None:
     vt, vr = seen.v_total_V.to_numpy(), seen.v_r0_V.to_numpy()
     t = seen.time_s.to_numpy()
     pf.calibrate_resistance(r[:rest_samples(t, vt, pf.calibration_max_s)])
+    angle = "true_theta_rad" in f
+    truth = f.true_theta_rad.to_numpy() if angle else f.true_delta_m.to_numpy()
+    scale, unit = (180.0 / np.pi, "deg") if angle else (1e3, "mm")
     fan = f.fan_level.to_numpy() > 0
-    lo, hi = (t[fan].min() - args.margin, t[fan].max() + args.margin) if fan.any() else (0, 0)
+    lo, hi = ((t[fan].min() - args.margin, t[fan].max() + args.margin) if fan.any()
+              else (args.start, args.end))
     print(f"{args.case}: fan {t[fan].min():.2f}-{t[fan].max():.2f} s" if fan.any() else
           f"{args.case}: no fan")
-    print(" t [s]  resid [ohm]  delta true/PF-h [mm]   T true/PF-h [K]   h true/PF-h   "
+    print(f" t [s]  resid [ohm]  output true/PF-h [{unit}]   T true/PF-h [K]   h true/PF-h   "
           "fan weight   ESS")
     errors = []
     for k in range(1, len(v)):
         est = pf.step(v[k], r[k], vt[k], vr[k])
-        errors.append(est.delta_m - f.true_delta_m.iloc[k])
+        errors.append(est.delta_m - truth[k])
         if k % args.every or not lo <= t[k] <= hi:
             continue
         w = pf._weights()
         r_part = np.array([measured_resistance(pf.model.q, pf.states[i], pf.kas[i])
                            for i in range(pf.n_particles)])
         resid = r[max(0, k - 5):k + 5].mean() - w @ r_part
-        print(f"{t[k]:6.1f}  {resid:+10.3f}   {f.true_delta_m.iloc[k] * 1e3:6.2f} / "
-              f"{est.delta_m * 1e3:5.2f}      {f.true_temperature_K.iloc[k]:6.1f} / "
+        print(f"{t[k]:6.1f}  {resid:+10.3f}   {truth[k] * scale:6.2f} / "
+              f"{est.delta_m * scale:5.2f}      {f.true_temperature_K.iloc[k]:6.1f} / "
               f"{est.temperature_K:6.1f}   {f.true_h_W_m2K.iloc[k]:4.0f} / {est.h_W_m2K:4.0f}"
               f"      {w @ (pf.regimes == 1):5.2f}    {est.ess:5.0f}")
-    rms = np.sqrt(np.mean(np.square(errors))) / f.true_delta_m.max() * 100
-    print(f"RMS over the run: {rms:.2f} % of delta_max")
+    span = truth.max() - truth.min() if angle else np.abs(truth).max()
+    rms = np.sqrt(np.mean(np.square(errors))) / span * 100
+    print(f"RMS over the run: {rms:.2f} % of " + ("theta_span" if angle else "delta_max"))
 
 
 if __name__ == "__main__":

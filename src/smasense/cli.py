@@ -8,6 +8,7 @@ traceback and without leaving a half-written output file.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -188,7 +189,9 @@ def _scenario_from_arg(spec: str):
 
 
 @cli.command()
-@click.option("--system", default="L", show_default=True, help="L: the V-wire actuator.")
+@click.option("--system", default="all", show_default=True,
+              type=click.Choice(["all", "L", "NL"]),
+              help="L: the V-wire actuator (Ch. 4), NL: the rotary manipulator (Ch. 5).")
 @click.option("--show", default=None, metavar="CASE",
               help="Print one case's scenario as TOML (a starting point for your own).")
 def cases(system, show) -> None:
@@ -198,8 +201,9 @@ def cases(system, show) -> None:
     if show is not None:
         click.echo(case_scenario(show).to_toml(), nl=False)
         return
-    for name in case_names(system):
-        click.echo(f"{name:<18} {describe(name)}")
+    for tag in (("L", "NL") if system == "all" else (system,)):
+        for name in case_names(tag):
+            click.echo(f"{name:<18} {describe(name)}")
 
 
 @cli.command()
@@ -220,7 +224,11 @@ def simulate(scenario, out, seed) -> None:
     write_run(run, out)
     f = run.frame
     click.echo(f"{sc.name}: {len(f)} samples over {f.time_s.iloc[-1]:g} s -> {out} "
-               f"(delta max {f.true_delta_m.max() * 1e3:.2f} mm, seed {run.meta['truth']['seed']})")
+               + (f"(theta {math.degrees(f.true_theta_rad.min()):.1f} to "
+                  f"{math.degrees(f.true_theta_rad.max()):.1f} deg"
+                  if "true_theta_rad" in f else
+                  f"(delta max {f.true_delta_m.max() * 1e3:.2f} mm")
+               + f", seed {run.meta['truth']['seed']})")
 
 
 @cli.command()
@@ -258,9 +266,9 @@ def plot(run_file, out, estimates) -> None:
     overlays = {}
     for path in estimates:
         est = read_table(path, "estimate file")
-        for col in ("time_s", "delta_m"):
-            if col not in est.frame:
-                raise InputError(str(path), col, "missing column (not an estimate file?)")
+        if "time_s" not in est.frame or not {"delta_m", "theta_rad"} & set(est.frame.columns):
+            raise InputError(str(path), "time_s/delta_m/theta_rad",
+                             "missing column (not an estimate file?)")
         label = est.meta.get("estimator", {}).get("estimator", path.stem)
         overlays[label if label not in overlays else f"{label} ({path.stem})"] = est.frame
     plot_run(run, out, estimates=overlays)
@@ -301,14 +309,20 @@ def estimate(run_file, name, particles, resampling, seed, out, as_json) -> None:
             "metrics": metrics}
     write_run(RunData(result.frame, meta), out)
     if as_json:
-        keys = ("rms_pct", "max_pct", "rms_m", "max_m")
+        keys = (("rms_pct", "max_pct", "rms_deg", "max_deg") if model.system == "manipulator"
+                else ("rms_pct", "max_pct", "rms_m", "max_m"))
         obj = {k: (metrics[k] if metrics else None) for k in keys}
         obj["seconds"] = result.seconds
         click.echo(json.dumps(obj))
         return
     click.echo(f"{name} on {run_file}: {len(result.frame)} samples -> {out} "
                f"({result.seconds:.2f} s)")
-    if metrics:
+    if metrics and model.system == "manipulator":
+        click.echo(f"  theta error ({metrics['reference']}): RMS {metrics['rms_deg']:.3f} deg "
+                   f"({metrics['rms_pct']:.2f} % of theta_span = "
+                   f"{math.degrees(metrics['theta_span_rad']):.2f} deg), max "
+                   f"{metrics['max_deg']:.3f} deg ({metrics['max_pct']:.2f} %)")
+    elif metrics:
         click.echo(f"  delta error ({metrics['reference']}): RMS {metrics['rms_m'] * 1e3:.3f} mm "
                    f"({metrics['rms_pct']:.2f} % of delta_max = "
                    f"{metrics['delta_max_m'] * 1e3:.2f} mm), max {metrics['max_m'] * 1e3:.3f} mm "
@@ -355,6 +369,25 @@ def reproduce_ch3(out, seed) -> None:
 def reproduce_ch4(out, quick, workers, particles) -> None:
     """Tables 4.4-4.7 and Figs 4.7-4.33: EKF, PF, EKF-h, PF-h, UKF-h on the fan matrix."""
     from .reproduce.ch4 import reproduce_ch4 as run
+
+    if workers is not None and workers < 1:
+        raise InputError("--workers", None, f"must be >= 1, got {workers}")
+    if particles is not None and particles < 2:
+        raise InputError("--particles", None, f"must be >= 2, got {particles}")
+    for line in run(out, quick=quick, workers=workers, particles=particles):
+        click.echo(line)
+
+
+@reproduce.command("ch5")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--quick", is_flag=True, help="A small subset (3 cases), for CI.")
+@click.option("--workers", type=int, default=None,
+              help="Processes for the grid (default: the machine's cores).")
+@click.option("--particles", type=int, default=None,
+              help="Particles for pf and pf-h (default 1000).")
+def reproduce_ch5(out, quick, workers, particles) -> None:
+    """Figs 5.13-5.32 and Table 5.4: the rotary manipulator, PF against PF-h."""
+    from .reproduce.ch5 import reproduce_ch5 as run
 
     if workers is not None and workers < 1:
         raise InputError("--workers", None, f"must be >= 1, got {workers}")

@@ -53,6 +53,11 @@ class ParamSpec:
     required: bool = False
     check: Callable[[Any], str | None] | None = None
     choices: tuple[str, ...] = ()
+    also_in: tuple[str, ...] = ()  # other tables the key may be written in
+
+    @property
+    def groups(self) -> tuple[str, ...]:
+        return (self.group, *self.also_in)
 
 
 def _positive(v: float) -> str | None:
@@ -71,8 +76,10 @@ def _exponent(v: float) -> str | None:
     return None if v >= 1 else f"must be >= 1 (smooth hardening exponent), got {v:g}"
 
 
-def _spec(key, group, unit, description, kind=float, required=False, check=None, choices=()):
-    return ParamSpec(key, group, unit, description, kind, required, check, tuple(choices))
+def _spec(key, group, unit, description, kind=float, required=False, check=None, choices=(),
+          also_in=()):
+    return ParamSpec(key, group, unit, description, kind, required, check, tuple(choices),
+                     tuple(also_in))
 
 
 _SPECS: list[ParamSpec] = [
@@ -151,7 +158,8 @@ _SPECS: list[ParamSpec] = [
     _spec("rho_M1_ohm_m_per_K", "electrical", "ohm m/K",
           "temperature coefficient of martensite resistivity (4.9)"),
     # -- spring-biased V-shaped wire (Table 3.1, Fig. 3.3, NOTES 7) --------------------------
-    _spec("wire_diameter_m", "v_wire", "m", "wire diameter d", check=_positive),
+    _spec("wire_diameter_m", "v_wire", "m", "wire diameter d", check=_positive,
+          also_in=("manipulator",)),
     _spec("wire_length_m", "v_wire", "m", "installed (pre-strained) length of both halves",
           check=_positive),
     _spec("spring_stiffness_N_per_m", "v_wire", "N/m", "bias spring stiffness K_s",
@@ -159,15 +167,38 @@ _SPECS: list[ParamSpec] = [
     _spec("initial_stress_Pa", "v_wire", "Pa", "wire stress in the initial configuration",
           check=_positive),
     _spec("initial_temperature_K", "v_wire", "K", "wire temperature at the start, T_i",
-          check=_positive),
+          check=_positive, also_in=("manipulator",)),
     _spec("D1_m", "v_wire", "m",
           "distance from the apex X to the supports' line along the spring axis (Fig. 3.3)",
           check=_positive),
+    # -- 1-DOF rotary manipulator (Table 5.3, Figs 5.1, 5.3) ------------------------------
+    _spec("link_mass_kg", "manipulator", "kg", "mass of the link M_l", check=_positive),
+    _spec("payload_mass_kg", "manipulator", "kg", "payload mass M_p", check=_non_negative),
+    _spec("link_length_m", "manipulator", "m", "effective length of the link L_l",
+          check=_positive),
+    _spec("wire_offset_m", "manipulator", "m",
+          "offset e of the wire from the link's centre line (its moment arm)", check=_positive),
+    _spec("link_inertia_kg_m2", "manipulator", "kg m^2",
+          "moment of inertia I_l of the link about its axis (Table 5.3 prints kg m^4, NOTES 2)",
+          check=_positive),
+    _spec("torsional_stiffness_N_m_per_rad", "manipulator", "N m/rad",
+          "bias torsional spring K_theta", check=_non_negative),
+    _spec("damping_N_m_s_per_rad", "manipulator", "N m s/rad", "joint damping c",
+          check=_non_negative),
+    _spec("gravity_m_per_s2", "manipulator", "m/s^2", "gravitational acceleration g",
+          check=_non_negative),
+    _spec("unstretched_wire_length_m", "manipulator", "m",
+          "unstretched length L_0 of the wire (Eq. 5.9)", check=_positive),
+    _spec("pulley_radius_m", "manipulator", "m", "radius R_p of pulleys 1 and 3",
+          check=_positive),
+    _spec("initial_angle_rad", "manipulator", "rad",
+          "initial link angle theta_0 from the horizontal, the spring's neutral angle"),
 ]
 
 SCHEMA: Mapping[str, ParamSpec] = MappingProxyType({s.key: s for s in _SPECS})
-GROUPS = ("material", "model", "thermal", "electrical", "v_wire")
-_META_KEYS = {"name", "source", "citation", "description", "notes"}
+GROUPS = ("material", "model", "thermal", "electrical", "v_wire", "manipulator")
+SYSTEM_GROUPS = ("v_wire", "manipulator")
+_META_KEYS = {"name", "source", "citation", "description", "notes", "extends"}
 
 
 def _close(word: str, candidates: Iterable[str]) -> str:
@@ -306,7 +337,7 @@ class Preset:
         }
 
 
-def _parse(data: Mapping[str, Any], where: str, default_name: str) -> Preset:
+def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int = 0) -> Preset:
     meta = data.get("preset", {})
     if not isinstance(meta, Mapping):
         raise ParameterError(where, "preset", "must be a table")
@@ -326,9 +357,20 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str) -> Preset:
             spec = SCHEMA.get(key)
             if spec is None:
                 raise ParameterError(where, f"{group}.{key}", f"unknown key{_close(key, SCHEMA)}")
-            if spec.group != group:
-                raise ParameterError(where, f"{group}.{key}", f"belongs in table [{spec.group}]")
+            if group not in spec.groups:
+                raise ParameterError(where, f"{group}.{key}",
+                                     f"belongs in table [{'] or ['.join(spec.groups)}]")
             values[key] = _coerce(spec, value, where)
+    if "extends" in meta:
+        # a preset that names a base takes every value of it that it does not set itself
+        if _depth > 8:
+            raise ParameterError(where, "preset.extends", "presets extend each other in a loop")
+        base = _load(str(meta["extends"]), _depth + 1)
+        own = {g for g in data if g in SYSTEM_GROUPS}
+        inherited = {k: v for k, v in base.values.items()
+                     if not own or not set(SCHEMA[k].groups) <= set(SYSTEM_GROUPS)
+                     or set(SCHEMA[k].groups) & own}  # not another system's geometry
+        values = {**inherited, **values}
     for spec in SCHEMA.values():
         if spec.required and spec.key not in values:
             raise ParameterError(where, spec.key, "missing value")
@@ -374,30 +416,30 @@ def available_presets() -> list[Preset]:
     return out
 
 
+def _load(text: str, depth: int = 0) -> Preset:
+    shipped = _shipped()
+    if text in shipped:
+        with resources.as_file(shipped[text]) as path:
+            return _parse(_read_toml(path, f"preset {text}"), f"preset {text}", text, depth)
+    if text.endswith(".toml") or Path(text).exists():
+        path = Path(text)
+        if not path.is_file():
+            raise ParameterError(text, None, "no such preset file")
+        return _parse(_read_toml(path, text), text, path.stem, depth)
+    raise ParameterError(
+        "preset", text,
+        f"unknown preset{_close(text, shipped)}; valid: {', '.join(sorted(shipped))} "
+        "(or a path to a .toml file)",
+    )
+
+
 def load_preset(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Preset:
     """Load a shipped preset by name, or a user's TOML file by path, and apply overrides.
 
+    A preset may name another in ``[preset] extends = "NAME"`` and set only what differs.
     An unknown name raises a :class:`ParameterError` that lists the valid names.
     """
-    if isinstance(name_or_path, Preset):
-        preset = name_or_path
-    else:
-        text = str(name_or_path)
-        shipped = _shipped()
-        if text in shipped:
-            with resources.as_file(shipped[text]) as path:
-                preset = _parse(_read_toml(path, f"preset {text}"), f"preset {text}", text)
-        elif text.endswith(".toml") or Path(text).exists():
-            path = Path(text)
-            if not path.is_file():
-                raise ParameterError(text, None, "no such preset file")
-            preset = _parse(_read_toml(path, text), text, path.stem)
-        else:
-            raise ParameterError(
-                "preset", text,
-                f"unknown preset{_close(text, shipped)}; valid: {', '.join(sorted(shipped))} "
-                "(or a path to a .toml file)",
-            )
+    preset = name_or_path if isinstance(name_or_path, Preset) else _load(str(name_or_path))
     return preset.with_overrides(overrides or {})
 
 

@@ -2,7 +2,8 @@
 iterator) and batch over a run file.
 
 Per sample an estimator gives the mean of its state (temperature, stress, and h where it
-is estimated), the derived displacement δ (from σ through the equilibrium 3.28), their
+is estimated), the system's output -- the V-wire's displacement δ (from σ through the
+equilibrium 3.28) or the manipulator's link angle θ (through the equation of motion) --, their
 standard deviations, the log-likelihood increment of the measurement and, for particle
 filters, the effective sample size. The model comes from the run's rig metadata
 (:class:`~smasense.estimators.model.FilterModel`); truth columns are dropped before an
@@ -25,6 +26,9 @@ from .model import FilterModel, check_inputs
 
 @dataclass
 class StepEstimate:
+    """One sample's estimate. ``delta_m``/``delta_std`` hold the system's output coordinate:
+    δ in metres for the V-wire, θ in radians for the manipulator (named so in the tables)."""
+
     time_s: float
     delta_m: float
     delta_std: float
@@ -144,9 +148,10 @@ class Estimator(ABC):
         rows = [e.__dict__.copy() for e in self.filter(run)]
         seconds = time.perf_counter() - t0
         frame = pd.DataFrame(rows)
+        name, prior = self.model.output_column, self.model.prior_column
         out = pd.DataFrame({
             "time_s": frame.time_s,
-            "delta_m": frame.delta_m, "delta_m_std": frame.delta_std,
+            name: frame.delta_m, f"{name}_std": frame.delta_std,
             "temperature_K": frame.temperature_K, "temperature_K_std": frame.temperature_std,
             "stress_Pa": frame.stress_Pa, "stress_Pa_std": frame.stress_std,
         })
@@ -154,7 +159,7 @@ class Estimator(ABC):
             out["h_W_m2K"] = frame.h_W_m2K
             out["h_W_m2K_std"] = frame.h_std
         if not frame.delta_prior_m.isna().all():
-            out["delta_prior_m"] = frame.delta_prior_m
+            out[prior] = frame.delta_prior_m
         out["loglik"] = frame.loglik
         if not frame.ess.isna().all():
             out["ess"] = frame.ess
@@ -170,20 +175,31 @@ class Estimator(ABC):
 
 
 def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
-    """RMS and maximum δ error (true root mean square, NOTES 1), in metres and in % of
-    δ_max, the largest displacement of the run's reference (truth, else laser)."""
+    """RMS and maximum error of the output (true root mean square, NOTES 1) against the
+    run's reference (truth, else the laser or encoder).
+
+    V-wire: in metres and in % of δ_max, the largest displacement of the reference. The
+    manipulator: in radians, degrees and % of θ_span, the reference's range of angles.
+    """
     f = run.frame
-    if "true_delta_m" in f:
-        ref = f.true_delta_m.to_numpy(float)
-    elif "measured_delta_m" in f:
-        ref = f.measured_delta_m.to_numpy(float)
+    angle = "theta_rad" in result.frame
+    for ref_col in (("true_theta_rad", "measured_theta_rad") if angle
+                    else ("true_delta_m", "measured_delta_m")):
+        if ref_col in f:
+            break
     else:
         return None
-    err = result.frame.delta_m.to_numpy(float) - ref
-    delta_max = float(np.max(np.abs(ref)))
+    ref = f[ref_col].to_numpy(float)
+    err = result.frame["theta_rad" if angle else "delta_m"].to_numpy(float) - ref
     rms = float(np.sqrt(np.mean(err**2)))
     mx = float(np.max(np.abs(err)))
+    if angle:
+        span = float(np.max(ref) - np.min(ref))
+        return {"rms_rad": rms, "max_rad": mx, "rms_deg": float(np.degrees(rms)),
+                "max_deg": float(np.degrees(mx)), "rms_pct": 100 * rms / span,
+                "max_pct": 100 * mx / span, "theta_span_rad": span,
+                "seconds": result.seconds, "reference": ref_col}
+    delta_max = float(np.max(np.abs(ref)))
     return {"rms_m": rms, "max_m": mx, "rms_pct": 100 * rms / delta_max,
             "max_pct": 100 * mx / delta_max, "delta_max_m": delta_max,
-            "seconds": result.seconds, "reference": "true_delta_m" if "true_delta_m" in f
-            else "measured_delta_m"}
+            "seconds": result.seconds, "reference": ref_col}

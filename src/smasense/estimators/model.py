@@ -41,7 +41,10 @@ from ..material import kernels as K
 from ..parameters import load_preset, preset_from_values
 from ..systems import coupled as W
 from ..systems.coupled import INPUT_WIRE
+from ..systems.manipulator import Manipulator
 from ..systems.vwire import VWireActuator
+
+SYSTEMS = {"v-wire": VWireActuator, "manipulator": Manipulator}
 
 PURE_SNAP = 0.02
 # The estimators' process model needs far less precision than the simulated truth: its
@@ -151,9 +154,10 @@ def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
 
 @dataclass(frozen=True)
 class FilterModel:
-    """What every estimator of the V-wire is built from (never from truth columns)."""
+    """What every estimator is built from (never from truth columns): the actuator (V-wire
+    or manipulator) with its nominal preset, the sample period and the divider."""
 
-    actuator: VWireActuator
+    actuator: VWireActuator | Manipulator
     dt: float
     r0: float
     v_total_noise: float
@@ -172,6 +176,19 @@ class FilterModel:
     @property
     def initial_state(self) -> np.ndarray:
         return self.actuator.initial_state
+
+    @property
+    def system(self) -> str:
+        return "manipulator" if isinstance(self.actuator, Manipulator) else "v-wire"
+
+    @property
+    def output_column(self) -> str:
+        """The estimate table's name for the output: δ [m] or the link angle θ [rad]."""
+        return "theta_rad" if self.system == "manipulator" else "delta_m"
+
+    @property
+    def prior_column(self) -> str:
+        return "theta_prior_rad" if self.system == "manipulator" else "delta_prior_m"
 
     @property
     def h_nominal(self) -> float:
@@ -232,9 +249,10 @@ class FilterModel:
     @classmethod
     def from_rig(cls, rig: dict) -> FilterModel:
         """The nominal model of a run: preset values and rig settings from its metadata."""
-        if rig.get("system", "v-wire") != "v-wire":
+        system = rig.get("system", "v-wire")
+        if system not in SYSTEMS:
             raise InputError("run metadata", "rig.system",
-                             f"no estimator model for system {rig.get('system')!r} yet")
+                             f"unknown system {system!r}; valid: {', '.join(SYSTEMS)}")
         name = rig.get("preset", "wire-table4.3")
         values = rig.get("preset_values")
         if values:
@@ -247,7 +265,7 @@ class FilterModel:
         if not rate or not rate > 0:
             raise InputError("run metadata", "rig.sample_rate_Hz", "missing or not > 0")
         r0 = float(rig.get("series_resistor_ohm", 5.0))
-        act = VWireActuator.from_preset(
+        act = SYSTEMS[system].from_preset(
             preset, ambient_temperature=rig.get("ambient_temperature_K"), series_resistor=r0,
             model=rig.get("model") or "modified", hardening=rig.get("hardening"),
             yield_function=rig.get("yield"), tolerances=FILTER_TOLERANCES)

@@ -229,7 +229,7 @@ class ParticleFilter(Estimator):
                  q_temperature: float = 0.01, q_stress: float = 0.1e6, q_h: float = 0.05,
                  p0_h: float = 0.02, cooling_prior: CoolingPrior | None = None,
                  injection_rate: float | None = None, p0_ka: float = 0.005,
-                 q_ka: float = 2e-4, estimate_austenite_scale: bool | None = None,
+                 q_ka: float = 5e-5, estimate_austenite_scale: bool | None = None,
                  calibrate: bool = True, model_noise_ohm: float | None = 0.2):
         if n_particles < 2:
             from ..errors import InputError

@@ -1,17 +1,23 @@
-"""The study's forced-cooling test matrix as named cases (Tables 4.1, 4.2; NOTES 9).
+"""The study's forced-cooling test matrices as named cases (Tables 4.1, 4.2, 5.1, 5.2;
+NOTES 9).
 
 Names: ``PH-L-natural``, ``PC-L-natural`` and ``{PH,PC}-L-{I..IX}-{low,medium,high}``
-(PH: the partial-heating protocol, PC: partial cooling, L: the linear V-wire system).
+(PH: the partial-heating protocol, PC: partial cooling, L: the linear V-wire system);
+``PH-NL-natural``, ``PC-NL-natural``, ``{PH,PC}-NL-{I..VI}-{low,medium,high}`` (NL: the
+non-linear rotary manipulator, with the triangular protocols of Fig. 5.11) and
+``NP-natural``, the manipulator set up at θ0 = -5.8° for non-proportional loading
+(Sec. 5.7.3).
 
 Fan times are defined on the *natural* response of the same protocol (no fan), in the
 first partial transformation (the first partial-heating triangle, or the first cooling
-dip):
+dip), on the system's coordinate (δ, or the link angle θ):
 
 - I-III, **peak**: the fan starts at the displacement maximum of that triangle (PH) or the
   minimum of that dip (PC);
 - IV-VI, **transient**: it starts when the displacement, on its way to that extreme, has
   covered half of the way from its value at the start of the window;
-- VII-IX, **boundary**: it starts half-way in time between the transient and peak instants;
+- VII-IX, **boundary**: it starts half-way in time between the transient and peak instants
+  (the V-wire only; the manipulator's matrix has I-VI, Tables 5.1 and 5.2);
 - within each group the fan runs 1 s, 3 s and 5 s (I, II, III; IV, V, VI; VII, VIII, IX),
   at the level of the name: low, medium, high = the fan at 4, 8, 12 V (860, 1778,
   2637 rpm).
@@ -37,8 +43,16 @@ from .scenario import FAN_LEVELS, FanEvent, Scenario
 ROMAN = ("I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX")
 GROUPS = {"peak": ROMAN[0:3], "transient": ROMAN[3:6], "boundary": ROMAN[6:9]}
 DURATIONS_S = (1.0, 3.0, 5.0)
-PROTOCOL_OF = {"PH": "partial-heating", "PC": "partial-cooling"}
-SYSTEM_TAG = {"L": "v-wire"}
+SYSTEM_TAG = {"L": "v-wire", "NL": "manipulator"}
+PROTOCOLS_OF_SYSTEM = {
+    "L": {"PH": "partial-heating", "PC": "partial-cooling"},
+    "NL": {"PH": "triangular-partial-heating", "PC": "triangular-partial-cooling"},
+}
+PROTOCOL_OF = PROTOCOLS_OF_SYSTEM["L"]
+ROMAN_OF_SYSTEM = {"L": ROMAN, "NL": ROMAN[:6]}
+PRESET_OF_SYSTEM = {"L": "wire-table4.3", "NL": "manipulator-table5.3"}
+NP_CASE = "NP-natural"
+NP_PRESET = "manipulator-np"
 # The virtual wire is not the nominal one: natural convection a few percent off, and a
 # resistance a few percent higher than nominal -- mostly a common factor (diameter and
 # length tolerances, the batch's resistivity), with the two phases' ratio off by 0.5 %.
@@ -48,7 +62,6 @@ TRUTH_OVERRIDES = (
     ("rho_A0_ohm_m", 1.03),
     ("rho_M0_ohm_m", 1.025),
 )
-DEFAULT_PRESET = "wire-table4.3"
 
 
 def _seed(name: str) -> int:
@@ -56,10 +69,18 @@ def _seed(name: str) -> int:
 
 
 def natural_scenario(proto: str, system: str = "L") -> Scenario:
-    protocol = PROTOCOL_OF[proto]
+    if proto == "NP":
+        return Scenario(
+            name=NP_CASE, system="manipulator", preset=NP_PRESET,
+            description="manipulator at theta0 = -5.8 deg, one slow ramp past the angle of "
+                        "largest wire stress (non-proportional loading), natural cooling",
+            voltage_protocol="non-proportional",
+            voltage_points=tuple(protocols.protocol_points("non-proportional")),
+            seed=_seed(NP_CASE), truth_overrides=TRUTH_OVERRIDES)
+    protocol = PROTOCOLS_OF_SYSTEM[system][proto]
     name = f"{proto}-{system}-natural"
     return Scenario(
-        name=name, system=SYSTEM_TAG[system], preset=DEFAULT_PRESET,
+        name=name, system=SYSTEM_TAG[system], preset=PRESET_OF_SYSTEM[system],
         description=f"{protocol} protocol, natural cooling (no fan)",
         voltage_protocol=protocol, voltage_points=tuple(protocols.protocol_points(protocol)),
         seed=_seed(name), truth_overrides=TRUTH_OVERRIDES,
@@ -90,22 +111,27 @@ def anchors(proto: str, system: str = "L") -> dict[str, float]:
 
 def case_names(system: str = "L") -> list[str]:
     names = []
-    for proto in PROTOCOL_OF:
+    for proto in PROTOCOLS_OF_SYSTEM[system]:
         names.append(f"{proto}-{system}-natural")
-        for roman in ROMAN:
+        for roman in ROMAN_OF_SYSTEM[system]:
             for level in FAN_LEVELS:
                 names.append(f"{proto}-{system}-{roman}-{level}")
+    if system == "NL":
+        names.append(NP_CASE)
     return names
 
 
 def describe(name: str) -> str:
+    if name == NP_CASE:
+        return "manipulator at -5.8 deg, non-proportional loading (stress peaks mid-stroke)"
     proto, system, kind, *rest = name.split("-")
-    protocol = PROTOCOL_OF[proto]
+    protocol = PROTOCOLS_OF_SYSTEM[system][proto]
     if kind == "natural":
         return f"{protocol}, natural cooling"
     group = next(g for g, members in GROUPS.items() if kind in members)
     duration = DURATIONS_S[GROUPS[group].index(kind)]
-    where = {"peak": "at the displacement " + ("maximum" if proto == "PH" else "minimum"),
+    what = "angle" if system == "NL" else "displacement"
+    where = {"peak": f"at the {what} " + ("maximum" if proto == "PH" else "minimum"),
              "transient": "during the transformation",
              "boundary": "between transformation and " + ("maximum" if proto == "PH"
                                                           else "minimum")}[group]
@@ -116,9 +142,13 @@ def describe(name: str) -> str:
 def case_scenario(name: str) -> Scenario:
     """The scenario of a named case (unknown names list the valid pattern)."""
     parts = name.split("-")
-    valid = ("valid: PH-L-natural, PC-L-natural, {PH,PC}-L-{I..IX}-{low,medium,high}; "
+    valid = ("valid: {PH,PC}-L-natural, {PH,PC}-L-{I..IX}-{low,medium,high}, "
+             "{PH,PC}-NL-natural, {PH,PC}-NL-{I..VI}-{low,medium,high}, NP-natural; "
              "see `smasense cases`")
-    if len(parts) not in (3, 4) or parts[0] not in PROTOCOL_OF or parts[1] not in SYSTEM_TAG:
+    if name == NP_CASE:
+        return natural_scenario("NP", "NL")
+    if (len(parts) not in (3, 4) or parts[1] not in SYSTEM_TAG
+            or parts[0] not in PROTOCOLS_OF_SYSTEM[parts[1]]):
         raise InputError("case", name, f"unknown case; {valid}")
     proto, system = parts[0], parts[1]
     base = natural_scenario(proto, system)
@@ -127,7 +157,7 @@ def case_scenario(name: str) -> Scenario:
             raise InputError("case", name, f"unknown case; {valid}")
         return base
     roman, level = parts[2], parts[3]
-    if roman not in ROMAN or level not in FAN_LEVELS:
+    if roman not in ROMAN_OF_SYSTEM[system] or level not in FAN_LEVELS:
         raise InputError("case", name, f"unknown case; {valid}")
     group = next(g for g, members in GROUPS.items() if roman in members)
     duration = DURATIONS_S[GROUPS[group].index(roman)]

@@ -7,7 +7,11 @@
   R_sma = R0 (V_t - V_r) / V_r (3.51) and V_SMA = V_t - V_r;
 - the laser displacement sensor gives a voltage, δ = 25 mm/V · (V_out - V_i) (3.50), with
   V_i the mean reading over the first 0.5 s at rest;
-- a fine thermocouple reads the wire temperature with a first-order lag and noise.
+- a fine thermocouple reads the wire temperature with a first-order lag and noise;
+- the manipulator's rotary encoder gives 0.5-4.5 V over 0-320°, θ = 80 (V_out - V_i) in
+  degrees (5.28), with V_i the mean reading over the first 0.5 s at rest (so the measured
+  angle is relative to θ_0, to which it is added back); its force sensor gives the force
+  along the wire (F_z of the calibrated 6-axis sensor) with noise.
 """
 
 from __future__ import annotations
@@ -46,33 +50,57 @@ def first_order_lag(signal: np.ndarray, dt: float, tau: float) -> np.ndarray:
     return out
 
 
-def measure(rig: Rig, rng: np.random.Generator, v_total: np.ndarray, r_true: np.ndarray,
-            delta_true: np.ndarray, temp_lagged: np.ndarray, sample_rate: float) -> dict:
-    """Sample every channel; returns the run-file columns the rig produces."""
+def measure_divider(rig: Rig, rng: np.random.Generator, v_total: np.ndarray,
+                    r_true: np.ndarray) -> dict:
+    """The two divider channels and what the rig derives from them (3.51)."""
     n = v_total.size
     v_r_true = divider_voltages(v_total, r_true, rig.series_resistor_ohm)
     noise_t = rng.standard_normal(n) * rig.v_total_noise_V
     noise_r = rng.standard_normal(n) * rig.v_r0_noise_V
-    noise_l = rng.standard_normal(n) * rig.laser_noise_V
-    noise_tc = rng.standard_normal(n) * rig.thermocouple_noise_K
     v_t = quantize(v_total + noise_t, rig.v_total_range_V, rig.adc_bits)
     v_r = quantize(v_r_true + noise_r, rig.v_r0_range_V, rig.adc_bits)
-    laser = quantize(rig.laser_zero_V + delta_true * 1e3 / rig.laser_gain_mm_per_V + noise_l,
-                     10.0, rig.adc_bits)
-    n0 = max(1, int(round(0.5 * sample_rate)))
-    v_i = laser[:n0].mean()
     with np.errstate(divide="ignore", invalid="ignore"):
         r_sma = np.where(v_r > 0, resistance_from_channels(v_t, v_r, rig.series_resistor_ohm),
                          np.nan)
-    return {
-        "v_total_V": v_t,
-        "v_r0_V": v_r,
-        "v_sma_V": v_t - v_r,
-        "r_sma_ohm": r_sma,
-        "v_laser_V": laser,
-        "measured_delta_m": rig.laser_gain_mm_per_V * (laser - v_i) * 1e-3,
-        "measured_temperature_K": temp_lagged + noise_tc,
-    }
+    return {"v_total_V": v_t, "v_r0_V": v_r, "v_sma_V": v_t - v_r, "r_sma_ohm": r_sma}
+
+
+def _zeroed(volts: np.ndarray, sample_rate: float) -> np.ndarray:
+    """Reading minus its mean over the first 0.5 s at rest."""
+    n0 = max(1, int(round(0.5 * sample_rate)))
+    return volts - volts[:n0].mean()
+
+
+def measure(rig: Rig, rng: np.random.Generator, v_total: np.ndarray, r_true: np.ndarray,
+            delta_true: np.ndarray, temp_lagged: np.ndarray, sample_rate: float) -> dict:
+    """The V-wire rig: divider, laser (3.50) and thermocouple."""
+    n = v_total.size
+    cols = measure_divider(rig, rng, v_total, r_true)
+    noise_l = rng.standard_normal(n) * rig.laser_noise_V
+    noise_tc = rng.standard_normal(n) * rig.thermocouple_noise_K
+    laser = quantize(rig.laser_zero_V + delta_true * 1e3 / rig.laser_gain_mm_per_V + noise_l,
+                     10.0, rig.adc_bits)
+    cols["v_laser_V"] = laser
+    cols["measured_delta_m"] = rig.laser_gain_mm_per_V * _zeroed(laser, sample_rate) * 1e-3
+    cols["measured_temperature_K"] = temp_lagged + noise_tc
+    return cols
+
+
+def measure_manipulator(rig: Rig, rng: np.random.Generator, v_total: np.ndarray,
+                        r_true: np.ndarray, theta_true: np.ndarray, theta0: float,
+                        force_true: np.ndarray, sample_rate: float) -> dict:
+    """The manipulator rig: divider, rotary encoder (5.28) and force sensor."""
+    n = v_total.size
+    cols = measure_divider(rig, rng, v_total, r_true)
+    noise_e = rng.standard_normal(n) * rig.encoder_noise_V
+    noise_f = rng.standard_normal(n) * rig.force_noise_N
+    encoder = quantize(rig.encoder_zero_V + np.degrees(theta_true - theta0)
+                       / rig.encoder_gain_deg_per_V + noise_e, 10.0, rig.adc_bits)
+    cols["v_encoder_V"] = encoder
+    cols["measured_theta_rad"] = theta0 + np.radians(rig.encoder_gain_deg_per_V
+                                                     * _zeroed(encoder, sample_rate))
+    cols["measured_force_N"] = force_true + noise_f
+    return cols
 
 
 def resistance_noise_std(rig: Rig, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:

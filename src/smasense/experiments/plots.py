@@ -42,7 +42,8 @@ def shade_fan(ax, run: RunData) -> None:
 
 def plot_run(run: RunData, path: str | Path, title: str | None = None,
              estimates: dict[str, object] | None = None) -> Path:
-    """Four panels against time, fan intervals shaded; ``estimates`` adds δ and T curves."""
+    """Four panels against time, fan intervals shaded: voltages, resistance, the output (δ,
+    or the manipulator's θ) and the temperature; ``estimates`` adds their estimates."""
     f = run.frame
     t = f.time_s.to_numpy()
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
@@ -56,13 +57,17 @@ def plot_run(run: RunData, path: str | Path, title: str | None = None,
         ax.plot(t, f.true_r_sma_ohm, color="k", lw=0.8, ls="--", label="true")
     ax.set_ylabel("resistance [Ω]")
     ax = axes[2]
-    if "measured_delta_m" in f:
-        ax.plot(t, f.measured_delta_m * 1e3, color="0.5", lw=0.8, label="laser")
-    if "true_delta_m" in f:
-        ax.plot(t, f.true_delta_m * 1e3, color="k", lw=1.2, label="true")
+    angle = "true_theta_rad" in f or "measured_theta_rad" in f
+    col, scale, sensor, label = (("theta_rad", 180.0 / np.pi, "encoder", "link angle θ [°]")
+                                 if angle else ("delta_m", 1e3, "laser", "displacement δ [mm]"))
+    if f"measured_{col}" in f:
+        ax.plot(t, f[f"measured_{col}"] * scale, color="0.5", lw=0.8, label=sensor)
+    if f"true_{col}" in f:
+        ax.plot(t, f[f"true_{col}"] * scale, color="k", lw=1.2, label="true")
     for name, est in (estimates or {}).items():
-        ax.plot(est["time_s"], np.asarray(est["delta_m"]) * 1e3, lw=1.2, label=name)
-    ax.set_ylabel("displacement δ [mm]")
+        if col in est:
+            ax.plot(est["time_s"], np.asarray(est[col]) * scale, lw=1.2, label=name)
+    ax.set_ylabel(label)
     ax = axes[3]
     if "measured_temperature_K" in f:
         ax.plot(t, f.measured_temperature_K - 273.15, color="0.5", lw=0.8, label="thermocouple")

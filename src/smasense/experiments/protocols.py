@@ -12,6 +12,11 @@ are the voltage of the supply across wire plus R0 = 5 Ω (0-20 V), as turning po
   (to 12.5, 11 and 9.5 V) that stop the forward transformation part-way (ξ rises to 0.07,
   0.22 and 0.50), then full heating again and a full cool-down.
 
+- ``triangular-partial-heating``, ``triangular-partial-cooling``: the manipulator's
+  triangular versions (Fig. 5.11), levels chosen on the Table 5.3 set-up;
+- ``non-proportional``: one slow ramp that takes the manipulator, set up at θ0 = -5.8°,
+  past the angle of largest wire stress and back (Fig. 5.32a).
+
 At rest the supply stays at 1 V, not 0 V: the divider then still measures the wire's
 resistance (R_sma = R0 (V_t - V_r)/V_r needs V_r > 0), while heating the wire by well under
 1 K. Every level is a keyword argument, so a scenario can scale or reshape a protocol.
@@ -55,9 +60,57 @@ def partial_cooling(full_v: float = FULL_V, dips_v=(12.5, 11.0, 9.5), rest_v: fl
     return pts
 
 
+def triangular_partial_heating(full_v: float = FULL_V, peaks_v=(19.0, 18.0, 17.0),
+                               rest_v: float = REST_V, ramp_s: float = 20.0,
+                               full_hold_s: float = 10.0, pause_s: float = 5.0):
+    """Fig. 5.11 (a): a triangle to the supply's maximum (held ``full_hold_s`` so that the
+    link reaches its full stroke, about -7°), then triangles of decreasing height, each up
+    and down in ``ramp_s`` (on Table 5.3 the link then peaks at about -18°, -24°, -29°)."""
+    pts = [(0.0, rest_v), (pause_s, rest_v)]
+    t = pause_s
+    for i, peak in enumerate((full_v, *peaks_v)):
+        hold = full_hold_s if i == 0 else 0.0
+        pts.append((t + ramp_s, peak))
+        if hold > 0:
+            pts.append((t + ramp_s + hold, peak))
+        pts += [(t + 2 * ramp_s + hold, rest_v), (t + 2 * ramp_s + hold + pause_s, rest_v)]
+        t += 2 * ramp_s + hold + pause_s
+    pts.append((t + 2 * pause_s, rest_v))
+    return pts
+
+
+def triangular_partial_cooling(full_v: float = FULL_V, dips_v=(16.5, 15.0, 13.5),
+                               rest_v: float = REST_V, ramp_s: float = 20.0,
+                               dip_ramp_s: float = 12.0, hold_s: float = 10.0,
+                               pause_s: float = 5.0):
+    """Fig. 5.11 (b): up to the maximum (held ``hold_s``), triangular dips of increasing
+    depth back to it (each followed by ``hold_s`` at the maximum), then down to rest."""
+    pts = [(0.0, rest_v), (pause_s, rest_v), (pause_s + ramp_s, full_v),
+           (pause_s + ramp_s + hold_s, full_v)]
+    t = pause_s + ramp_s + hold_s
+    for dip in dips_v:
+        pts += [(t + dip_ramp_s, dip), (t + 2 * dip_ramp_s, full_v),
+                (t + 2 * dip_ramp_s + hold_s, full_v)]
+        t += 2 * dip_ramp_s + hold_s
+    pts += [(t + ramp_s, rest_v), (t + ramp_s + 3 * pause_s, rest_v)]
+    return pts
+
+
+def non_proportional(peak_v: float = 20.0, rest_v: float = REST_V, ramp_s: float = 40.0,
+                     hold_s: float = 15.0, pause_s: float = 5.0):
+    """Fig. 5.32 (a): one slow heating ramp that takes the link past the angle of largest
+    wire stress, a hold, and a slow ramp back (the manipulator set up at θ0 = -5.8°)."""
+    return [(0.0, rest_v), (pause_s, rest_v), (pause_s + ramp_s, peak_v),
+            (pause_s + ramp_s + hold_s, peak_v), (pause_s + 2 * ramp_s + hold_s, rest_v),
+            (2 * pause_s + 2 * ramp_s + hold_s + 10.0, rest_v)]
+
+
 PROTOCOLS = {
     "partial-heating": partial_heating,
     "partial-cooling": partial_cooling,
+    "triangular-partial-heating": triangular_partial_heating,
+    "triangular-partial-cooling": triangular_partial_cooling,
+    "non-proportional": non_proportional,
 }
 
 
@@ -87,13 +140,13 @@ def partial_windows(name: str, points) -> list[tuple[float, float]]:
     t = [p[0] for p in points]
     v = [p[1] for p in points]
     windows = []
-    if name == "partial-heating":
+    if name in ("partial-heating", "triangular-partial-heating"):
         full = max(v)
         after_full = max(i for i, x in enumerate(v) if x == full) + 1
         for i in range(after_full + 1, len(v) - 1):
             if v[i] > v[i - 1] and v[i] > v[i + 1]:
                 windows.append((t[i - 1], t[i + 1]))
-    elif name == "partial-cooling":
+    elif name in ("partial-cooling", "triangular-partial-cooling"):
         full = max(v)
         for i in range(1, len(v) - 1):
             if v[i] < v[i - 1] and v[i] < v[i + 1] and v[i - 1] == full and v[i + 1] == full:

@@ -3,8 +3,8 @@
 ```toml
 [scenario]
 name = "my-run"
-system = "v-wire"               # the spring-biased V-wire actuator (Chs 3-4)
-preset = "wire-table4.3"        # shipped name or path to a preset TOML
+system = "v-wire"               # the spring-biased V-wire (Chs 3-4) or "manipulator" (Ch. 5)
+preset = "wire-table4.3"        # shipped name or path (default: manipulator-table5.3 for it)
 duration_s = 200.0              # default: the end of the voltage profile
 time_step_s = 0.01              # simulation step of the truth
 sample_rate_Hz = 20.0           # the DAQ's rate; 1/rate must be a multiple of the step
@@ -47,7 +47,8 @@ from ..errors import InputError
 from ..parameters import SCHEMA
 from . import protocols
 
-SYSTEMS = ("v-wire",)
+SYSTEMS = ("v-wire", "manipulator")
+DEFAULT_PRESETS = {"v-wire": "wire-table4.3", "manipulator": "manipulator-table5.3"}
 FAN_LEVELS = ("low", "medium", "high")
 FAN_LEVEL_CODE = {"off": 0, "low": 1, "medium": 2, "high": 3, "custom": 4}
 # fan speeds at 4, 8 and 12 V (Sec. 4.7); the air speed at the wire scales with rpm
@@ -81,7 +82,8 @@ class FanModel:
 
 @dataclass(frozen=True)
 class Rig:
-    """Divider, DAQ channels (NI 9219-like) and the laser and thermocouple channels."""
+    """Divider, DAQ channels (NI 9219-like); the V-wire rig's laser and thermocouple, the
+    manipulator's rotary encoder and force sensor."""
 
     series_resistor_ohm: float = 5.0
     v_total_noise_V: float = 2e-3
@@ -92,6 +94,10 @@ class Rig:
     laser_noise_V: float = 4e-4  # 10 µm resolution of the optoNCDT 1402 at 25 mm/V
     laser_gain_mm_per_V: float = 25.0  # Eq. (3.50)
     laser_zero_V: float = 1.0
+    encoder_noise_V: float = 1e-3  # JT22 rotary encoder on the NI 9219: 0.08 deg rms
+    encoder_gain_deg_per_V: float = 80.0  # Eq. (5.28): 320 deg over 0.5-4.5 V
+    encoder_zero_V: float = 1.5
+    force_noise_N: float = 0.02  # ATI Gamma SI-65-5, F_z resolution about 1/80 N
     thermocouple_noise_K: float = 0.5
     thermocouple_time_constant_s: float = 0.1
 
@@ -242,7 +248,7 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
     head = r.table(data, "scenario", SCENARIO_KEYS, required=True)
     name = r.string(head, "scenario", "name", default=Path(source).stem)
     system = r.string(head, "scenario", "system", "v-wire", SYSTEMS)
-    preset = r.string(head, "scenario", "preset", "wire-table4.3")
+    preset = r.string(head, "scenario", "preset", DEFAULT_PRESETS[system])
     model = r.string(head, "scenario", "model", "modified")
     time_step = r.number(head, "scenario", "time_step_s", 0.01, positive=True)
     rate = r.number(head, "scenario", "sample_rate_Hz", 20.0, positive=True)
@@ -347,9 +353,9 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
                 r.fail("rig.adc_bits", f"must lie in 8-32, got {bits}")
             rig_values[key] = bits
         elif key in ("series_resistor_ohm", "v_total_range_V", "v_r0_range_V",
-                     "laser_gain_mm_per_V"):
+                     "laser_gain_mm_per_V", "encoder_gain_deg_per_V"):
             rig_values[key] = r.number(rg, "rig", key, default, positive=True)
-        elif key == "laser_zero_V":
+        elif key in ("laser_zero_V", "encoder_zero_V"):
             rig_values[key] = r.number(rg, "rig", key, default)
         else:
             rig_values[key] = r.number(rg, "rig", key, default, non_negative=True)

@@ -11,9 +11,10 @@ from .. import __version__
 from ..material import kernels as K
 from ..parameters import load_preset
 from ..systems import coupled as W
+from ..systems.manipulator import Manipulator
 from ..systems.vwire import VWireActuator
 from . import protocols
-from .measurement import first_order_lag, measure
+from .measurement import first_order_lag, measure, measure_manipulator
 from .runfile import FORMAT, RunData
 from .scenario import FAN_LEVEL_CODE, Scenario
 
@@ -30,7 +31,8 @@ class Truth:
 
     @property
     def delta(self) -> np.ndarray:
-        return self.states[:, W.W_DELTA]
+        """The system's coordinate: δ [m] (V-wire) or θ [rad] (manipulator)."""
+        return self.states[:, W.W_X]
 
 
 def truth_preset(scenario: Scenario):
@@ -47,9 +49,12 @@ def truth_preset(scenario: Scenario):
     return base.with_overrides(changed, where=f"truth_overrides of {scenario.name}")
 
 
-def build_actuator(scenario: Scenario, truth: bool) -> VWireActuator:
+SYSTEM_CLASSES = {"v-wire": VWireActuator, "manipulator": Manipulator}
+
+
+def build_actuator(scenario: Scenario, truth: bool) -> VWireActuator | Manipulator:
     preset = truth_preset(scenario) if truth else load_preset(scenario.preset)
-    return VWireActuator.from_preset(
+    return SYSTEM_CLASSES[scenario.system].from_preset(
         preset, ambient_temperature=scenario.ambient_temperature_K,
         series_resistor=scenario.rig.series_resistor_ohm, model=scenario.model,
         hardening=scenario.hardening, yield_function=scenario.yield_function)
@@ -75,7 +80,8 @@ def fan_schedule(scenario: Scenario, times: np.ndarray) -> tuple[np.ndarray, np.
     return speed, level
 
 
-def simulate_truth(scenario: Scenario, actuator: VWireActuator | None = None) -> Truth:
+def simulate_truth(scenario: Scenario,
+                   actuator: VWireActuator | Manipulator | None = None) -> Truth:
     actuator = actuator or build_actuator(scenario, truth=True)
     dt = scenario.time_step_s
     n = int(round(scenario.end_s / dt))
@@ -90,7 +96,8 @@ def simulate_truth(scenario: Scenario, actuator: VWireActuator | None = None) ->
 def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "") -> RunData:
     """Simulate the truth and sample it through the measurement chain."""
     scenario = scenario.with_seed(seed)
-    truth = simulate_truth(scenario)
+    actuator = build_actuator(scenario, truth=True)
+    truth = simulate_truth(scenario, actuator)
     nominal = load_preset(scenario.preset)
     m = scenario.steps_per_sample
     idx = np.arange(0, truth.time_s.size, m)
@@ -98,10 +105,20 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
     temp_lagged = first_order_lag(s[:, K.S_T], scenario.time_step_s,
                                   scenario.rig.thermocouple_time_constant_s)
     rng = np.random.default_rng(scenario.seed)
-    cols = measure(scenario.rig, rng, truth.v_total[idx], s[idx, W.W_R], s[idx, W.W_DELTA],
-                   temp_lagged[idx], scenario.sample_rate_Hz)
-    frame = pd.DataFrame({"time_s": truth.time_s[idx], **cols})
-    frame["true_delta_m"] = s[idx, W.W_DELTA]
+    nominal_q = build_actuator(scenario, truth=False).q
+    if scenario.system == "manipulator":
+        force = s[idx, K.S_SIG] * actuator.q[W.Q_AREA]
+        cols = measure_manipulator(scenario.rig, rng, truth.v_total[idx], s[idx, W.W_R],
+                                   s[idx, W.W_X], float(s[0, W.W_X]), force,
+                                   scenario.sample_rate_Hz)
+        frame = pd.DataFrame({"time_s": truth.time_s[idx], **cols})
+        frame["true_theta_rad"] = s[idx, W.W_X]
+        frame["true_force_N"] = force
+    else:
+        cols = measure(scenario.rig, rng, truth.v_total[idx], s[idx, W.W_R], s[idx, W.W_X],
+                       temp_lagged[idx], scenario.sample_rate_Hz)
+        frame = pd.DataFrame({"time_s": truth.time_s[idx], **cols})
+        frame["true_delta_m"] = s[idx, W.W_X]
     frame["true_temperature_K"] = s[idx, K.S_T]
     frame["true_stress_Pa"] = s[idx, K.S_SIG]
     frame["true_xi"] = s[idx, K.S_XI]
@@ -110,7 +127,7 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
     frame["true_power_W"] = s[idx, W.W_POWER]
     frame["true_air_speed_m_per_s"] = truth.air_speed[idx]
     frame["fan_level"] = truth.fan_level[idx]
-    actuator_q = build_actuator(scenario, truth=False).q
+    actuator_q = nominal_q
     rig = {
         "system": scenario.system,
         "preset": nominal.name,

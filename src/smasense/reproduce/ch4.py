@@ -18,8 +18,7 @@ import pandas as pd
 
 from ..experiments import case_names, case_scenario, run_scenario
 from ..experiments.cases import DURATIONS_S, GROUPS, ROMAN
-from ..plotting import plt, save_figure
-from .common import write_table
+from .common import plot_cases, write_table
 from .grid import PF_PARTICLES, EstimationJob, run_grid
 from .study_values import study_value
 
@@ -74,48 +73,6 @@ def _duration(case: str) -> float:
         if kind in members:
             return DURATIONS_S[members.index(kind)]
     return 0.0
-
-
-def _plot(spec, results, truths, out: Path) -> Path | None:
-    name, title, cases, estimators, quantity = spec
-    cases = [c for c in cases if c in truths]
-    if not cases:
-        return None
-    fig, axes = plt.subplots(len(cases), 1, figsize=(10, 2.6 * len(cases)), sharex=True,
-                             squeeze=False)
-    for ax, case in zip(axes[:, 0], cases, strict=True):
-        f = truths[case]
-        t = f.time_s.to_numpy()
-        fan = f.fan_level.to_numpy() > 0
-        if fan.any():
-            edges = np.flatnonzero(np.diff(np.r_[0, fan.astype(int), 0]))
-            for a, b in zip(edges[::2], edges[1::2], strict=True):
-                ax.axvspan(t[a], t[min(b, len(t) - 1)], color="tab:blue", alpha=0.15, lw=0)
-        h_i = float(f.true_h_W_m2K.iloc[0])
-        if quantity == "delta":
-            ax.plot(t, f.true_delta_m * 1e3, "k-", lw=1.4, label="true")
-            ax.set_ylabel("δ [mm]")
-        else:
-            ax.plot(t, f.true_h_W_m2K / h_i, "k-", lw=1.2, label="true h / h_i")
-            ax.set_ylabel("h / h_i")
-        for est in estimators:
-            r = results.get((case, est))
-            if r is None or r.frame is None:
-                continue
-            e = r.frame
-            if quantity == "delta":
-                ax.plot(e.time_s, e.delta_m * 1e3, color=COLOR[est], lw=1.0,
-                        label=f"{LABEL[est]} (RMS {r.metrics['rms_pct']:.2f} %)")
-            elif "h_W_m2K" in e:
-                ax.plot(e.time_s, e.h_W_m2K / h_i, color=COLOR[est], lw=1.0, label=LABEL[est])
-        ax.set_title(case, fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(f"{name.replace('fig', 'Fig. ').replace('_', '.')}: {title}", fontsize=10)
-    target = out / f"{name}.png"
-    save_figure(fig, target)
-    return target
 
 
 def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None = None,
@@ -180,7 +137,7 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     for case in cases:
         truths[case] = run_scenario(case_scenario(case)).frame
     for spec in figure_specs():
-        target = _plot(spec, results, truths, out)
+        target = plot_cases(spec, results, truths, out, LABEL, COLOR)
         if target is not None:
             written.append(target)
 

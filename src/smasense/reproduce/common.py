@@ -1,12 +1,15 @@
-"""Helpers shared by the reproductions: tables written as Markdown and CSV."""
+"""Helpers shared by the reproductions: tables written as Markdown and CSV, figures of
+estimates against the truth."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ..fileio import atomic_path, write_text_atomic
+from ..plotting import plt, save_figure
 
 
 def write_table(frame: pd.DataFrame, out_dir: Path, stem: str, title: str,
@@ -38,3 +41,52 @@ def markdown_table(frame: pd.DataFrame, title: str = "", float_format: str = "{:
     if note:
         lines += ["", note]
     return "\n".join(lines) + "\n"
+
+
+def plot_cases(spec, results, truths, out: Path, labels: dict, colors: dict) -> Path | None:
+    """One panel per case: the true output (δ in mm, or θ in degrees) or h / h_i, and
+    each estimator's; the fan's intervals shaded. ``spec`` is (name, title, cases,
+    estimators, quantity) with quantity "delta" (the output) or "h"."""
+    name, title, cases, estimators, quantity = spec
+    cases = [c for c in cases if c in truths]
+    if not cases:
+        return None
+    fig, axes = plt.subplots(len(cases), 1, figsize=(10, 2.6 * len(cases)), sharex=True,
+                             squeeze=False)
+    for ax, case in zip(axes[:, 0], cases, strict=True):
+        f = truths[case]
+        t = f.time_s.to_numpy()
+        fan = f.fan_level.to_numpy() > 0
+        if fan.any():
+            edges = np.flatnonzero(np.diff(np.r_[0, fan.astype(int), 0]))
+            for a, b in zip(edges[::2], edges[1::2], strict=True):
+                ax.axvspan(t[a], t[min(b, len(t) - 1)], color="tab:blue", alpha=0.15, lw=0)
+        h_i = float(f.true_h_W_m2K.iloc[0])
+        angle = "true_theta_rad" in f
+        col, scale, unit = (("theta_rad", 180.0 / np.pi, "θ [°]") if angle
+                            else ("delta_m", 1e3, "δ [mm]"))
+        if quantity == "delta":
+            ax.plot(t, f[f"true_{col}"] * scale, "k-", lw=1.4, label="true")
+            ax.set_ylabel(unit)
+        else:
+            ax.plot(t, f.true_h_W_m2K / h_i, "k-", lw=1.2, label="true h / h_i")
+            ax.set_ylabel("h / h_i")
+        for est in estimators:
+            r = results.get((case, est))
+            if r is None or r.frame is None:
+                continue
+            e = r.frame
+            if quantity == "delta":
+                ax.plot(e.time_s, e[col] * scale, color=colors[est], lw=1.0,
+                        label=f"{labels[est]} (RMS {r.metrics['rms_pct']:.2f} %)")
+            elif "h_W_m2K" in e:
+                ax.plot(e.time_s, e.h_W_m2K / h_i, color=colors[est], lw=1.0,
+                        label=labels[est])
+        ax.set_title(case, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(f"{name.replace('fig', 'Fig. ').replace('_', '.')}: {title}", fontsize=10)
+    target = out / f"{name}.png"
+    save_figure(fig, target)
+    return target

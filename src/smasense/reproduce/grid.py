@@ -43,8 +43,9 @@ class EstimationResult:
     def row(self) -> dict:
         out = asdict(self.job)
         if self.metrics:
-            out.update({k: self.metrics[k] for k in ("rms_m", "max_m", "rms_pct", "max_pct",
-                                                       "seconds")})
+            out.update({k: self.metrics[k] for k in ("rms_m", "max_m", "rms_deg", "max_deg",
+                                                       "rms_pct", "max_pct", "seconds")
+                        if k in self.metrics})
         out["error"] = self.error or ""
         return out
 
@@ -59,8 +60,9 @@ def run_estimation(job: EstimationJob) -> EstimationResult:
         est = make_estimator(job.estimator, FilterModel.from_rig(run.rig),
                              particles=job.particles, seed=job.seed)
         result = est.run(run)
-        keep = [c for c in ("time_s", "delta_m", "delta_m_std", "temperature_K", "stress_Pa",
-                            "h_W_m2K", "delta_prior_m") if c in result.frame]
+        keep = [c for c in ("time_s", "delta_m", "delta_m_std", "theta_rad", "theta_rad_std",
+                            "temperature_K", "stress_Pa", "stress_Pa_std", "h_W_m2K",
+                            "delta_prior_m", "theta_prior_rad") if c in result.frame]
         return EstimationResult(job, errors_against_truth(result, run), result.frame[keep])
     except Exception as exc:  # reported with its case; the other tasks go on
         return EstimationResult(job, None, None,

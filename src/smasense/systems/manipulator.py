@@ -1,0 +1,172 @@
+"""The SMA wire actuated 1-DOF rotary manipulator of Ch. 5 (Figs 5.1, 5.3; Table 5.3).
+
+A wire of unstretched length L_0 runs over pulleys 1 and 3 on the link's axis and pulls the
+link up (θ grows, counter-clockwise from the horizontal) against a torsional spring K_θ,
+neutral at the initial angle θ_0, and the weight of link and payload.
+
+Kinematics, Eq. (5.8): L_0 (1 + ε_0) - L_0 (1 + ε) = 2 R_p (θ - θ_0), so
+
+    ε = ε_0 - (2 R_p / L_0) (θ - θ_0).
+
+The printed Eq. (5.9) has a plus sign; it contradicts (5.8) (a rising link must shorten the
+wire) and is not used.
+
+Equation of motion, Eq. (5.10):
+
+    I_l θ̈ + c θ̇ + K_θ (θ - θ_0) + (M_p + M_l / 2) g L_l cos θ = σ A e,
+
+integrated with Newmark-β (γ = 1/2, β = 1/4; Eqs 5.13-5.23) inside the coupled step of
+:mod:`smasense.systems.coupled`. The quasi-static stress σ(θ) = [K_θ (θ - θ_0) + m g L cos θ]
+/ (A e) is largest where K_θ = m g L sin θ: θ = asin(K_θ / (m g L)) = 15.2° for Table 5.3
+(the study reports "about 12°" from its force sensor, Sec. 5.7.3).
+
+At rest the spring is neutral, so the wire alone holds the weight: σ_i = m g L cos θ_0 / (A e)
+(356 MPa at θ_0 = -37°); the initial strain ε_0 is that of fully detwinned martensite under
+σ_i (Table 5.3 does not give it), and the installed length is L_0 (1 + ε_0). Resistance
+(5.11): R = ρ(ξ, T) L_0 (1 + ε) / A.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import thermal
+from ..errors import ParameterError
+from ..material import Material
+from ..material import kernels as K
+from ..parameters import Preset, load_preset
+from . import coupled as C
+from .vwire import simulate_states
+
+DEFAULT_PRESET = "manipulator-table5.3"
+
+
+@dataclass(frozen=True)
+class Manipulator:
+    """The rotary manipulator built from a preset: wire, link, spring, heat and resistance."""
+
+    material: Material
+    preset: Preset
+    q: np.ndarray
+    initial_state: np.ndarray
+
+    REQUIRED = ("wire_diameter_m", "initial_temperature_K", "link_mass_kg", "payload_mass_kg",
+                "link_length_m", "wire_offset_m", "link_inertia_kg_m2",
+                "torsional_stiffness_N_m_per_rad", "damping_N_m_s_per_rad", "gravity_m_per_s2",
+                "unstretched_wire_length_m", "pulley_radius_m", "initial_angle_rad",
+                "h0_W_per_m2K", "h1_W_per_m2K3", "cv_A_J_per_m3K", "cv_M_J_per_m3K",
+                "rho_A0_ohm_m", "rho_M0_ohm_m", "density_kg_per_m3")
+
+    @classmethod
+    def from_preset(
+        cls,
+        preset: str | Preset = DEFAULT_PRESET,
+        ambient_temperature: float | None = None,
+        series_resistor: float = 5.0,
+        model: str = "modified",
+        hardening: str | None = None,
+        yield_function: str | None = None,
+        overrides: dict | None = None,
+        tolerances: tuple[float, float, float, float] = (1e-8, 1e-9, 1.0, 1e-13),
+    ) -> Manipulator:
+        """``tolerances``: return mapping (MPa of driving stress), heat balance (K),
+        equation of motion (Pa of wire stress) and the θ correction that ends the
+        iteration (rad); the defaults are those of the simulated truth."""
+        pre = load_preset(preset, overrides)
+        pre.require(cls.REQUIRED, "the rotary manipulator")
+        mat = Material.from_preset(pre, model, hardening, yield_function,
+                                   tolerance=tolerances[0])
+        d = pre["wire_diameter_m"]
+        area = math.pi * d * d / 4.0
+        theta0 = pre["initial_angle_rad"]
+        if not -math.pi / 2 < theta0 < math.pi / 2:
+            raise ParameterError(pre.origin or pre.name, "initial_angle_rad",
+                                 f"must lie between -pi/2 and pi/2, got {theta0:g}")
+        mgl = ((pre["payload_mass_kg"] + 0.5 * pre["link_mass_kg"]) * pre["gravity_m_per_s2"]
+               * pre["link_length_m"])
+        arm = pre["wire_offset_m"]
+        sigma_i = mgl * math.cos(theta0) / (area * arm)
+        if not sigma_i > 0:
+            raise ParameterError(pre.origin or pre.name, "initial_angle_rad",
+                                 "the wire must carry the link's weight at rest (sigma_i > 0)")
+        t_i = pre["initial_temperature_K"]
+        t_a = t_i if ambient_temperature is None else float(ambient_temperature)
+        if not t_a > 0:
+            raise ParameterError("ambient_temperature_K", None, f"must be > 0 K, got {t_a:g}")
+        s_mat = mat.initial_state(t_i, xi=1.0, stress=sigma_i)
+        l0 = pre["unstretched_wire_length_m"]
+        installed = l0 * (1.0 + s_mat[K.S_EPS])
+        scale = pre.get("h_temperature_scale", "celsius")
+        q = np.zeros(C.NQ)
+        q[C.Q_KIND] = C.KIND_MANIPULATOR
+        q[C.Q_AREA], q[C.Q_DIAM] = area, d
+        q[C.Q_ASURF] = math.pi * d * installed
+        q[C.Q_VOL] = area * installed
+        q[C.Q_LWIRE] = l0
+        q[C.Q_H0], q[C.Q_H1] = pre["h0_W_per_m2K"], pre["h1_W_per_m2K3"]
+        q[C.Q_HOFF] = thermal.CELSIUS_OFFSET if scale == "celsius" else 0.0
+        q[C.Q_CVA], q[C.Q_CVM] = pre["cv_A_J_per_m3K"], pre["cv_M_J_per_m3K"]
+        q[C.Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]
+        q[C.Q_TA] = t_a
+        q[C.Q_RA0], q[C.Q_RA1] = pre["rho_A0_ohm_m"], pre.get("rho_A1_ohm_m_per_K", 0.0)
+        q[C.Q_RM0], q[C.Q_RM1] = pre["rho_M0_ohm_m"], pre.get("rho_M1_ohm_m_per_K", 0.0)
+        q[C.Q_AF] = mat.constants.A_f
+        q[C.Q_R0] = series_resistor
+        q[C.Q_TOL_T], q[C.Q_TOL_SIG], q[C.Q_TOL_D] = tolerances[1:]
+        q[C.Q_M_L0] = l0
+        q[C.Q_M_RP] = pre["pulley_radius_m"]
+        q[C.Q_M_THETA0] = theta0
+        q[C.Q_M_EPS0] = s_mat[K.S_EPS]
+        q[C.Q_M_INERTIA] = pre["link_inertia_kg_m2"]
+        q[C.Q_M_KTHETA] = pre["torsional_stiffness_N_m_per_rad"]
+        q[C.Q_M_DAMP] = pre["damping_N_m_s_per_rad"]
+        q[C.Q_M_MGL] = mgl
+        q[C.Q_M_ARM] = arm
+        q.setflags(write=False)
+        s0 = np.zeros(C.NW)
+        s0[: K.NS] = s_mat
+        s0[C.W_THETA] = theta0
+        s0[C.W_XP] = theta0
+        s0[C.W_R] = C.resistance(q, 1.0, t_i, s_mat[K.S_EPS])[0]
+        s0[C.W_H] = thermal.h_natural(q[C.Q_H0], q[C.Q_H1], t_i, q[C.Q_HOFF])[0]
+        s0.setflags(write=False)
+        return cls(mat, pre, q, s0)
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.material.p
+
+    @property
+    def ambient_temperature(self) -> float:
+        return float(self.q[C.Q_TA])
+
+    @property
+    def initial_stress(self) -> float:
+        return float(self.initial_state[K.S_SIG])
+
+    def static_stress(self, theta):
+        """σ that holds the link still at θ (spring and weight), Eq. (5.10) without rates."""
+        q = self.q
+        theta = np.asarray(theta, dtype=float)
+        torque = q[C.Q_M_KTHETA] * (theta - q[C.Q_M_THETA0]) + q[C.Q_M_MGL] * np.cos(theta)
+        return torque / (q[C.Q_AREA] * q[C.Q_M_ARM])
+
+    @property
+    def peak_stress_angle(self) -> float:
+        """θ where the quasi-static wire stress is largest: K_θ = m g L sin θ."""
+        ratio = self.q[C.Q_M_KTHETA] / self.q[C.Q_M_MGL]
+        return math.asin(ratio) if ratio < 1.0 else math.pi / 2
+
+    def force(self, states: np.ndarray) -> np.ndarray:
+        """The force along the wire, σ A [N] (what the force sensor measures)."""
+        return states[..., K.S_SIG] * self.q[C.Q_AREA]
+
+    def simulate(self, volts: np.ndarray, dt: float, air_speed: np.ndarray | None = None,
+                 h_scale: np.ndarray | None = None, mode: int = C.INPUT_TOTAL,
+                 initial_state: np.ndarray | None = None) -> np.ndarray:
+        """States after each step for the given per-step inputs (row 0: the initial state)."""
+        return simulate_states(self, volts, dt, air_speed, h_scale, mode, initial_state,
+                               "manipulator", "theta", "rad")
