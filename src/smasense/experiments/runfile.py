@@ -9,7 +9,9 @@ A run file is a table, one row per sample, in CSV or Parquet:
 | `v_r0_V` | V | measured voltage across R0 (V_r), > 0 |
 | `v_sma_V` | V | V_t - V_r, the estimators' input |
 | `r_sma_ohm` | ohm | R0 (V_t - V_r)/V_r (3.51), the estimators' measurement |
-| `measured_delta_m` | m | laser displacement, if measured |
+| `measured_delta_m` | m | laser displacement, if measured (V-wire) |
+| `measured_theta_rad` | rad | link angle from the encoder, if measured (manipulator) |
+| `measured_force_N` | N | force along the wire, if measured (manipulator) |
 | `measured_temperature_K` | K | thermocouple, if measured |
 | `true_*`, `fan_level` | | simulated runs only: the truth, never shown to an estimator |
 
@@ -178,6 +180,8 @@ UNITS = {
     "voltage": {"V": 1.0, "mV": 1e-3},
     "length": {"m": 1.0, "mm": 1e-3, "um": 1e-6},
     "temperature": {"K": None, "degC": None, "degF": None},
+    "angle": {"rad": 1.0, "deg": math.pi / 180.0},
+    "force": {"N": 1.0, "mN": 1e-3},
 }
 MAPPED = {
     # run column: (mapping key, quantity, required)
@@ -186,6 +190,8 @@ MAPPED = {
     "v_r0_V": ("v_r0", "voltage", True),
     "measured_delta_m": ("displacement", "length", False),
     "measured_temperature_K": ("temperature", "temperature", False),
+    "measured_theta_rad": ("angle", "angle", False),  # the manipulator's encoder, absolute
+    "measured_force_N": ("force", "force", False),
 }
 MAPPING_TABLES = ("source", "columns", "rig")
 SOURCE_KEYS = ("format", "group")
@@ -319,7 +325,8 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
     with np.errstate(divide="ignore", invalid="ignore"):
         frame["r_sma_ohm"] = r0 * frame["v_sma_V"] / frame["v_r0_V"]
     order = [c for c in ("time_s", "v_total_V", "v_r0_V", "v_sma_V", "r_sma_ohm",
-                         "measured_delta_m", "measured_temperature_K") if c in frame]
+                         "measured_delta_m", "measured_theta_rad", "measured_force_N",
+                         "measured_temperature_K") if c in frame]
     frame = frame[order]
     try:
         validate_run_frame(frame, str(path))
@@ -331,9 +338,14 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
         raise
     dt = np.diff(frame["time_s"].to_numpy())
     rate = 1.0 / float(np.median(dt))
+    system = rig.get("system", "v-wire")
+    if system not in ("v-wire", "manipulator"):
+        raise InputError(msrc, "rig.system", f"unknown system {system!r}; valid: v-wire, "
+                         "manipulator")
     rig_meta = {
-        "system": rig.get("system", "v-wire"),
-        "preset": rig.get("preset", "wire-table4.3"),
+        "system": system,
+        "preset": rig.get("preset", "manipulator-table5.3" if system == "manipulator"
+                          else "wire-table4.3"),
         "series_resistor_ohm": r0,
         "sample_rate_Hz": rate,
         "source_file": str(path),
