@@ -198,3 +198,20 @@ def test_estimate_cli_on_a_manipulator_run(tmp_path, forced_run, capsys):
     table = read_table(out, "estimate file").frame
     assert {"theta_rad", "theta_rad_std", "stress_Pa"} <= set(table.columns)
     assert "delta_m" not in table
+
+
+def test_reproduce_ch5_quick(tmp_path):
+    """The CI version of `reproduce ch5`: natural, one forced and the NP case, 200 particles;
+    the targets of the full run (natural <= 3 %, PF-h <= 5 %, NP <= 5 % of theta_span)."""
+    import pandas as pd
+
+    from smasense.reproduce.ch5 import reproduce_ch5
+
+    lines = reproduce_ch5(tmp_path, quick=True, workers=1, particles=200)
+    table = pd.read_csv(tmp_path / "table_all.csv")
+    assert table.error.isna().all()
+    assert (table[table.case.str.contains("natural")].rms_pct < 3.0).all()
+    pfh = table[table.estimator == "pf-h"]
+    assert (pfh.rms_pct < 5.0).all()
+    assert (tmp_path / "fig5_32.png").exists() and (tmp_path / "fig5_13.png").exists()
+    assert any("non-proportional" in line for line in lines)

@@ -279,18 +279,21 @@ def plot(run_file, out, estimates) -> None:
 @cli.command()
 @click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--estimator", "name", required=True,
-              help="ekf | ukf | pf | ekf-h | ukf-h | pf-h")
+              help="ekf | ukf | pf | ekf-h | ukf-h | pf-h | lstm")
 @click.option("--particles", type=int, default=20, show_default=True,
               help="Particles of pf and pf-h (the study used 20).")
 @click.option("--resampling", default="systematic", show_default=True,
               help="multinomial | systematic | stratified | residual")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--model", "model_file", default=None,
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="The trained network of --estimator lstm (smasense train-lstm).")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Estimate file (.csv or .parquet).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the errors and compute time as one JSON object.")
-def estimate(run_file, name, particles, resampling, seed, out, as_json) -> None:
-    """Estimate displacement, stress, temperature (and h) of a run from V_SMA and R_sma."""
+def estimate(run_file, name, particles, resampling, seed, model_file, out, as_json) -> None:
+    """Estimate displacement or angle, stress, temperature (and h) from V_SMA and R_sma."""
     from .estimators import FilterModel, errors_against_truth, make_estimator
     from .experiments import RunData, read_run, write_run
     from .experiments.runfile import _check_suffix
@@ -300,16 +303,31 @@ def estimate(run_file, name, particles, resampling, seed, out, as_json) -> None:
         raise InputError("--particles", None, f"must be >= 2, got {particles}")
     if seed < 0:
         raise InputError("--seed", None, f"must be >= 0, got {seed}")
+    if name == "lstm" and model_file is None:
+        raise InputError("--model", None, "--estimator lstm needs --model MODEL.pt "
+                         "(smasense train-lstm)")
+    if name != "lstm" and model_file is not None:
+        raise InputError("--model", None, f"only --estimator lstm takes a model, not {name}")
     run = read_run(run_file)
-    model = FilterModel.from_rig(run.rig)
-    est = make_estimator(name, model, particles=particles, resampling=resampling, seed=seed)
-    result = est.run(run)
+    if name == "lstm":
+        from .estimators.lstm import LSTMEstimator, LSTMModel
+
+        lstm = LSTMModel.load(model_file, system=run.system)
+        est = LSTMEstimator(lstm)
+        result = est.run(run, source=str(run_file))
+        system = lstm.system
+    else:
+        model = FilterModel.from_rig(run.rig)
+        est = make_estimator(name, model, particles=particles, resampling=resampling,
+                             seed=seed)
+        result = est.run(run)
+        system = model.system
     metrics = errors_against_truth(result, run)
     meta = {"format": "smasense-estimate/1", "run": str(run_file), "estimator": result.meta,
             "metrics": metrics}
     write_run(RunData(result.frame, meta), out)
     if as_json:
-        keys = (("rms_pct", "max_pct", "rms_deg", "max_deg") if model.system == "manipulator"
+        keys = (("rms_pct", "max_pct", "rms_deg", "max_deg") if system == "manipulator"
                 else ("rms_pct", "max_pct", "rms_m", "max_m"))
         obj = {k: (metrics[k] if metrics else None) for k in keys}
         obj["seconds"] = result.seconds
@@ -317,7 +335,7 @@ def estimate(run_file, name, particles, resampling, seed, out, as_json) -> None:
         return
     click.echo(f"{name} on {run_file}: {len(result.frame)} samples -> {out} "
                f"({result.seconds:.2f} s)")
-    if metrics and model.system == "manipulator":
+    if metrics and system == "manipulator":
         click.echo(f"  theta error ({metrics['reference']}): RMS {metrics['rms_deg']:.3f} deg "
                    f"({metrics['rms_pct']:.2f} % of theta_span = "
                    f"{math.degrees(metrics['theta_span_rad']):.2f} deg), max "
@@ -327,6 +345,48 @@ def estimate(run_file, name, particles, resampling, seed, out, as_json) -> None:
                    f"({metrics['rms_pct']:.2f} % of delta_max = "
                    f"{metrics['delta_max_m'] * 1e3:.2f} mm), max {metrics['max_m'] * 1e3:.3f} mm "
                    f"({metrics['max_pct']:.2f} %)")
+
+
+@cli.command("train-lstm")
+@click.option("--system", required=True, type=click.Choice(["linear", "manipulator"]),
+              help="linear: the V-wire actuator (Ch. 4); manipulator: the rotary link (Ch. 5).")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The model file (.pt).")
+@click.option("--epochs", type=int, default=150, show_default=True,
+              help="Largest number of epochs (early stopping may end sooner).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--hidden", type=int, default=30, show_default=True, help="Units per layer.")
+@click.option("--layers", type=int, default=3, show_default=True, help="LSTM layers.")
+def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
+    """Train the LSTM of Ch. 6 on the Table 6.5 cases (fan 1 s and 5 s) of one system."""
+    from .estimators.lstm import (
+        SYSTEM_OF_OPTION,
+        TrainingConfig,
+        require_torch,
+        simulate_cases,
+        train_lstm,
+        training_cases,
+    )
+
+    require_torch()
+    for opt, v, low in (("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
+                        ("--layers", layers, 1)):
+        if v < low:
+            raise InputError(opt, None, f"must be >= {low}, got {v}")
+    if out.suffix != ".pt":
+        raise InputError("--out", str(out), "the model file must end in .pt")
+    sys_name = SYSTEM_OF_OPTION[system]
+    data = simulate_cases(training_cases(sys_name))
+    config = TrainingConfig(hidden=hidden, layers=layers, epochs=epochs, seed=seed)
+    model, history = train_lstm(data, sys_name, config)
+    model.save(out)
+    info = model.info
+    unit = ("deg", 57.29577951308232) if sys_name == "manipulator" else ("mm", 1e3)
+    click.echo(f"trained on {len(info['training_cases'])} runs, validated on "
+               f"{len(info['validation_cases'])} ({', '.join(info['validation_cases'])}); "
+               f"best epoch {info['best_epoch']} of {info['epochs_run']}, validation RMS "
+               f"{info['best_validation_rms'] * unit[1]:.3f} {unit[0]}, "
+               f"{info['training_seconds']:.0f} s -> {out}")
 
 
 # -- reproduce --------------------------------------------------------------------------
@@ -394,6 +454,64 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
     if particles is not None and particles < 2:
         raise InputError("--particles", None, f"must be >= 2, got {particles}")
     for line in run(out, quick=quick, workers=workers, particles=particles):
+        click.echo(line)
+
+
+@reproduce.command("ch6")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--quick", is_flag=True, help="A tiny network and a few runs, for CI.")
+@click.option("--workers", type=int, default=None,
+              help="Processes for the PF-h runs (default: the machine's cores).")
+@click.option("--particles", type=int, default=None, help="Particles for PF-h (default 1000).")
+@click.option("--epochs", type=int, default=None, help="Largest number of training epochs.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Training seed.")
+@click.option("--model-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Reuse lstm_linear.pt and lstm_manipulator.pt from this folder.")
+def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> None:
+    """Figs 6.4-6.13: the LSTM networks against PF-h on the Table 6.5 test runs."""
+    from .reproduce.ch6 import reproduce_ch6 as run
+
+    for opt, v, low in (("--workers", workers, 1), ("--particles", particles, 2),
+                        ("--epochs", epochs, 1), ("--seed", seed, 0)):
+        if v is not None and v < low:
+            raise InputError(opt, None, f"must be >= {low}, got {v}")
+    for line in run(out, quick=quick, workers=workers, particles=particles, epochs=epochs,
+                    seed=seed, model_dir=model_dir):
+        click.echo(line)
+
+
+@reproduce.command("all")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="A running dask scheduler (tcp://host:8786); default: a local cluster.")
+@click.option("--workers", type=int, default=None,
+              help="Worker processes of the local cluster (default: the machine's cores).")
+@click.option("--quick", is_flag=True, help="Every chapter's quick subset (minutes, for CI).")
+@click.option("--particles", type=int, default=None,
+              help="Particles for pf and pf-h (default 1000; quick: fewer).")
+@click.option("--data", "data_dir", default="../shared/data/flexinol-isobaric",
+              show_default=True, type=click.Path(path_type=Path),
+              help="The Flexinol measurements (that chapter is skipped if absent).")
+@click.option("--chapters", default=None, metavar="LIST",
+              help="Only these, comma-separated (ch2,ch3,ch4,ch5,ch6,flexinol).")
+def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters) -> None:
+    """Every chapter's tables and figures on dask, resumable, with report.md and .html."""
+    from .reproduce.all_chapters import reproduce_all as run
+
+    if workers is not None and workers < 1:
+        raise InputError("--workers", None, f"must be >= 1, got {workers}")
+    if particles is not None and particles < 2:
+        raise InputError("--particles", None, f"must be >= 2, got {particles}")
+    names = tuple(c.strip() for c in chapters.split(",") if c.strip()) if chapters else None
+    command = " ".join(["smasense reproduce all --out", str(out)]
+                       + ([f"--scheduler {scheduler}"] if scheduler else [])
+                       + ([f"--workers {workers}"] if workers else [])
+                       + (["--quick"] if quick else [])
+                       + ([f"--particles {particles}"] if particles else [])
+                       + ([f"--chapters {chapters}"] if chapters else []))
+    for line in run(out, scheduler=scheduler, workers=workers, quick=quick,
+                    particles=particles, data_dir=data_dir, chapters=names,
+                    command=command.strip()):
         click.echo(line)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
@@ -24,3 +25,25 @@ def track(items: Iterable[T], description: str, total: int | None = None) -> Ite
         for item in items:
             yield item
             progress.advance(task)
+
+
+class _EpochBar:
+    def __init__(self, progress: Progress | None, task) -> None:
+        self._progress, self._task = progress, task
+
+    def update(self, done: int, status: str = "") -> None:
+        if self._progress is not None:
+            self._progress.update(self._task, completed=done, status=status)
+
+
+@contextlib.contextmanager
+def epoch_bar(total: int, description: str, enabled: bool = True) -> Iterator[_EpochBar]:
+    """A progress bar updated by hand (training epochs), with a status text beside it."""
+    if not enabled:
+        yield _EpochBar(None, None)
+        return
+    columns = (TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+               TimeElapsedColumn(), TextColumn("{task.fields[status]}"))
+    with Progress(*columns, console=_console, transient=True,
+                  disable=not _console.is_terminal) as progress:
+        yield _EpochBar(progress, progress.add_task(description, total=total, status=""))

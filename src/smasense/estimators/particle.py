@@ -221,15 +221,21 @@ class BootstrapFilter:
         return {"mean": mean, "std": std, "loglik": inc, "ess": ess, "recovered": recovered}
 
 
+# Process noise on T per sample, per system. The manipulator's stroke ends mid-transformation,
+# where 1 K moves the link by about 1.6 deg: a few percent of error in h there is a kelvin or
+# two that the particles must be free to follow from R (tuned on PH-NL and PC-NL natural).
+PROCESS_NOISE_TEMPERATURE_K = {"v-wire": 0.01, "manipulator": 0.2}
+
+
 class ParticleFilter(Estimator):
     """Bootstrap PF on [T, σ] (``estimate_h=False``) or PF-h on [T, σ, h]."""
 
     def __init__(self, model: FilterModel, n_particles: int = 20, estimate_h: bool = False,
                  resampling: str = "systematic", ess_threshold: float = 0.5, seed: int = 0,
-                 q_temperature: float = 0.01, q_stress: float = 0.1e6, q_h: float = 0.05,
+                 q_temperature: float | None = None, q_stress: float = 0.1e6, q_h: float = 0.05,
                  p0_h: float = 0.02, cooling_prior: CoolingPrior | None = None,
                  injection_rate: float | None = None, p0_ka: float = 0.005,
-                 q_ka: float = 5e-5, estimate_austenite_scale: bool | None = None,
+                 q_ka: float = 1e-4, estimate_austenite_scale: bool = True,
                  calibrate: bool = True, model_noise_ohm: float | None = 0.2):
         if n_particles < 2:
             from ..errors import InputError
@@ -242,8 +248,10 @@ class ParticleFilter(Estimator):
         self._resample = get_resampler(resampling)
         self.ess_threshold = float(ess_threshold)
         self.seed = int(seed)
-        with_ka = estimate_h if estimate_austenite_scale is None else estimate_austenite_scale
-        self.estimates_ka = bool(with_ka)
+        with_ka = bool(estimate_austenite_scale)
+        self.estimates_ka = with_ka
+        if q_temperature is None:
+            q_temperature = PROCESS_NOISE_TEMPERATURE_K[model.system]
         self.p0_ka = p0_ka if with_ka else 0.0
         self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0])
         self.p0_h = p0_h  # std of the initial factor c
@@ -375,5 +383,7 @@ class ParticleFilter(Estimator):
         out.update(particles=self.n_particles, resampling=self.resampling,
                    ess_threshold=self.ess_threshold, seed=self.seed,
                    recoveries=self.recoveries, resamplings=self.resamplings,
-                   injection_rate=self.injection_rate, injections=self.injections)
+                   injection_rate=self.injection_rate, injections=self.injections,
+                   process_noise_temperature_K=float(self.q_std[0]),
+                   estimates_austenite_scale=self.estimates_ka)
         return out

@@ -75,16 +75,23 @@ def _duration(case: str) -> float:
     return 0.0
 
 
+def jobs(quick: bool = False, particles: int | None = None) -> list[EstimationJob]:
+    """The grid of this chapter: every case with every estimator (and the plain UKF where
+    every method is compared: natural cooling, Table 4.4)."""
+    cases = list(QUICK_CASES) if quick else case_names()
+    n_part = particles or (QUICK_PARTICLES if quick else PF_PARTICLES)
+    out = [EstimationJob(c, e, n_part) for c in cases for e in ESTIMATORS]
+    return out + [EstimationJob(c, "ukf", n_part) for c in cases if c.endswith("natural")]
+
+
 def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None = None,
                   particles: int | None = None) -> list[str]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cases = list(QUICK_CASES) if quick else case_names()
     n_part = particles or (QUICK_PARTICLES if quick else PF_PARTICLES)
-    jobs = [EstimationJob(c, e, n_part) for c in cases for e in ESTIMATORS]
-    # the plain UKF is run where every method is compared: natural cooling (Table 4.4)
-    jobs += [EstimationJob(c, "ukf", n_part) for c in cases if c.endswith("natural")]
-    results = {(r.job.case, r.job.estimator): r for r in run_grid(jobs, workers, "Ch. 4 runs")}
+    results = {(r.job.case, r.job.estimator): r
+               for r in run_grid(jobs(quick, particles), workers, "Ch. 4 runs")}
     rows = []
     for (case, est), r in results.items():
         proto, group, level = _group(case)

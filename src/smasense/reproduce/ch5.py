@@ -76,6 +76,12 @@ def jobs_for(cases, particles: int) -> list[EstimationJob]:
     return jobs
 
 
+def jobs(quick: bool = False, particles: int | None = None) -> list[EstimationJob]:
+    """The grid of this chapter (``jobs_for`` the matrix, or the quick subset)."""
+    return jobs_for(list(QUICK_CASES) if quick else case_names("NL"),
+                    particles or PF_PARTICLES)
+
+
 def figure_specs():
     specs = [("fig5_13", "natural cooling", list(NATURAL), NATURAL_ESTIMATORS, "delta")]
     specs.append(("fig5_14", "PH I-III, high level", [f"PH-NL-{r}-high" for r in ROMAN[:3]],
@@ -133,6 +139,7 @@ def _np_figure(results, truth: pd.DataFrame, out: Path) -> tuple[Path, dict]:
     axes[2].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
+    for ax in axes[1:]:
         ax.legend(fontsize=7, loc="upper right")
     fig.suptitle("Fig. 5.32: non-proportional loading (θ0 = -5.8°)", fontsize=10)
     target = out / "fig5_32.png"
@@ -147,7 +154,7 @@ def reproduce_ch5(out_dir: str | Path, quick: bool = False, workers: int | None 
     cases = list(QUICK_CASES) if quick else case_names("NL")
     n_part = particles or PF_PARTICLES
     results = {(r.job.case, r.job.estimator): r
-               for r in run_grid(jobs_for(cases, n_part), workers, "Ch. 5 runs")}
+               for r in run_grid(jobs(quick, particles), workers, "Ch. 5 runs")}
     rows = []
     for (case, est), r in results.items():
         row = {"case": case, "estimator": est, **r.row()}

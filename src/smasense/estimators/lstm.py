@@ -1,0 +1,477 @@
+"""The data-driven estimator of Ch. 6: an LSTM network from the electrical signals to δ or θ.
+
+Inputs (Sec. 6.6): V_SMA, dV_SMA/dt, R_sma, dR_sma/dt and the Joule power P = V_SMA²/R_sma,
+computed by :func:`lstm_features` from the run file in training and in inference alike. The
+rates are backward differences over one sample period, so that the online estimator (one
+``step`` per sample) computes exactly what the batch one does. Three LSTM layers of 30 units
+(configurable) and a linear read-out give the output normalised by the training data's mean
+and standard deviation, which the saved model carries.
+
+PyTorch is an optional extra (``pip install 'smasense[learn]'``); nothing here imports it
+until a network is built, trained or loaded.
+
+Training (Table 6.5): the forced-cooling cases I, III, IV, VI (fan 1 s and 5 s) of PH and PC
+at the three levels, 24 runs per system; cases II and V (3 s) are the 12 test runs. The
+labels are the rig's own displacement or angle sensor (laser, encoder), as on a real rig;
+test errors are against the simulated truth. A few of the training runs are held out for
+early stopping (``validation_runs``). Every run, in training and in inference, is preceded
+by ``settle`` copies of its first sample, so that the network's state settles on the
+actuator at rest; training windows of ``window`` scored samples carry ``settle`` samples of
+unscored context (the real history, or that padding at the start of a run).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..errors import InputError
+from ..experiments.runfile import RunData
+from .base import EstimateResult, StepEstimate
+
+FEATURES = ("v_sma_V", "dv_sma_dt_V_per_s", "r_sma_ohm", "dr_sma_dt_ohm_per_s", "power_W")
+MODEL_FORMAT = "smasense-lstm/1"
+SYSTEM_OF_OPTION = {"linear": "v-wire", "manipulator": "manipulator"}
+TARGETS = {"v-wire": ("delta_m", "measured_delta_m", "true_delta_m"),
+           "manipulator": ("theta_rad", "measured_theta_rad", "true_theta_rad")}
+CASE_TAG = {"v-wire": "L", "manipulator": "NL"}
+TRAIN_ROMANS = ("I", "III", "IV", "VI")   # fan 1 s and 5 s (Table 6.5)
+TEST_ROMANS = ("II", "V")                 # fan 3 s
+LEVELS = ("low", "medium", "high")
+
+
+def require_torch():
+    """Import torch, or a one-line error that says how to install it."""
+    try:
+        import torch
+    except ImportError as exc:
+        raise InputError("--estimator lstm", None,
+                         "needs PyTorch: pip install 'smasense[learn]' (torch==2.13.0, CPU)"
+                         ) from exc
+    return torch
+
+
+def table_cases(system: str, romans: Sequence[str]) -> list[str]:
+    """Case names of Table 6.5 for ``system`` ('v-wire' or 'manipulator')."""
+    tag = CASE_TAG[system]
+    return [f"{proto}-{tag}-{r}-{level}" for proto in ("PH", "PC") for r in romans
+            for level in LEVELS]
+
+
+def training_cases(system: str) -> list[str]:
+    return table_cases(system, TRAIN_ROMANS)
+
+
+def testing_cases(system: str) -> list[str]:
+    return table_cases(system, TEST_ROMANS)
+
+
+# -- features -----------------------------------------------------------------------------
+def lstm_features(time_s: np.ndarray, v_sma: np.ndarray, r_sma: np.ndarray) -> np.ndarray:
+    """The five inputs per sample, shape (n, 5); rates are causal backward differences."""
+    t = np.asarray(time_s, float)
+    v = np.asarray(v_sma, float)
+    r = np.asarray(r_sma, float)
+    dt = np.diff(t)
+    dv = np.concatenate([[0.0], np.diff(v) / dt])
+    dr = np.concatenate([[0.0], np.diff(r) / dt])
+    return np.column_stack([v, dv, r, dr, v * v / r])
+
+
+def run_features(run: RunData, source: str = "run") -> np.ndarray:
+    f = run.frame
+    for col in ("time_s", "v_sma_V", "r_sma_ohm"):
+        if col not in f:
+            raise InputError(source, col, "missing column")
+    x = lstm_features(f.time_s.to_numpy(float), f.v_sma_V.to_numpy(float),
+                      f.r_sma_ohm.to_numpy(float))
+    if not np.all(np.isfinite(x)):
+        row = int(np.argmax(~np.all(np.isfinite(x), axis=1)))
+        raise InputError(source, "v_sma_V/r_sma_ohm", f"non-finite input at row {row}")
+    return x
+
+
+def run_target(run: RunData, system: str, source: str = "run") -> np.ndarray:
+    """The training label: the rig's sensor (laser or encoder), else the truth."""
+    _, measured, true = TARGETS[system]
+    for col in (measured, true):
+        if col in run.frame:
+            return run.frame[col].to_numpy(float)
+    raise InputError(source, measured, "missing column (the label the network learns)")
+
+
+# -- network ------------------------------------------------------------------------------
+def build_network(n_inputs: int, hidden: int, layers: int):
+    torch = require_torch()
+    nn = torch.nn
+
+    class LSTMRegressor(nn.Module):
+        """``layers`` stacked LSTM layers of ``hidden`` units and a linear read-out."""
+
+        def __init__(self):
+            super().__init__()
+            self.lstm = nn.LSTM(n_inputs, hidden, layers, batch_first=True)
+            self.head = nn.Linear(hidden, 1)
+
+        def forward(self, x, state=None):
+            y, state = self.lstm(x, state)
+            return self.head(y).squeeze(-1), state
+
+    return LSTMRegressor()
+
+
+@dataclass
+class LSTMModel:
+    """A trained network with everything needed to use it on another run."""
+
+    system: str
+    network: object
+    feature_mean: np.ndarray
+    feature_std: np.ndarray
+    target_mean: float
+    target_std: float
+    hidden: int
+    layers: int
+    sample_period_s: float
+    settle: int = 40
+    info: dict = field(default_factory=dict)
+
+    @property
+    def output_column(self) -> str:
+        return TARGETS[self.system][0]
+
+    def normalise(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.feature_mean) / self.feature_std
+
+    def padded(self, features: np.ndarray) -> np.ndarray:
+        """Normalised features behind ``settle`` copies of the first sample: the network's
+        state settles on the actuator at rest before the run starts."""
+        x = self.normalise(features)
+        return np.concatenate([np.repeat(x[:1], self.settle, axis=0), x])
+
+    def predict(self, features: np.ndarray) -> np.ndarray:
+        """The output over one whole sequence from rest (batch)."""
+        torch = require_torch()
+        self.network.eval()
+        with torch.no_grad():
+            x = torch.as_tensor(self.padded(features)[None], dtype=torch.float32)
+            y, _ = self.network(x)
+        y = y[0, self.settle:].numpy().astype(float)
+        return y * self.target_std + self.target_mean
+
+    def to_bytes(self) -> bytes:
+        """The model file's content (what ``save`` writes)."""
+        import io
+
+        torch = require_torch()
+        blob = {
+            "format": MODEL_FORMAT, "system": self.system, "features": list(FEATURES),
+            "output": self.output_column, "hidden": self.hidden, "layers": self.layers,
+            "feature_mean": [float(v) for v in self.feature_mean],
+            "feature_std": [float(v) for v in self.feature_std],
+            "target_mean": float(self.target_mean), "target_std": float(self.target_std),
+            "sample_period_s": float(self.sample_period_s), "settle": int(self.settle),
+            "package_version": __version__, "torch_version": str(torch.__version__),
+            "info": self.info, "state_dict": self.network.state_dict(),
+        }
+        buf = io.BytesIO()
+        torch.save(blob, buf)
+        return buf.getvalue()
+
+    def save(self, path: str | Path) -> Path:
+        """Write the model file atomically (no half-written file if this fails)."""
+        from ..fileio import atomic_path
+
+        path = Path(path)
+        content = self.to_bytes()
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(content)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, system: str | None = None) -> LSTMModel:
+        """Load a saved model; ``system`` (if given) must be the one it was trained for."""
+        torch = require_torch()
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(str(path), None, "no such model file")
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # a corrupt or foreign file: one line, no traceback
+            raise InputError(str(path), None, f"not a smasense LSTM model ({exc})") from None
+        if not isinstance(blob, dict) or blob.get("format") != MODEL_FORMAT:
+            raise InputError(str(path), "format", f"not a {MODEL_FORMAT} model file")
+        if list(blob["features"]) != list(FEATURES):
+            raise InputError(str(path), "features",
+                             f"model uses {blob['features']}, this version {list(FEATURES)}")
+        if system is not None and blob["system"] != system:
+            raise InputError(str(path), "system",
+                             f"model was trained for the {blob['system']}, the run is a "
+                             f"{system} run")
+        net = build_network(len(FEATURES), int(blob["hidden"]), int(blob["layers"]))
+        net.load_state_dict(blob["state_dict"])
+        return cls(blob["system"], net, np.asarray(blob["feature_mean"], float),
+                   np.asarray(blob["feature_std"], float), float(blob["target_mean"]),
+                   float(blob["target_std"]), int(blob["hidden"]), int(blob["layers"]),
+                   float(blob["sample_period_s"]), int(blob["settle"]),
+                   dict(blob.get("info", {}), package_version=blob.get("package_version"),
+                        torch_version=blob.get("torch_version")))
+
+
+# -- the estimator ----------------------------------------------------------------------------
+class LSTMEstimator:
+    """The network behind the estimators' interface: ``step`` per sample, ``filter``, ``run``.
+
+    It estimates the output (δ or θ) only: no temperature, stress or uncertainty.
+    """
+
+    name = "lstm"
+    estimates_h = False
+
+    def __init__(self, model: LSTMModel):
+        self.model = model
+        self.reset()
+
+    def reset(self) -> None:
+        self._state = None
+        self._prev = None  # (t, v, r) of the previous sample
+        self.time = 0.0
+
+    def _nan_estimate(self, t: float, y: float) -> StepEstimate:
+        nan = float("nan")
+        return StepEstimate(t, y, nan, nan, nan, nan, nan)
+
+    def step(self, v_sma: float, r_sma: float, time_s: float | None = None) -> StepEstimate:
+        """One online step; the network's hidden state carries the history."""
+        torch = require_torch()
+        t = self.time + self.model.sample_period_s if time_s is None else float(time_s)
+        if self._prev is None:
+            dv = dr = 0.0
+        else:
+            t0, v0, r0 = self._prev
+            dv, dr = (v_sma - v0) / (t - t0), (r_sma - r0) / (t - t0)
+        x = self.model.normalise(np.array([v_sma, dv, r_sma, dr, v_sma * v_sma / r_sma]))
+        # the first sample is fed settle + 1 times, as the batch estimator pads the run
+        x = np.repeat(x[None], 1 + (self.model.settle if self._prev is None else 0), axis=0)
+        self.model.network.eval()
+        with torch.no_grad():
+            y, self._state = self.model.network(
+                torch.as_tensor(x[None], dtype=torch.float32), self._state)
+        self._prev = (t, float(v_sma), float(r_sma))
+        self.time = t
+        out = float(y[0, -1]) * self.model.target_std + self.model.target_mean
+        return self._nan_estimate(t, out)
+
+    def _check_run(self, run: RunData, source: str) -> None:
+        if run.system != self.model.system:
+            raise InputError(source, "rig.system",
+                             f"the model was trained for the {self.model.system}, the run is "
+                             f"a {run.system} run")
+        t = run.frame.time_s.to_numpy(float)
+        if len(t) > 1:
+            dt = float(np.median(np.diff(t)))
+            if abs(dt - self.model.sample_period_s) > 0.01 * self.model.sample_period_s:
+                raise InputError(source, "time_s",
+                                 f"sample period {dt:g} s, the model was trained at "
+                                 f"{self.model.sample_period_s:g} s")
+
+    def filter(self, run: RunData, source: str = "run") -> Iterator[StepEstimate]:
+        self._check_run(run, source)
+        run_features(run, source)  # validates the inputs
+        f = run.frame
+        self.reset()
+        for t, v, r in zip(f.time_s.to_numpy(float), f.v_sma_V.to_numpy(float),
+                           f.r_sma_ohm.to_numpy(float), strict=True):
+            yield self.step(v, r, t)
+
+    def run(self, run: RunData, source: str = "run") -> EstimateResult:
+        """Batch: one pass of the network over the whole run (what ``filter`` gives too)."""
+        self._check_run(run, source)
+        x = run_features(run, source)
+        t0 = time.perf_counter()
+        y = self.model.predict(x)
+        seconds = time.perf_counter() - t0
+        frame = pd.DataFrame({"time_s": run.frame.time_s.to_numpy(float),
+                              self.model.output_column: y})
+        return EstimateResult(frame, self.name, seconds, self.describe())
+
+    def describe(self) -> dict:
+        info = self.model.info
+        return {"estimator": self.name, "system": self.model.system,
+                "hidden": self.model.hidden, "layers": self.model.layers,
+                "training_cases": info.get("training_cases"),
+                "package_version_trained": info.get("package_version")}
+
+
+# -- training -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrainingConfig:
+    hidden: int = 30
+    layers: int = 3
+    epochs: int = 150
+    window: int = 400          # scored samples per training window (20 s at 20 Hz)
+    settle: int = 40           # unscored samples of context before each window (see module)
+    batch_size: int = 32
+    learning_rate: float = 3e-3
+    patience: int = 25         # epochs without a better validation RMS before stopping
+    validation_runs: int = 4   # training runs held out for early stopping
+    seed: int = 0
+
+
+@dataclass
+class TrainingData:
+    names: list[str]
+    features: list[np.ndarray]
+    targets: list[np.ndarray]
+    runs: list[RunData]
+
+
+def simulate_cases(names: Sequence[str], progress: bool = True) -> TrainingData:
+    """Simulate named cases into features and labels."""
+    from ..experiments import case_scenario, run_scenario
+    from ..progress import track
+
+    feats, targs, runs = [], [], []
+    items = track(names, "simulating runs") if progress else names
+    for name in items:
+        run = run_scenario(case_scenario(name))
+        feats.append(run_features(run, name))
+        targs.append(run_target(run, run.system, name))
+        runs.append(run)
+    return TrainingData(list(names), feats, targs, runs)
+
+
+def _split(names: Sequence[str], n_val: int, rng: np.random.Generator) -> tuple[list, list]:
+    """Hold out ``n_val`` runs, alternating protocols (PH, PC) so that both are validated."""
+    if n_val <= 0:
+        return list(range(len(names))), []
+    groups = {}
+    for i, n in enumerate(names):
+        groups.setdefault(n.split("-")[0], []).append(i)
+    pools = [list(rng.permutation(g)) for g in groups.values()]
+    val = []
+    while len(val) < n_val and any(pools):
+        for p in pools:
+            if p and len(val) < n_val:
+                val.append(int(p.pop()))
+    train = [i for i in range(len(names)) if i not in val]
+    if not train:
+        raise InputError("train-lstm", "validation_runs",
+                         f"{n_val} validation runs leave none of the {len(names)} to train on")
+    return train, sorted(val)
+
+
+def train_lstm(data: TrainingData, system: str, config: TrainingConfig = TrainingConfig(),
+               progress: bool = True) -> tuple[LSTMModel, dict]:
+    """Train one network; returns the best model (by validation RMS) and its history.
+
+    Deterministic on the CPU for a given ``config.seed``: torch's generator is seeded, the
+    windows are drawn by a seeded ``numpy.random.Generator`` and deterministic algorithms
+    are enforced.
+    """
+    torch = require_torch()
+    if config.epochs < 1:
+        raise InputError("--epochs", None, f"must be >= 1, got {config.epochs}")
+    torch.manual_seed(config.seed)
+    torch.use_deterministic_algorithms(True)
+    rng = np.random.default_rng(config.seed)
+    train_idx, val_idx = _split(data.names, config.validation_runs, rng)
+
+    x_all = np.concatenate([data.features[i] for i in train_idx])
+    y_all = np.concatenate([data.targets[i] for i in train_idx])
+    f_mean, f_std = x_all.mean(axis=0), x_all.std(axis=0)
+    f_std[f_std == 0] = 1.0
+    t_mean, t_std = float(y_all.mean()), float(y_all.std() or 1.0)
+    dt = float(np.median(np.diff(data.runs[0].frame.time_s.to_numpy(float))))
+
+    net = build_network(len(FEATURES), config.hidden, config.layers)
+    model = LSTMModel(system, net, f_mean, f_std, t_mean, t_std, config.hidden,
+                      config.layers, dt, config.settle)
+    c = config.settle
+    # every run behind c copies of its first sample, as in inference (LSTMModel.padded)
+    xs = [torch.as_tensor(model.padded(data.features[i]), dtype=torch.float32)
+          for i in range(len(data.names))]
+    ys = [torch.as_tensor(np.concatenate([np.repeat(data.targets[i][:1], c),
+                                          data.targets[i]]) - t_mean, dtype=torch.float32)
+          / t_std for i in range(len(data.names))]
+
+    # windows of c context + w scored samples, cut with a stride of half a window; the
+    # first window of a run has the rest padding as its context
+    w = config.window
+    starts = []
+    for i in train_idx:
+        last = max(len(xs[i]) - (c + w), 0)
+        starts += [(i, s) for s in range(0, last + 1, max(w // 2, 1))]
+    opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=8)
+
+    def windows(order):
+        for b in range(0, len(order), config.batch_size):
+            chunk = [starts[k] for k in order[b:b + config.batch_size]]
+            xb = torch.stack([xs[i][s:s + c + w] for i, s in chunk])
+            yb = torch.stack([ys[i][s:s + c + w] for i, s in chunk])
+            mask = torch.ones_like(yb)
+            mask[:, :c] = 0.0
+            yield xb, yb, mask
+
+    def rms_on(idx):
+        net.eval()
+        with torch.no_grad():
+            sq = [float(torch.mean((net(xs[i][None])[0][0, c:] - ys[i][c:]) ** 2))
+                  for i in idx]
+        return math.sqrt(float(np.mean(sq))) * t_std
+
+    history = {"epoch": [], "train_loss": [], "validation_rms": [], "seconds": []}
+    best, best_rms, best_epoch, stale = None, math.inf, 0, 0
+    t_start = time.perf_counter()
+    from ..progress import epoch_bar
+
+    with epoch_bar(config.epochs, "training LSTM", enabled=progress) as bar:
+        for epoch in range(1, config.epochs + 1):
+            net.train()
+            order = rng.permutation(len(starts))
+            total, count = 0.0, 0.0
+            for xb, yb, mask in windows(order):
+                pred, _ = net(xb)
+                loss = torch.sum(mask * (pred - yb) ** 2) / torch.sum(mask)
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+                opt.step()
+                n_scored = float(torch.sum(mask))
+                total += loss.item() * n_scored
+                count += n_scored
+            train_loss = total / count
+            val_rms = rms_on(val_idx) if val_idx else math.sqrt(train_loss) * t_std
+            sched.step(val_rms)
+            history["epoch"].append(epoch)
+            history["train_loss"].append(train_loss)
+            history["validation_rms"].append(val_rms)
+            history["seconds"].append(time.perf_counter() - t_start)
+            if val_rms < best_rms:
+                best, best_rms, best_epoch, stale = copy.deepcopy(net.state_dict()), val_rms, \
+                    epoch, 0
+            else:
+                stale += 1
+            bar.update(epoch, f"loss {train_loss:.4f}, validation RMS {val_rms:.3g}")
+            if stale >= config.patience:
+                break
+    net.load_state_dict(best)
+    model.info = {
+        "training_cases": [data.names[i] for i in train_idx],
+        "validation_cases": [data.names[i] for i in val_idx],
+        "config": config.__dict__, "best_epoch": best_epoch,
+        "epochs_run": history["epoch"][-1], "best_validation_rms": best_rms,
+        "training_seconds": history["seconds"][-1],
+        "label": "sensor channel (laser or encoder)",
+        "history": history,
+    }
+    return model, history

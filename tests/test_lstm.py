@@ -1,0 +1,133 @@
+"""The LSTM estimator of Ch. 6: features, a tiny training run, saving and loading, the CLI.
+
+The full-size networks are trained by `smasense reproduce ch6` and
+`benchmarks/bench_lstm.py`; here a network of 8 units is trained for a few epochs.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from smasense.cli import main  # noqa: E402
+from smasense.errors import InputError  # noqa: E402
+from smasense.estimators import errors_against_truth  # noqa: E402
+from smasense.estimators import lstm as lstm_module  # noqa: E402
+from smasense.estimators.lstm import (  # noqa: E402
+    FEATURES,
+    LSTMEstimator,
+    LSTMModel,
+    TrainingConfig,
+    lstm_features,
+    simulate_cases,
+    train_lstm,
+    training_cases,
+)
+from smasense.experiments import write_run  # noqa: E402
+
+TINY = TrainingConfig(hidden=8, layers=1, epochs=4, window=200, batch_size=16,
+                      validation_runs=1, seed=3)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return simulate_cases(["PH-L-I-high", "PC-L-I-high", "PH-L-IV-low"], progress=False)
+
+
+@pytest.fixture(scope="module")
+def trained(data):
+    return train_lstm(data, "v-wire", TINY, progress=False)
+
+
+def test_table_6_5_cases():
+    """24 training runs (cases I, III, IV, VI) and 12 test runs (II, V) per system."""
+    for system, tag in (("v-wire", "L"), ("manipulator", "NL")):
+        train, test = training_cases(system), lstm_module.testing_cases(system)
+        assert len(train) == 24 and len(test) == 12
+        assert not set(train) & set(test)
+        assert f"PC-{tag}-VI-high" in train and f"PH-{tag}-V-low" in test
+        assert not any("-II-" in n or "-V-" in n for n in train)
+
+
+def test_features_are_causal_differences_and_power():
+    t = np.array([0.0, 0.05, 0.10, 0.20])
+    v = np.array([1.0, 2.0, 2.0, 4.0])
+    r = np.array([70.0, 69.0, 69.5, 69.5])
+    x = lstm_features(t, v, r)
+    assert x.shape == (4, len(FEATURES))
+    np.testing.assert_allclose(x[:, 1], [0.0, 20.0, 0.0, 20.0])
+    np.testing.assert_allclose(x[:, 3], [0.0, -20.0, 10.0, 0.0])
+    np.testing.assert_allclose(x[:, 4], v**2 / r)
+    # a feature at sample k never depends on later samples
+    x2 = lstm_features(t[:3], v[:3], r[:3])
+    np.testing.assert_array_equal(x2, x[:3])
+
+
+def test_training_loss_falls(trained):
+    model, history = trained
+    assert history["train_loss"][-1] < history["train_loss"][0]
+    assert model.info["validation_cases"] and model.info["training_cases"]
+    assert model.info["best_epoch"] >= 1
+
+
+def test_training_is_deterministic_for_a_seed(data, trained):
+    model, history = trained
+    again, history2 = train_lstm(data, "v-wire", TINY, progress=False)
+    assert history["train_loss"] == history2["train_loss"]
+    for k, v in model.network.state_dict().items():
+        assert torch.equal(v, again.network.state_dict()[k])
+    _, history3 = train_lstm(data, "v-wire", TrainingConfig(**{**TINY.__dict__, "seed": 4}),
+                             progress=False)
+    assert history["train_loss"] != history3["train_loss"]
+
+
+def test_saved_model_round_trips_and_online_equals_batch(tmp_path, data, trained):
+    model, _ = trained
+    path = model.save(tmp_path / "m.pt")
+    loaded = LSTMModel.load(path)
+    run = data.runs[0]
+    a = LSTMEstimator(model).run(run).frame.delta_m.to_numpy()
+    b = LSTMEstimator(loaded).run(run).frame.delta_m.to_numpy()
+    np.testing.assert_array_equal(a, b)
+    online = np.array([e.delta_m for e in LSTMEstimator(loaded).filter(run)])
+    np.testing.assert_allclose(online, a, atol=1e-9)
+    assert loaded.info["training_cases"] == model.info["training_cases"]
+    assert loaded.info["package_version"]
+    assert errors_against_truth(LSTMEstimator(loaded).run(run), run)["rms_pct"] > 0
+
+
+def test_a_model_is_refused_for_the_other_system(tmp_path, trained):
+    model, _ = trained
+    path = model.save(tmp_path / "m.pt")
+    with pytest.raises(InputError, match="trained for the v-wire"):
+        LSTMModel.load(path, system="manipulator")
+    nl = simulate_cases(["PH-NL-II-high"], progress=False).runs[0]
+    with pytest.raises(InputError, match="rig.system"):
+        LSTMEstimator(model).run(nl)
+
+
+def test_estimate_cli_with_lstm(tmp_path, data, trained, capsys):
+    model, _ = trained
+    path = model.save(tmp_path / "m.pt")
+    run_file = write_run(data.runs[2], tmp_path / "run.parquet")
+    out = tmp_path / "est.csv"
+    rc = main(["estimate", str(run_file), "--estimator", "lstm", "--model", str(path),
+               "--out", str(out), "--json"])
+    assert rc == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "seconds"}
+    assert out.exists()
+    # no model: one-line error, exit 2, no output file
+    out2 = tmp_path / "est2.csv"
+    assert main(["estimate", str(run_file), "--estimator", "lstm", "--out", str(out2)]) == 2
+    assert "--model" in capsys.readouterr().err and not out2.exists()
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    assert main(["estimate", str(run_file), "--estimator", "lstm", "--model", str(bad),
+                 "--out", str(out2)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.pt" in err and len(err.strip().splitlines()) == 1 and not out2.exists()
