@@ -131,3 +131,45 @@ def test_estimate_cli_with_lstm(tmp_path, data, trained, capsys):
                  "--out", str(out2)]) == 2
     err = capsys.readouterr().err
     assert "bad.pt" in err and len(err.strip().splitlines()) == 1 and not out2.exists()
+
+
+def test_train_lstm_cli_and_the_other_system_refused(tmp_path, capsys):
+    """`smasense train-lstm` on the 24 Table 6.5 runs (a tiny network, one epoch)."""
+    out = tmp_path / "lin.pt"
+    assert main(["train-lstm", "--system", "linear", "--out", str(out), "--epochs", "1",
+                 "--hidden", "4", "--layers", "1"]) == 0
+    assert "trained on 20 runs, validated on 4" in capsys.readouterr().out
+    model = LSTMModel.load(out)
+    assert model.system == "v-wire" and len(model.info["training_cases"]) == 20
+    assert set(model.info["training_cases"]) | set(model.info["validation_cases"]) == set(
+        training_cases("v-wire"))
+    nl = write_run(simulate_cases(["PC-NL-II-low"], progress=False).runs[0],
+                   tmp_path / "nl.csv")
+    est = tmp_path / "e.csv"
+    assert main(["estimate", str(nl), "--estimator", "lstm", "--model", str(out),
+                 "--out", str(est)]) == 2
+    err = capsys.readouterr().err
+    assert "trained for the v-wire" in err and "manipulator" in err and not est.exists()
+    assert main(["train-lstm", "--system", "linear", "--out", str(tmp_path / "x.txt")]) == 2
+    assert main(["train-lstm", "--system", "rotary", "--out", str(out)]) == 2
+
+
+def test_reproduce_ch6_quick(tmp_path):
+    """The CI version of `reproduce ch6`: tiny networks, a few runs, PF-h beside them."""
+    import pandas as pd
+
+    from smasense.reproduce.ch6 import reproduce_ch6
+
+    lines = reproduce_ch6(tmp_path, quick=True, workers=1, progress=False)
+    table = pd.read_csv(tmp_path / "table6_test.csv")
+    assert set(table.system) == {"linear", "manipulator"}
+    assert set(table.estimator) == {"lstm", "pf-h"}
+    assert table.error.isna().all() and table.rms_pct.notna().all()
+    for name in ("fig6_4.png", "fig6_6.png", "fig6_10.png", "training_curves.png",
+                 "lstm_linear.pt", "lstm_manipulator.pt", "table6_test.md"):
+        assert (tmp_path / name).exists(), name
+    # a second run reuses the saved networks
+    again = reproduce_ch6(tmp_path / "again", quick=True, workers=1, model_dir=tmp_path,
+                          progress=False)
+    assert any(line.startswith("loaded") for line in again)
+    assert any("LSTM" in line for line in lines)

@@ -352,7 +352,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
               help="linear: the V-wire actuator (Ch. 4); manipulator: the rotary link (Ch. 5).")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="The model file (.pt).")
-@click.option("--epochs", type=int, default=150, show_default=True,
+@click.option("--epochs", type=int, default=300, show_default=True,
               help="Largest number of epochs (early stopping may end sooner).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--hidden", type=int, default=30, show_default=True, help="Units per layer.")

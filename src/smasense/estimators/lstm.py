@@ -316,7 +316,7 @@ class LSTMEstimator:
 class TrainingConfig:
     hidden: int = 30
     layers: int = 3
-    epochs: int = 150
+    epochs: int = 300
     window: int = 400          # scored samples per training window (20 s at 20 Hz)
     settle: int = 40           # unscored samples of context before each window (see module)
     batch_size: int = 32

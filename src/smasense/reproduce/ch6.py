@@ -74,9 +74,13 @@ def training_config(quick: bool = False, epochs: int | None = None,
 
 
 def train_network(system: str, quick: bool = False, epochs: int | None = None,
-                  seed: int = 0, progress: bool = False) -> bytes:
+                  seed: int = 0, progress: bool = False, threads: int | None = 1) -> bytes:
     """Simulate the training runs and train one network; the model file's bytes (a task
-    that `reproduce all` sends to a dask worker)."""
+    that `reproduce all` sends to a dask worker). A worker is one core's share of the
+    machine, so torch is held to ``threads`` there: a training with two threads beside two
+    busy processes on two cores took 5 s per epoch against 0.8 s alone."""
+    if threads:
+        require_torch().set_num_threads(threads)
     data = simulate_cases(run_names(system, quick)[0], progress=progress)
     model, _ = train_lstm(data, system, training_config(quick, epochs, seed),
                           progress=progress)
