@@ -184,6 +184,7 @@ def run_grid(jobs: Iterable[EstimationJob], workers: int | None = None,
                 hit = backend.store.load(job)
                 if hit is not None:
                     backend.reused.append(job.key)
+                    backend.memo[job] = hit  # counted once, read once
         if hit is not None:
             done[job] = hit
         elif job not in pending:
