@@ -296,8 +296,9 @@ class ParticleFilter(Estimator):
     def _weights(self) -> np.ndarray:
         return normalised(self.logw)
 
-    def _estimate(self, loglik=0.0, ess=None, resampled=False, recovered=False) -> StepEstimate:
-        w = self._weights()
+    def _estimate(self, loglik=0.0, ess=None, resampled=False, recovered=False,
+                  w=None) -> StepEstimate:
+        w = self._weights() if w is None else w
         s = self.states
 
         def mean_std(col):
@@ -317,8 +318,9 @@ class ParticleFilter(Estimator):
     def current(self) -> StepEstimate:
         return self._estimate()
 
-    def _inject(self) -> None:
-        """Redraw a few particles from the companion EKF's posterior (fan off, c = 1)."""
+    def _inject(self, w: np.ndarray) -> None:
+        """Redraw a few particles from the companion EKF's posterior (fan off, c = 1);
+        ``w``: the current normalised weights."""
         ekf = self._companion
         n = self.n_particles
         k = int(self.rng.binomial(n, self.injection_rate))
@@ -333,7 +335,7 @@ class ParticleFilter(Estimator):
         m = self.model
         mean_logw = _logsumexp(self.logw) - math.log(n)
         # the parameter k_A is shared by every hypothesis: take it from the posterior
-        donors = self.rng.choice(n, size=k, p=self._weights())
+        donors = self.rng.choice(n, size=k, p=w)
         self.kas[idx] = self.kas[donors]
         rebuild_particles(m.p, m.q, ekf.s, draws, idx, self.states)
         self.hs[idx] = 1.0
@@ -373,9 +375,10 @@ class ParticleFilter(Estimator):
             self.logw = np.zeros(n)
             resampled = True
             self.resamplings += 1
-        est = self._estimate(inc, ess, resampled, recovered)
+            w = self._weights()
+        est = self._estimate(inc, ess, resampled, recovered, w)
         if self._companion is not None:
-            self._inject()
+            self._inject(w)
         return est
 
     def describe(self) -> dict:

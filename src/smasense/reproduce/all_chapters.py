@@ -17,7 +17,6 @@ import base64
 import html
 import platform
 import re
-import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -230,8 +229,10 @@ def write_report(out: Path, outcomes: list[ChapterOutcome], failures, summary: d
             + "</ul>")
     for o in outcomes:
         title = CHAPTER_TITLES[o.name]
-        md += [f"## {title}", ""]
-        body.append(f"<h2>{html.escape(title)}</h2>")
+        took = f"{o.seconds:.0f} s here, after the grid" if not o.skipped else "not run"
+        md += [f"## {title}", "", f"Folder `{o.name}/`; {took}.", ""]
+        body.append(f"<h2>{html.escape(title)}</h2><p>Folder <code>{o.name}/</code>; "
+                    f"{html.escape(took)}.</p>")
         if o.skipped or o.error:
             msg = f"Skipped: {o.skipped}" if o.skipped else f"Failed: {o.error}"
             md += [msg, ""]
@@ -288,6 +289,3 @@ def _table_html(md_path: Path, text: str) -> str:
     return (f"<h3>{html.escape(title)}</h3>" + table
             + (f"<p><small>{_inline(note)}</small></p>" if note else ""))
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit("use: smasense reproduce all --out DIR")

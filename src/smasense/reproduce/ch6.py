@@ -142,18 +142,12 @@ def reproduce_ch6(out_dir: str | Path, quick: bool = False, workers: int | None 
         if model.info.get("history"):
             histories[option] = model.info["history"]
         val_names = list(model.info.get("validation_cases") or [])
-        test = simulate_cases(test_names, progress=False)
+        runs = simulate_cases(test_names + val_names, progress=False)
         results = {}
-        for name, run in zip(test.names, test.runs, strict=True):
+        for name, run in zip(runs.names, runs.runs, strict=True):
             r = LSTMEstimator(model).run(run, source=name)
             results[(name, "lstm")] = EstimationResult(EstimationJob(name, "lstm", 0),
                                                        errors_against_truth(r, run), r.frame)
-        val = simulate_cases(val_names, progress=False) if val_names else None
-        if val is not None:
-            for name, run in zip(val.names, val.runs, strict=True):
-                r = LSTMEstimator(model).run(run, source=name)
-                results[(name, "lstm")] = EstimationResult(
-                    EstimationJob(name, "lstm", 0), errors_against_truth(r, run), r.frame)
         jobs = [EstimationJob(n, "pf-h", n_part) for n in test_names]
         for r in run_grid(jobs, workers, f"PF-h on the {option} test runs"):
             results[(r.job.case, "pf-h")] = r
@@ -169,9 +163,7 @@ def reproduce_ch6(out_dir: str | Path, quick: bool = False, workers: int | None 
                              "study_rms_pct": STUDY[system]["rms_pct"] if est == "lstm"
                              else np.nan,
                              "error": r.error or ""})
-        truths = {n: run.frame for n, run in zip(test.names, test.runs, strict=True)}
-        if val is not None:
-            truths.update({n: run.frame for n, run in zip(val.names, val.runs, strict=True)})
+        truths = {n: run.frame for n, run in zip(runs.names, runs.runs, strict=True)}
         fig_val = "fig6_4" if system == "v-wire" else "fig6_5"
         specs = [(fig_val, f"validation runs (held out from training), {option}", val_names,
                   ("lstm",), "delta")]
