@@ -103,7 +103,6 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                   chapters: tuple[str, ...] | None = None, command: str = "") -> list[str]:
     """Every chapter (or those named in ``chapters``), then the report."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     names = tuple(chapters or CHAPTER_TITLES)
     unknown = [c for c in names if c not in CHAPTER_TITLES]
     if unknown:
@@ -113,12 +112,12 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
     data_dir = Path(data_dir) if data_dir else DEFAULT_DATA
     learn = _torch_available()
     t_start = time.perf_counter()
-    store = TaskStore(out / "tasks")
-    client, cluster = _client(scheduler, workers)
+    client, cluster = _client(scheduler, workers)  # before anything is written
     outcomes: list[ChapterOutcome] = []
     failures: list[tuple[str, str]] = []
     try:
-        with grid_backend(client, store) as backend:
+        out.mkdir(parents=True, exist_ok=True)
+        with grid_backend(client, TaskStore(out / "tasks")) as backend:
             jobs = []
             if "ch4" in names:
                 jobs += ch4.jobs(quick, particles)
