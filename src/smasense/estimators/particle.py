@@ -368,7 +368,9 @@ class ParticleFilter(Estimator):
         resampled = False
         if ess < self.ess_threshold * n:
             idx = self._resample(w, self.rng)
-            self.states = self.states[idx]
+            # gather into the spare buffer: no new (N, state) array per resampling
+            np.take(self.states, idx, axis=0, out=self._out_states)
+            self.states, self._out_states = self._out_states, self.states
             self.hs = self.hs[idx]
             self.regimes = self.regimes[idx]
             self.kas = self.kas[idx]
