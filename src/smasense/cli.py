@@ -358,7 +358,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
 @click.option("--hidden", type=int, default=30, show_default=True, help="Units per layer.")
 @click.option("--layers", type=int, default=3, show_default=True, help="LSTM layers.")
 def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
-    """Train the LSTM of Ch. 6 on the Table 6.5 cases (fan 1 s and 5 s) of one system."""
+    """Train the Chapter 6 LSTM on the Table 6.5 runs (fan 1 s and 5 s) of one system."""
     from .estimators.lstm import (
         SYSTEM_OF_OPTION,
         TrainingConfig,
