@@ -124,7 +124,18 @@ def test_a_killed_worker_does_not_lose_tasks(tmp_path, reference):
 
 
 def test_reproduce_all_writes_a_self_contained_report(tmp_path):
-    lines = reproduce_all(tmp_path, workers=2, quick=True, chapters=("ch3",))
+    """Ch. 3 (in this process) and, with torch, Ch. 6 quick: the networks trained as tasks
+    on the cluster, PF-h on the grid, both read back by the chapter."""
+    import importlib.util
+
+    with_ch6 = importlib.util.find_spec("torch") is not None
+    chapters = ("ch3", "ch6") if with_ch6 else ("ch3",)
+    lines = reproduce_all(tmp_path, workers=2, quick=True, chapters=chapters)
+    if with_ch6:
+        assert (tmp_path / "ch6" / "lstm_linear.pt").is_file()
+        assert (tmp_path / "ch6" / "table6_test.md").is_file()
+        assert len(list((tmp_path / "tasks").glob("*.parquet"))) == 4  # PF-h, quick
+        assert not any("FAILED" in line for line in lines)
     md = (tmp_path / "report.md").read_text()
     page = (tmp_path / "report.html").read_text()
     assert "smasense reproduce all" in md and "numpy" in md and "dask" in md
