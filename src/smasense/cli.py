@@ -51,6 +51,33 @@ set_option = click.option(
 )
 
 
+def _at_least(*checks: tuple[str, int | None, int]) -> None:
+    """One-line errors for count options: each check is (option, value, lowest); None
+    (not given) passes."""
+    for option, value, lowest in checks:
+        if value is not None and value < lowest:
+            raise InputError(option, None, f"must be >= {lowest}, got {value}")
+
+
+def _grid_options(quick_help: str):
+    """The options every grid reproduction shares: --out, --quick, --workers, --particles."""
+    options = [
+        click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path)),
+        click.option("--quick", is_flag=True, help=quick_help),
+        click.option("--workers", type=int, default=None,
+                     help="Processes for the grid (default: the machine's cores)."),
+        click.option("--particles", type=int, default=None,
+                     help="Particles for pf and pf-h (default 1000)."),
+    ]
+
+    def wrap(f):
+        for option in reversed(options):
+            f = option(f)
+        return f
+
+    return wrap
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="smasense")
 def cli() -> None:
@@ -217,8 +244,7 @@ def simulate(scenario, out, seed) -> None:
     from .experiments.runfile import _check_suffix
 
     _check_suffix(out)
-    if seed is not None and seed < 0:
-        raise InputError("--seed", None, f"must be >= 0, got {seed}")
+    _at_least(("--seed", seed, 0))
     sc = _scenario_from_arg(scenario)
     run = run_scenario(sc, seed=seed, command=" ".join(sys.argv))
     write_run(run, out)
@@ -299,10 +325,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
     from .experiments.runfile import _check_suffix
 
     _check_suffix(out)
-    if particles < 2:
-        raise InputError("--particles", None, f"must be >= 2, got {particles}")
-    if seed < 0:
-        raise InputError("--seed", None, f"must be >= 0, got {seed}")
+    _at_least(("--particles", particles, 2), ("--seed", seed, 0))
     if name == "lstm" and model_file is None:
         raise InputError("--model", None, "--estimator lstm needs --model MODEL.pt "
                          "(smasense train-lstm)")
@@ -369,10 +392,8 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
     )
 
     require_torch()
-    for opt, v, low in (("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
-                        ("--layers", layers, 1)):
-        if v < low:
-            raise InputError(opt, None, f"must be >= {low}, got {v}")
+    _at_least(("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
+              ("--layers", layers, 1))
     if out.suffix != ".pt":
         raise InputError("--out", str(out), "the model file must end in .pt")
     sys_name = SYSTEM_OF_OPTION[system]
@@ -413,46 +434,29 @@ def reproduce_ch3(out, seed) -> None:
     """Figs 3.5 and 3.6: fine-step truth (0.01 s) against the EKF at a 0.5 s step."""
     from .reproduce.ch3 import reproduce_ch3 as run
 
-    if seed < 0:
-        raise InputError("--seed", None, f"must be >= 0, got {seed}")
+    _at_least(("--seed", seed, 0))
     for line in run(out, seed=seed):
         click.echo(line)
 
 
 @reproduce.command("ch4")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
-@click.option("--quick", is_flag=True, help="A small subset (4 cases), for CI.")
-@click.option("--workers", type=int, default=None,
-              help="Processes for the grid (default: the machine's cores).")
-@click.option("--particles", type=int, default=None,
-              help="Particles for pf and pf-h (default 1000).")
+@_grid_options("A small subset (4 cases), for CI.")
 def reproduce_ch4(out, quick, workers, particles) -> None:
     """Tables 4.4-4.7 and Figs 4.7-4.33: EKF, PF, EKF-h, PF-h, UKF-h on the fan matrix."""
     from .reproduce.ch4 import reproduce_ch4 as run
 
-    if workers is not None and workers < 1:
-        raise InputError("--workers", None, f"must be >= 1, got {workers}")
-    if particles is not None and particles < 2:
-        raise InputError("--particles", None, f"must be >= 2, got {particles}")
+    _at_least(("--workers", workers, 1), ("--particles", particles, 2))
     for line in run(out, quick=quick, workers=workers, particles=particles):
         click.echo(line)
 
 
 @reproduce.command("ch5")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
-@click.option("--quick", is_flag=True, help="A small subset (3 cases), for CI.")
-@click.option("--workers", type=int, default=None,
-              help="Processes for the grid (default: the machine's cores).")
-@click.option("--particles", type=int, default=None,
-              help="Particles for pf and pf-h (default 1000).")
+@_grid_options("A small subset (3 cases), for CI.")
 def reproduce_ch5(out, quick, workers, particles) -> None:
     """Figs 5.13-5.32 and Table 5.4: the rotary manipulator, PF against PF-h."""
     from .reproduce.ch5 import reproduce_ch5 as run
 
-    if workers is not None and workers < 1:
-        raise InputError("--workers", None, f"must be >= 1, got {workers}")
-    if particles is not None and particles < 2:
-        raise InputError("--particles", None, f"must be >= 2, got {particles}")
+    _at_least(("--workers", workers, 1), ("--particles", particles, 2))
     for line in run(out, quick=quick, workers=workers, particles=particles):
         click.echo(line)
 
@@ -471,10 +475,8 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
     """Figs 6.4-6.13: the LSTM networks against PF-h on the Table 6.5 test runs."""
     from .reproduce.ch6 import reproduce_ch6 as run
 
-    for opt, v, low in (("--workers", workers, 1), ("--particles", particles, 2),
-                        ("--epochs", epochs, 1), ("--seed", seed, 0)):
-        if v is not None and v < low:
-            raise InputError(opt, None, f"must be >= {low}, got {v}")
+    _at_least(("--workers", workers, 1), ("--particles", particles, 2),
+              ("--epochs", epochs, 1), ("--seed", seed, 0))
     for line in run(out, quick=quick, workers=workers, particles=particles, epochs=epochs,
                     seed=seed, model_dir=model_dir):
         click.echo(line)
@@ -498,10 +500,7 @@ def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters)
     """Every chapter's tables and figures on dask, resumable, with report.md and .html."""
     from .reproduce.all_chapters import reproduce_all as run
 
-    if workers is not None and workers < 1:
-        raise InputError("--workers", None, f"must be >= 1, got {workers}")
-    if particles is not None and particles < 2:
-        raise InputError("--particles", None, f"must be >= 2, got {particles}")
+    _at_least(("--workers", workers, 1), ("--particles", particles, 2))
     names = tuple(c.strip() for c in chapters.split(",") if c.strip()) if chapters else None
     command = " ".join(["smasense reproduce all --out", str(out)]
                        + ([f"--scheduler {scheduler}"] if scheduler else [])

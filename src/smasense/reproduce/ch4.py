@@ -18,7 +18,7 @@ import pandas as pd
 
 from ..experiments import case_names, case_scenario, run_scenario
 from ..experiments.cases import DURATIONS_S, GROUPS, ROMAN
-from .common import plot_cases, write_table
+from .common import plot_cases, write_case_tables, write_table
 from .grid import PF_PARTICLES, EstimationJob, run_grid
 from .study_values import study_value
 
@@ -112,12 +112,7 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
             f"root, NOTES 1). Command: {cmd}.")
     cols = ["case", "estimator", "rms_mm", "rms_pct", "max_mm", "max_pct", "seconds",
             "study_rms_pct", "study_max_pct", "error"]
-    written = write_table(table[cols], out, "table_all", "Every case and estimator", note=note)
-
-    def subset(names, ests, stem, title):
-        sub = table[table.case.isin(names) & table.estimator.isin(ests)]
-        if len(sub):
-            written.extend(write_table(sub[cols], out, stem, title, note=note))
+    written, subset = write_case_tables(table, cols, out, note)
 
     subset(["PH-L-natural", "PC-L-natural"], (*ESTIMATORS, "ukf"), "table4_4",
            "Table 4.4: natural cooling")

@@ -28,7 +28,7 @@ from ..experiments.cases import NP_CASE
 from ..plotting import plt, save_figure
 from ..systems import coupled as C
 from ..systems.manipulator import Manipulator
-from .common import plot_cases, write_table
+from .common import plot_cases, write_case_tables
 from .grid import PF_PARTICLES, EstimationJob, run_grid
 
 LABEL = {"ekf": "EKF", "ukf": "UKF", "pf": "PF", "pf-h": "PF-h", "ekf-h": "EKF-h",
@@ -170,12 +170,7 @@ def reproduce_ch5(out_dir: str | Path, quick: bool = False, workers: int | None 
             f"root, NOTES 1). Command: {cmd}.")
     cols = ["case", "estimator", "rms_deg", "rms_pct", "max_deg", "max_pct", "seconds",
             "study_rms_pct", "study_max_pct", "error"]
-    written = write_table(table[cols], out, "table_all", "Every case and estimator", note=note)
-
-    def subset(names, ests, stem, title):
-        sub = table[table.case.isin(names) & table.estimator.isin(ests)]
-        if len(sub):
-            written.extend(write_table(sub[cols], out, stem, title, note=note))
+    written, subset = write_case_tables(table, cols, out, note)
 
     subset(list(NATURAL), NATURAL_ESTIMATORS, "table5_natural",
            "Natural cooling (Fig. 5.13; the study: 4.75 % RMS)")

@@ -24,6 +24,20 @@ def write_table(frame: pd.DataFrame, out_dir: Path, stem: str, title: str,
     return [csv_path, md_path]
 
 
+def write_case_tables(table: pd.DataFrame, cols: list[str], out_dir: Path, note: str):
+    """``table_all`` (every case and estimator) and a function that writes a subset of it,
+    ``subset(cases, estimators, stem, title)``; the written paths collect in the list."""
+    written = write_table(table[cols], out_dir, "table_all", "Every case and estimator",
+                          note=note)
+
+    def subset(cases, estimators, stem: str, title: str) -> None:
+        sub = table[table.case.isin(list(cases)) & table.estimator.isin(list(estimators))]
+        if len(sub):
+            written.extend(write_table(sub[cols], out_dir, stem, title, note=note))
+
+    return written, subset
+
+
 def markdown_table(frame: pd.DataFrame, title: str = "", float_format: str = "{:.4g}",
                    note: str = "") -> str:
     def fmt(v):

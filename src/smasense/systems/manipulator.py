@@ -39,20 +39,17 @@ from ..material import Material
 from ..material import kernels as K
 from ..parameters import Preset, load_preset
 from . import coupled as C
-from .vwire import simulate_states
+from .actuator import Actuator, initial_state_vector
 
 DEFAULT_PRESET = "manipulator-table5.3"
 
 
 @dataclass(frozen=True)
-class Manipulator:
+class Manipulator(Actuator):
     """The rotary manipulator built from a preset: wire, link, spring, heat and resistance."""
 
-    material: Material
-    preset: Preset
-    q: np.ndarray
-    initial_state: np.ndarray
-
+    LABEL = "manipulator"
+    COORDINATE = ("theta", "rad")
     REQUIRED = ("wire_diameter_m", "initial_temperature_K", "link_mass_kg", "payload_mass_kg",
                 "link_length_m", "wire_offset_m", "link_inertia_kg_m2",
                 "torsional_stiffness_N_m_per_rad", "damping_N_m_s_per_rad", "gravity_m_per_s2",
@@ -126,22 +123,7 @@ class Manipulator:
         q[C.Q_M_MGL] = mgl
         q[C.Q_M_ARM] = arm
         q.setflags(write=False)
-        s0 = np.zeros(C.NW)
-        s0[: K.NS] = s_mat
-        s0[C.W_THETA] = theta0
-        s0[C.W_XP] = theta0
-        s0[C.W_R] = C.resistance(q, 1.0, t_i, s_mat[K.S_EPS])[0]
-        s0[C.W_H] = thermal.h_natural(q[C.Q_H0], q[C.Q_H1], t_i, q[C.Q_HOFF])[0]
-        s0.setflags(write=False)
-        return cls(mat, pre, q, s0)
-
-    @property
-    def p(self) -> np.ndarray:
-        return self.material.p
-
-    @property
-    def ambient_temperature(self) -> float:
-        return float(self.q[C.Q_TA])
+        return cls(mat, pre, q, initial_state_vector(q, s_mat, theta0, t_i))
 
     @property
     def initial_stress(self) -> float:
@@ -163,10 +145,3 @@ class Manipulator:
     def force(self, states: np.ndarray) -> np.ndarray:
         """The force along the wire, σ A [N] (what the force sensor measures)."""
         return states[..., K.S_SIG] * self.q[C.Q_AREA]
-
-    def simulate(self, volts: np.ndarray, dt: float, air_speed: np.ndarray | None = None,
-                 h_scale: np.ndarray | None = None, mode: int = C.INPUT_TOTAL,
-                 initial_state: np.ndarray | None = None) -> np.ndarray:
-        """States after each step for the given per-step inputs (row 0: the initial state)."""
-        return simulate_states(self, volts, dt, air_speed, h_scale, mode, initial_state,
-                               "manipulator", "theta", "rad")

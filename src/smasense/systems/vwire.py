@@ -23,16 +23,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import thermal
-from ..errors import ParameterError, ReturnMappingError
+from ..errors import ParameterError
 from ..material import Material
 from ..material import kernels as K
 from ..parameters import Preset, load_preset
+from .actuator import Actuator, initial_state_vector
 from .coupled import (
     INPUT_TOTAL,
     INPUT_WIRE,
     KIND_VWIRE,
     NQ,
-    NW,
     Q_AF,
     Q_AREA,
     Q_ASURF,
@@ -60,26 +60,18 @@ from .coupled import (
     Q_TOL_SIG,
     Q_TOL_T,
     Q_VOL,
-    W_DELTA,
-    W_H,
-    W_R,
     coordinate_from_stress,
-    resistance,
-    simulate_system,
 )
 
-__all__ = ["INPUT_TOTAL", "INPUT_WIRE", "VWireActuator", "simulate_states"]
+__all__ = ["INPUT_TOTAL", "INPUT_WIRE", "VWireActuator"]
 
 
 @dataclass(frozen=True)
-class VWireActuator:
+class VWireActuator(Actuator):
     """The V-wire actuator built from a preset: material, geometry, heat and resistance."""
 
-    material: Material
-    preset: Preset
-    q: np.ndarray
-    initial_state: np.ndarray
-
+    LABEL = "V-wire"
+    COORDINATE = ("delta", "m")
     REQUIRED = ("wire_diameter_m", "wire_length_m", "spring_stiffness_N_per_m",
                 "initial_stress_Pa", "initial_temperature_K", "D1_m", "h0_W_per_m2K",
                 "h1_W_per_m2K3", "cv_A_J_per_m3K", "cv_M_J_per_m3K", "rho_A0_ohm_m",
@@ -143,49 +135,8 @@ class VWireActuator:
         q[Q_TOL_SIG] = tolerances[2]
         q[Q_TOL_D] = tolerances[3]
         q.setflags(write=False)
-        s0 = np.zeros(NW)
-        s0[: K.NS] = s_mat
-        s0[W_DELTA] = 0.0
-        r0, *_ = resistance(q, 1.0, t_i, s_mat[K.S_EPS])
-        s0[W_R] = r0
-        s0[W_H] = thermal.h_natural(q[Q_H0], q[Q_H1], t_i, q[Q_HOFF])[0]
-        s0.setflags(write=False)
-        return cls(mat, pre, q, s0)
-
-    @property
-    def p(self) -> np.ndarray:
-        return self.material.p
-
-    @property
-    def ambient_temperature(self) -> float:
-        return float(self.q[Q_TA])
+        return cls(mat, pre, q, initial_state_vector(q, s_mat, 0.0, t_i))
 
     def delta_from_stress(self, sigma: float) -> float:
         """Invert the equilibrium (3.28) for δ (what an estimator derives from its σ)."""
         return float(coordinate_from_stress(self.q, sigma, 0.0, 0.0, 0.0, 0.0, 0.0))
-
-    def simulate(self, volts: np.ndarray, dt: float, air_speed: np.ndarray | None = None,
-                 h_scale: np.ndarray | None = None, mode: int = INPUT_TOTAL,
-                 initial_state: np.ndarray | None = None) -> np.ndarray:
-        """States after each step for the given per-step inputs (row 0: the initial state)."""
-        return simulate_states(self, volts, dt, air_speed, h_scale, mode, initial_state,
-                               "V-wire", "delta", "m")
-
-
-def simulate_states(system, volts, dt, air_speed, h_scale, mode, initial_state, label,
-                    coordinate, unit) -> np.ndarray:
-    """``simulate_system`` over per-step inputs, with an error naming the failed step."""
-    volts = np.ascontiguousarray(volts, dtype=float)
-    n = volts.size
-    air = np.zeros(n) if air_speed is None else np.ascontiguousarray(air_speed, dtype=float)
-    hg = np.full(n, np.nan) if h_scale is None else np.ascontiguousarray(h_scale, dtype=float)
-    s0 = system.initial_state if initial_state is None else initial_state
-    states, status, k = simulate_system(system.p, system.q, np.array(s0, dtype=float), volts,
-                                        air, hg, float(dt), mode)
-    if status < 0:
-        raise ReturnMappingError(
-            f"{label} step {k} (t = {k * dt:.4g} s, V = {volts[k]:.4g} V) did not converge "
-            f"(code {status}) from T = {states[k, K.S_T]:.6g} K, "
-            f"sigma = {states[k, K.S_SIG]:.6g} Pa, xi = {states[k, K.S_XI]:.6g}, "
-            f"{coordinate} = {states[k, W_DELTA]:.6g} {unit}")
-    return states
