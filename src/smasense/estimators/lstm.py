@@ -253,12 +253,11 @@ class LSTMEstimator:
         """One online step; the network's hidden state carries the history."""
         torch = require_torch()
         t = self.time + self.model.sample_period_s if time_s is None else float(time_s)
-        if self._prev is None:
-            dv = dr = 0.0
-        else:
-            t0, v0, r0 = self._prev
-            dv, dr = (v_sma - v0) / (t - t0), (r_sma - r0) / (t - t0)
-        x = self.model.normalise(np.array([v_sma, dv, r_sma, dr, v_sma * v_sma / r_sma]))
+        # the batch features of this sample after the previous one: one definition of inputs
+        past = [] if self._prev is None else [self._prev]
+        t_, v_, r_ = (np.array(col, float) for col in zip(*past, (t, v_sma, r_sma),
+                                                              strict=True))
+        x = self.model.normalise(lstm_features(t_, v_, r_)[-1])
         # the first sample is fed settle + 1 times, as the batch estimator pads the run
         x = np.repeat(x[None], 1 + (self.model.settle if self._prev is None else 0), axis=0)
         self.model.network.eval()
