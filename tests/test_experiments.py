@@ -277,7 +277,8 @@ def test_unknown_unit_named(tmp_path, run_ph, capsys):
     code = main(["convert", str(data), "--mapping", str(mapping), "--out",
                  str(tmp_path / "o.csv")])
     err = capsys.readouterr().err
-    assert code == 2 and "columns.v_r0" in err and "unknown voltage unit 'kV'" in err
+    assert code == 2 and "columns.v_r0" in err and "unknown value 'kV'" in err
+    assert "valid: V, mV" in err
 
 
 def test_bad_run_file_rejected(tmp_path, run_ph, capsys):

@@ -7,31 +7,54 @@ traceback and without leaving a half-written output file.
 
 from __future__ import annotations
 
-import json
+import contextlib
+import logging
 import math
+import os
 import sys
+import warnings
 from pathlib import Path
 
 import click
 
 from . import __version__
 from .errors import InputError, SmasenseError
+from .fileio import check_output, dumps_json
 
 EXIT_USAGE = 2
 
 
-def _parse_list(option: str, text: str | None) -> list[float] | None:
+MAX_ABS_STRAIN = 0.5  # far beyond any NiTi wire (H is a few percent)
+MAX_ABS_STRESS_PA = 1e10  # 10 GPa: beyond the strength of any alloy
+MAX_TEMPERATURE_K = 2000.0  # NiTi melts at about 1580 K
+MAX_PATH_POINTS = 100_000
+
+
+def _parse_list(option: str, text: str | None, bound: float | None = None,
+                positive: bool = False, unit: str = "") -> list[float] | None:
+    """Comma-separated numbers: finite, within ``bound`` in magnitude (and > 0)."""
     if text is None:
         return None
     values = []
-    for item in text.split(","):
+    items = text.split(",")
+    if len(items) > MAX_PATH_POINTS:
+        raise InputError(option, None, f"at most {MAX_PATH_POINTS} points, got {len(items)}")
+    for item in items:
         item = item.strip()
         if not item:
-            raise InputError(option, None, f"empty value in {text!r}")
+            raise InputError(option, None, f"empty value in {text[:60]!r}")
         try:
-            values.append(float(item))
+            value = float(item)
         except ValueError:
-            raise InputError(option, None, f"not a number: {item!r}") from None
+            raise InputError(option, None, f"not a number: {item[:40]!r}") from None
+        if not math.isfinite(value):
+            raise InputError(option, None, f"must be finite, got {item[:40]!r}")
+        if positive and value <= 0:
+            raise InputError(option, None, f"must be > 0{unit}, got {value:g}")
+        if bound is not None and abs(value) > bound:
+            raise InputError(option, None, f"{value:g} is beyond what the model represents "
+                             f"(|value| <= {bound:g}{unit})")
+        values.append(value)
     return values
 
 
@@ -57,6 +80,20 @@ def _at_least(*checks: tuple[str, int | None, int]) -> None:
     for option, value, lowest in checks:
         if value is not None and value < lowest:
             raise InputError(option, None, f"must be >= {lowest}, got {value}")
+
+
+def _check_grid(out: Path, workers: int | None, particles: int | None,
+                inputs=()) -> None:
+    """The checks every reproduction shares, before any work: the output folder, the
+    worker count (each worker is a process) and the particle count."""
+    from .limits import check_particles, check_workers
+
+    _at_least(("--workers", workers, 1), ("--particles", particles, 2))
+    if workers is not None:
+        check_workers(workers)
+    if particles is not None:
+        check_particles(particles)
+    check_output(out, "--out", inputs, folder=True)
 
 
 def _grid_options(quick_help: str):
@@ -118,7 +155,7 @@ def params_show(name, sets, as_json, derived, model, hardening, yield_function) 
     if derived:
         info["derived"] = derive_constants(preset, model, hardening, yield_function).describe()
     if as_json:
-        click.echo(json.dumps(info, indent=2))
+        click.echo(dumps_json(info, indent=2))
         return
     click.echo(f"{preset.name}  ({preset.source})")
     if preset.citation:
@@ -167,27 +204,34 @@ def params_show(name, sets, as_json, derived, model, hardening, yield_function) 
 def material(preset, sets, model, hardening, yield_function, temperature, strain_path,
              stress_path, temperature_path, steps_per_segment, initial_xi, out) -> None:
     """Drive one material point along a strain or stress path and write a CSV."""
-    from .fileio import atomic_path
+    from .fileio import atomic_path, check_finite_frame
+    from .limits import BYTES_PER_MATERIAL_STEP, require_memory
     from .material import Material, run_strain_path, run_stress_path
 
-    strains = _parse_list("--strain-path", strain_path)
-    stresses = _parse_list("--stress-path", stress_path)
-    temps = _parse_list("--temperature-path", temperature_path)
+    strains = _parse_list("--strain-path", strain_path, MAX_ABS_STRAIN)
+    stresses = _parse_list("--stress-path", stress_path, MAX_ABS_STRESS_PA, unit=" Pa")
+    temps = _parse_list("--temperature-path", temperature_path, MAX_TEMPERATURE_K, positive=True,
+                        unit=" K")
     if (strains is None) == (stresses is None):
         raise InputError("material", "--strain-path/--stress-path", "give exactly one of them")
     if temps is None:
         if temperature is None:
             raise InputError("material", "--temperature", "missing (or give --temperature-path)")
-        if not temperature > 0:
-            raise InputError("--temperature", None, f"must be > 0 K, got {temperature:g}")
+        if not 0 < temperature <= MAX_TEMPERATURE_K:
+            raise InputError("--temperature", None, f"must be > 0 K and <= "
+                             f"{MAX_TEMPERATURE_K:g} K, got {temperature:g}")
         temps = [temperature]
     elif temperature is not None and abs(temps[0] - temperature) > 1e-12:
         raise InputError("--temperature-path", None,
                          f"starts at {temps[0]:g} K but --temperature is {temperature:g} K")
-    if out.suffix.lower() != ".csv":
-        raise InputError("--out", str(out), "must end in .csv")
     if initial_xi is not None and not 0.0 <= initial_xi <= 1.0:
         raise InputError("--initial-xi", None, f"must lie in [0, 1], got {initial_xi:g}")
+    _at_least(("--steps-per-segment", steps_per_segment, 1))
+    segments = max(len(strains or stresses), len(temps)) - 1
+    steps = float(max(segments, 1)) * steps_per_segment
+    require_memory(steps * BYTES_PER_MATERIAL_STEP, "--steps-per-segment", None,
+                   f"{steps:.3g} steps ({segments} segments of {steps_per_segment})")
+    check_output(out, "--out", [preset if Path(preset).is_file() else None], suffixes=(".csv",))
 
     mat = Material.from_preset(preset, model, hardening, yield_function, _overrides(sets))
     if strains is not None:
@@ -196,6 +240,7 @@ def material(preset, sets, model, hardening, yield_function, temperature, strain
     else:
         path = run_stress_path(mat, stresses, temps, steps_per_segment, initial_xi=initial_xi)
     frame = path.to_frame()
+    check_finite_frame(frame, str(out), "material path")
     with atomic_path(out) as tmp:
         frame.to_csv(tmp, index=False)
     starts = path.transformation_starts()
@@ -241,11 +286,13 @@ def cases(system, show) -> None:
 def simulate(scenario, out, seed) -> None:
     """Run a named case or a scenario file on the virtual rig and write a run file."""
     from .experiments import run_scenario, write_run
-    from .experiments.runfile import _check_suffix
+    from .experiments.runfile import check_run_output
 
-    _check_suffix(out)
+    check_run_output(out, [scenario if Path(scenario).is_file() else None])
     _at_least(("--seed", seed, 0))
     sc = _scenario_from_arg(scenario)
+    if sc.preset and Path(sc.preset).is_file():
+        check_run_output(out, [sc.preset])
     run = run_scenario(sc, seed=seed, command=" ".join(sys.argv))
     write_run(run, out)
     f = run.frame
@@ -265,10 +312,12 @@ def simulate(scenario, out, seed) -> None:
 def convert(data, mapping, out) -> None:
     """Convert your own CSV, Parquet or TDMS measurements into a run file."""
     from .experiments import import_measurements, load_mapping, write_run
-    from .experiments.runfile import _check_suffix
+    from .experiments.runfile import check_run_output
 
-    _check_suffix(out)
-    run = import_measurements(data, load_mapping(mapping))
+    check_run_output(out, [data, mapping])
+    spec = load_mapping(mapping)
+    check_run_output(out, [spec["rig"].get("preset_source")])
+    run = import_measurements(data, spec)
     write_run(run, out)
     click.echo(f"{data}: {len(run.frame)} samples at {run.rig['sample_rate_Hz']:.4g} Hz -> {out}")
 
@@ -283,18 +332,15 @@ def convert(data, mapping, out) -> None:
 def plot(run_file, out, estimates) -> None:
     """Plot a run: voltage, resistance, displacement and temperature, fan shaded; with
     --estimate, the estimated δ and T over them."""
-    from .experiments import read_run, read_table
+    from .experiments import read_run
     from .experiments.plots import plot_run
+    from .experiments.runfile import read_estimate
 
-    if out.suffix.lower() != ".png":
-        raise InputError("--out", str(out), "must end in .png")
+    check_output(out, "--out", [run_file, *estimates], suffixes=(".png",))
     run = read_run(run_file)
     overlays = {}
     for path in estimates:
-        est = read_table(path, "estimate file")
-        if "time_s" not in est.frame or not {"delta_m", "theta_rad"} & set(est.frame.columns):
-            raise InputError(str(path), "time_s/delta_m/theta_rad",
-                             "missing column (not an estimate file?)")
+        est = read_estimate(path)
         label = est.meta.get("estimator", {}).get("estimator", path.stem)
         overlays[label if label not in overlays else f"{label} ({path.stem})"] = est.frame
     plot_run(run, out, estimates=overlays)
@@ -320,12 +366,19 @@ def plot(run_file, out, estimates) -> None:
               help="Print the errors and compute time as one JSON object.")
 def estimate(run_file, name, particles, resampling, seed, model_file, out, as_json) -> None:
     """Estimate displacement or angle, stress, temperature (and h) from V_SMA and R_sma."""
-    from .estimators import FilterModel, errors_against_truth, make_estimator
+    from .estimators import ESTIMATORS, FilterModel, errors_against_truth, make_estimator
+    from .estimators.resampling import get_resampler
     from .experiments import RunData, read_run, write_run
-    from .experiments.runfile import _check_suffix
+    from .experiments.runfile import check_run_output
+    from .limits import check_particles
 
-    _check_suffix(out)
+    check_run_output(out, [run_file, model_file])
     _at_least(("--particles", particles, 2), ("--seed", seed, 0))
+    check_particles(particles)
+    get_resampler(resampling)
+    if name not in (*ESTIMATORS, "lstm"):
+        raise InputError("--estimator", name, "unknown estimator; valid: "
+                         f"{', '.join((*ESTIMATORS, 'lstm'))}")
     if name == "lstm" and model_file is None:
         raise InputError("--model", None, "--estimator lstm needs --model MODEL.pt "
                          "(smasense train-lstm)")
@@ -340,7 +393,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
         result = est.run(run, source=str(run_file))
         system = lstm.system
     else:
-        model = FilterModel.from_rig(run.rig)
+        model = FilterModel.from_rig(run.rig, str(run_file))
         est = make_estimator(name, model, particles=particles, resampling=resampling,
                              seed=seed)
         result = est.run(run)
@@ -353,8 +406,10 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
         keys = (("rms_pct", "max_pct", "rms_deg", "max_deg") if system == "manipulator"
                 else ("rms_pct", "max_pct", "rms_m", "max_m"))
         obj = {k: (metrics[k] if metrics else None) for k in keys}
+        if not metrics:
+            obj["metrics"] = "no reference in the run (no truth, laser or encoder column)"
         obj["seconds"] = result.seconds
-        click.echo(json.dumps(obj))
+        click.echo(dumps_json(obj))
         return
     click.echo(f"{name} on {run_file}: {len(result.frame)} samples -> {out} "
                f"({result.seconds:.2f} s)")
@@ -368,6 +423,8 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
                    f"({metrics['rms_pct']:.2f} % of delta_max = "
                    f"{metrics['delta_max_m'] * 1e3:.2f} mm), max {metrics['max_m'] * 1e3:.3f} mm "
                    f"({metrics['max_pct']:.2f} %)")
+    else:
+        click.echo("  no reference in the run (no truth, laser or encoder column): no errors")
 
 
 @cli.command("train-lstm")
@@ -390,12 +447,14 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
         train_lstm,
         training_cases,
     )
+    from .limits import lstm_bytes, require_memory
 
-    require_torch()
     _at_least(("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
               ("--layers", layers, 1))
-    if out.suffix != ".pt":
-        raise InputError("--out", str(out), "the model file must end in .pt")
+    require_memory(lstm_bytes(hidden, layers, 5), "--hidden/--layers", None,
+                   f"{layers} layers of {hidden} units")
+    check_output(out, "--out", suffixes=(".pt",))
+    require_torch()
     sys_name = SYSTEM_OF_OPTION[system]
     data = simulate_cases(training_cases(sys_name))
     config = TrainingConfig(hidden=hidden, layers=layers, epochs=epochs, seed=seed)
@@ -421,7 +480,13 @@ def reproduce() -> None:
 @click.option("--steps-per-segment", type=int, default=600, show_default=True)
 def reproduce_ch2(out, steps_per_segment) -> None:
     """Figs 2.4 and 2.5 (a, b), the effect of gamma, and the start-stress table."""
+    from .limits import BYTES_PER_MATERIAL_STEP, require_memory
     from .reproduce.ch2 import reproduce_ch2 as run
+
+    _at_least(("--steps-per-segment", steps_per_segment, 1))
+    require_memory(4.0 * steps_per_segment * BYTES_PER_MATERIAL_STEP, "--steps-per-segment",
+                   None, f"paths of {steps_per_segment} steps per segment")
+    _check_grid(out, None, None)
 
     for line in run(out, steps_per_segment=steps_per_segment):
         click.echo(line)
@@ -435,6 +500,7 @@ def reproduce_ch3(out, seed) -> None:
     from .reproduce.ch3 import reproduce_ch3 as run
 
     _at_least(("--seed", seed, 0))
+    _check_grid(out, None, None)
     for line in run(out, seed=seed):
         click.echo(line)
 
@@ -445,7 +511,7 @@ def reproduce_ch4(out, quick, workers, particles) -> None:
     """Tables 4.4-4.7 and Figs 4.7-4.33: EKF, PF, EKF-h, PF-h, UKF-h on the fan matrix."""
     from .reproduce.ch4 import reproduce_ch4 as run
 
-    _at_least(("--workers", workers, 1), ("--particles", particles, 2))
+    _check_grid(out, workers, particles)
     for line in run(out, quick=quick, workers=workers, particles=particles):
         click.echo(line)
 
@@ -456,7 +522,7 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
     """Figs 5.13-5.32 and Table 5.4: the rotary manipulator, PF against PF-h."""
     from .reproduce.ch5 import reproduce_ch5 as run
 
-    _at_least(("--workers", workers, 1), ("--particles", particles, 2))
+    _check_grid(out, workers, particles)
     for line in run(out, quick=quick, workers=workers, particles=particles):
         click.echo(line)
 
@@ -475,8 +541,8 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
     """Figs 6.4-6.13: the LSTM networks against PF-h on the Table 6.5 test runs."""
     from .reproduce.ch6 import reproduce_ch6 as run
 
-    _at_least(("--workers", workers, 1), ("--particles", particles, 2),
-              ("--epochs", epochs, 1), ("--seed", seed, 0))
+    _at_least(("--epochs", epochs, 1), ("--seed", seed, 0))
+    _check_grid(out, workers, particles)
     for line in run(out, quick=quick, workers=workers, particles=particles, epochs=epochs,
                     seed=seed, model_dir=model_dir):
         click.echo(line)
@@ -500,7 +566,7 @@ def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters)
     """Every chapter's tables and figures on dask, resumable, with report.md and .html."""
     from .reproduce.all_chapters import reproduce_all as run
 
-    _at_least(("--workers", workers, 1), ("--particles", particles, 2))
+    _check_grid(out, workers, particles, [data_dir])
     names = tuple(c.strip() for c in chapters.split(",") if c.strip()) if chapters else None
     command = " ".join(["smasense reproduce all --out", str(out)]
                        + ([f"--scheduler {scheduler}"] if scheduler else [])
@@ -524,6 +590,7 @@ def reproduce_flexinol(data_dir, preset, out) -> None:
     """Model against the real Flexinol isobaric cycles at 50, 100 and 200 MPa."""
     from .reproduce.flexinol import reproduce_flexinol as run
 
+    _check_grid(out, None, None, [data_dir, preset if Path(preset).is_file() else None])
     for line in run(data_dir, out, preset=preset):
         click.echo(line)
 
@@ -536,36 +603,56 @@ def demo(out) -> None:
     """Run the main job on built-in defaults and write its figures and tables to OUT."""
     from .demo import run_demo
 
+    _check_grid(out, None, None)
     for line in run_demo(out):
         click.echo(line)
 
 
+def _quiet_third_parties() -> None:
+    """Warnings and log lines of other libraries are not the user's output (D24): a damaged
+    TDMS file becomes the one error line (experiments.runfile), the rest is silenced."""
+    warnings.simplefilter("ignore")
+    for name in ("distributed", "nptdms", "numba", "torch", "matplotlib", "fsspec"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit code."""
-    try:
-        cli.main(args=argv, prog_name="smasense", standalone_mode=False)
-    except click.exceptions.Exit as exc:
-        return exc.exit_code
-    except click.exceptions.Abort:
-        click.echo("smasense: aborted", err=True)
-        return 1
-    except click.UsageError as exc:
-        cmd = exc.ctx.command_path if exc.ctx is not None else "smasense"
-        message = " ".join(exc.format_message().split())
-        click.echo(f"smasense: error: {cmd}: {message} (see {cmd} --help)", err=True)
-        return EXIT_USAGE
-    except click.ClickException as exc:
-        click.echo(f"smasense: error: {' '.join(exc.format_message().split())}", err=True)
-        return EXIT_USAGE
-    except InputError as exc:
-        click.echo(f"smasense: error: {' '.join(str(exc).split())}", err=True)
-        return EXIT_USAGE
-    except SmasenseError as exc:  # a model failure, not the user's input
-        click.echo(f"smasense: failed: {' '.join(str(exc).split())}", err=True)
-        return 1
-    except KeyboardInterrupt:
-        click.echo("smasense: interrupted", err=True)
-        return 130
+    """Entry point of the console script; returns the exit code: 0, 2 for bad input
+    (one line on stderr), 1 for a failure of the model, 130 when interrupted."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    with warnings.catch_warnings():
+        _quiet_third_parties()
+        try:
+            # not click's main(): it turns Ctrl-C into an Abort with an extra blank line
+            with cli.make_context("smasense", args) as ctx:
+                cli.invoke(ctx)
+        except click.exceptions.Exit as exc:
+            return exc.exit_code
+        except (KeyboardInterrupt, click.exceptions.Abort):
+            click.echo("smasense: interrupted", err=True)
+            return 130
+        except click.UsageError as exc:
+            cmd = exc.ctx.command_path if exc.ctx is not None else "smasense"
+            click.echo(f"smasense: error: {cmd}: {_one_line(exc.format_message())} "
+                       f"(see {cmd} --help)", err=True)
+            return EXIT_USAGE
+        except click.ClickException as exc:
+            click.echo(f"smasense: error: {_one_line(exc.format_message())}", err=True)
+            return EXIT_USAGE
+        except InputError as exc:
+            click.echo(f"smasense: error: {_one_line(exc)}", err=True)
+            return EXIT_USAGE
+        except SmasenseError as exc:  # a model failure, not the user's input
+            click.echo(f"smasense: failed: {_one_line(exc)}", err=True)
+            return 1
+        except BrokenPipeError:  # `smasense cases | head`: the reader went away
+            with contextlib.suppress(OSError):
+                sys.stdout = open(os.devnull, "w")  # noqa: SIM115
+            return 0
     return 0
 
 

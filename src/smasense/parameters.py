@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -25,7 +24,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from .errors import ParameterError
+from . import schema as S
+from .errors import InputError, ParameterError
 
 __all__ = [
     "SCHEMA",
@@ -35,6 +35,7 @@ __all__ = [
     "load_preset",
     "parse_override",
     "preset_from_values",
+    "shipped_preset_names",
 ]
 
 HARDENING_KINDS = ("polynomial", "cosine", "smooth")
@@ -198,7 +199,6 @@ _SPECS: list[ParamSpec] = [
 SCHEMA: Mapping[str, ParamSpec] = MappingProxyType({s.key: s for s in _SPECS})
 GROUPS = ("material", "model", "thermal", "electrical", "v_wire", "manipulator")
 SYSTEM_GROUPS = ("v_wire", "manipulator")
-_META_KEYS = {"name", "source", "citation", "description", "notes", "extends"}
 
 
 def _close(word: str, candidates: Iterable[str]) -> str:
@@ -337,13 +337,26 @@ class Preset:
         }
 
 
-def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int = 0) -> Preset:
-    meta = data.get("preset", {})
-    if not isinstance(meta, Mapping):
-        raise ParameterError(where, "preset", "must be a table")
-    for key in meta:
-        if key not in _META_KEYS:
-            raise ParameterError(where, f"preset.{key}", f"unknown key{_close(key, _META_KEYS)}")
+def _notes(value) -> str | None:
+    if isinstance(value, str) or (isinstance(value, list)
+                                  and all(isinstance(n, str) for n in value)):
+        return None
+    return "must be a string or a list of strings"
+
+
+_META_SPEC = S.Table({
+    "name": S.string(), "source": S.string(), "citation": S.string(), "description": S.string(),
+    "notes": S.Field("any", check=_notes), "extends": S.string(),
+})
+
+
+def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int = 0,
+           folder: Path | None = None) -> Preset:
+    """``folder``: where the file lies (an ``extends`` path is relative to it)."""
+    try:
+        meta = _META_SPEC.read(data.get("preset", {}), where, "preset")
+    except InputError as exc:
+        raise ParameterError(exc.source, exc.field, exc.problem) from None
     values: dict[str, Any] = {}
     for group, table in data.items():
         if group == "preset":
@@ -365,7 +378,11 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
         # a preset that names a base takes every value of it that it does not set itself
         if _depth > 8:
             raise ParameterError(where, "preset.extends", "presets extend each other in a loop")
-        base = _load(str(meta["extends"]), _depth + 1)
+        base_name = meta["extends"]
+        if (folder is not None and base_name not in _shipped()
+                and not Path(base_name).is_absolute()):
+            base_name = str(folder / base_name)
+        base = _load(base_name, _depth + 1)
         own = {g for g in data if g in SYSTEM_GROUPS}
         inherited = {k: v for k, v in base.values.items()
                      if not own or not set(SCHEMA[k].groups) <= set(SYSTEM_GROUPS)
@@ -391,12 +408,9 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
 
 def _read_toml(path: Path, where: str) -> Mapping[str, Any]:
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(where, None, f"malformed TOML: {exc}") from None
-    except OSError as exc:
-        raise ParameterError(where, None, f"cannot read: {exc.strerror}") from None
+        return S.read_toml(path, "preset file", source=where)
+    except InputError as exc:
+        raise ParameterError(exc.source, exc.field, exc.problem) from None
 
 
 def _shipped() -> dict[str, Any]:
@@ -405,6 +419,11 @@ def _shipped() -> dict[str, Any]:
         for entry in resources.files("smasense.presets").iterdir()
         if entry.name.endswith(".toml")
     }
+
+
+def shipped_preset_names() -> list[str]:
+    """The names of the presets that ship with smasense."""
+    return sorted(_shipped())
 
 
 def available_presets() -> list[Preset]:
@@ -425,7 +444,7 @@ def _load(text: str, depth: int = 0) -> Preset:
         path = Path(text)
         if not path.is_file():
             raise ParameterError(text, None, "no such preset file")
-        return _parse(_read_toml(path, text), text, path.stem, depth)
+        return _parse(_read_toml(path, text), text, path.stem, depth, folder=path.parent)
     raise ParameterError(
         "preset", text,
         f"unknown preset{_close(text, shipped)}; valid: {', '.join(sorted(shipped))} "

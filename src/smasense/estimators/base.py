@@ -75,6 +75,7 @@ class Estimator(ABC):
 
     name = "estimator"
     estimates_h = False
+    reports_prior = False  # the Gaussian filters report the a-priori output of each step
 
     calibration_max_s = 10.0  # the longest leading rest period used to scale R (see model)
     default_model_noise_ohm = 0.05
@@ -138,6 +139,8 @@ class Estimator(ABC):
         self.time = t0
         first = self.current()
         first.time_s = t0
+        if self.reports_prior:  # at the start the prior is the known initial state
+            first.delta_prior_m = first.delta_m
         yield first
         for k in range(1, len(f)):
             yield self.step(v_sma[k], r_sma[k], v_t[k], v_r[k])
@@ -158,7 +161,7 @@ class Estimator(ABC):
         if self.estimates_h:
             out["h_W_m2K"] = frame.h_W_m2K
             out["h_W_m2K_std"] = frame.h_std
-        if not frame.delta_prior_m.isna().all():
+        if self.reports_prior:
             out[prior] = frame.delta_prior_m
         out["loglik"] = frame.loglik
         if not frame.ess.isna().all():
@@ -189,7 +192,13 @@ def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
             break
     else:
         return None
-    ref = f[ref_col].to_numpy(float)
+    ref = pd.to_numeric(f[ref_col], errors="coerce").to_numpy(float)
+    if not np.all(np.isfinite(ref)):  # no metric is better than "RMS nan" (D20)
+        from ..errors import InputError
+
+        row = int(np.argmax(~np.isfinite(ref)))
+        raise InputError("run", ref_col, f"NaN or non-numeric value at row {row}: the errors "
+                         "against it cannot be computed")
     err = result.frame["theta_rad" if angle else "delta_m"].to_numpy(float) - ref
     rms = float(np.sqrt(np.mean(err**2)))
     mx = float(np.max(np.abs(err)))

@@ -61,6 +61,8 @@ def resistance_points(p, q, s_ref, points, ik, out_r, out_states):
 class _GaussianEstimator(Estimator):
     """Shared state handling of the EKF and UKF."""
 
+    reports_prior = True
+
     def __init__(self, model: FilterModel, estimate_h: bool = False,
                  q_temperature: float = 0.05, q_stress: float = 0.3e6, q_h: float = 0.003,
                  q_ka: float = 2e-4, p0_h: float = 0.02, p0_ka: float = 0.005,

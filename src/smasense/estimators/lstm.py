@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
+from .. import schema as S
 from ..errors import InputError
 from ..experiments.runfile import RunData
 from .base import EstimateResult, StepEstimate
@@ -106,6 +107,66 @@ def run_target(run: RunData, system: str, source: str = "run") -> np.ndarray:
         if col in run.frame:
             return run.frame[col].to_numpy(float)
     raise InputError(source, measured, "missing column (the label the network learns)")
+
+
+# -- the model file's schema (docs/decisions.md, D19) ----------------------------------------
+def _features_check(value) -> str | None:
+    if not isinstance(value, list | tuple) or list(value) != list(FEATURES):
+        return f"model uses {S.shown(value, 80)}, this version {list(FEATURES)}"
+    return None
+
+
+MODEL_SPEC = S.Table({
+    "format": S.string((MODEL_FORMAT,), required=True),
+    "system": S.string(tuple(TARGETS), required=True),
+    "features": S.Field("any", required=True, check=_features_check),
+    "output": S.string(),
+    "hidden": S.integer(1, 100_000, required=True),
+    "layers": S.integer(1, 1000, required=True),
+    "feature_mean": S.number_list(min_items=len(FEATURES), max_items=len(FEATURES),
+                                  required=True),
+    # a zero spread would divide the inputs by zero
+    "feature_std": S.number_list(0.0, lo_open=True, min_items=len(FEATURES),
+                                 max_items=len(FEATURES), required=True),
+    "target_mean": S.number(required=True),
+    "target_std": S.number(0.0, lo_open=True, required=True),
+    "sample_period_s": S.number(0.0, 3600.0, lo_open=True, required=True),
+    "settle": S.integer(0, 1_000_000, required=True),
+    "package_version": S.string(nullable=True),
+    "torch_version": S.string(nullable=True),
+    "info": S.Field("any", nullable=True, check=lambda v: None if isinstance(v, dict)
+                    else "must be a table"),
+    "state_dict": S.Field("any", required=True),
+})
+
+
+def _checked_state(state, hidden: int, layers: int, source: str) -> dict:
+    """The weights, with the shapes of ``layers`` LSTM layers of ``hidden`` units and the
+    read-out, every value finite."""
+    torch = require_torch()
+    if not isinstance(state, dict):
+        raise InputError(source, "state_dict", "must be a table of weights")
+    four = 4 * hidden
+    expected = {"head.weight": (1, hidden), "head.bias": (1,)}
+    for k in range(layers):
+        expected[f"lstm.weight_ih_l{k}"] = (four, len(FEATURES) if k == 0 else hidden)
+        expected[f"lstm.weight_hh_l{k}"] = (four, hidden)
+        expected[f"lstm.bias_ih_l{k}"] = (four,)
+        expected[f"lstm.bias_hh_l{k}"] = (four,)
+    for key in state:
+        if key not in expected:
+            raise InputError(source, f"state_dict.{key}",
+                             f"not a weight of {layers} layers of {hidden} units")
+    for key, shape in expected.items():
+        value = state.get(key)
+        if not isinstance(value, torch.Tensor):
+            raise InputError(source, f"state_dict.{key}", "missing weight")
+        if tuple(value.shape) != shape:
+            raise InputError(source, f"state_dict.{key}", f"shape {tuple(value.shape)}, "
+                             f"expected {shape} for {layers} layers of {hidden} units")
+        if not bool(torch.isfinite(value).all()):
+            raise InputError(source, f"state_dict.{key}", "NaN or infinite weight")
+    return state
 
 
 # -- network ------------------------------------------------------------------------------
@@ -198,32 +259,41 @@ class LSTMModel:
 
     @classmethod
     def load(cls, path: str | Path, system: str | None = None) -> LSTMModel:
-        """Load a saved model; ``system`` (if given) must be the one it was trained for."""
+        """Load a saved model; ``system`` (if given) must be the one it was trained for.
+
+        Every key of the file is checked against :data:`MODEL_SPEC`, and the weights'
+        shapes against the hidden units and layers it declares, before a network is built.
+        """
+        from ..limits import lstm_bytes, require_memory
+
         torch = require_torch()
         path = Path(path)
+        src = str(path)
         if not path.is_file():
-            raise InputError(str(path), None, "no such model file")
+            raise InputError(src, None, "no such model file")
         try:
             blob = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # a corrupt or foreign file: one line, no traceback
-            raise InputError(str(path), None, f"not a smasense LSTM model ({exc})") from None
+            text = " ".join(str(exc).split())[:160]
+            raise InputError(src, None, f"not a smasense LSTM model ({text})") from None
         if not isinstance(blob, dict) or blob.get("format") != MODEL_FORMAT:
-            raise InputError(str(path), "format", f"not a {MODEL_FORMAT} model file")
-        if list(blob["features"]) != list(FEATURES):
-            raise InputError(str(path), "features",
-                             f"model uses {blob['features']}, this version {list(FEATURES)}")
-        if system is not None and blob["system"] != system:
-            raise InputError(str(path), "system",
-                             f"model was trained for the {blob['system']}, the run is a "
+            raise InputError(src, "format", f"not a {MODEL_FORMAT} model file")
+        head = MODEL_SPEC.read(blob, src)
+        if system is not None and head["system"] != system:
+            raise InputError(src, "system",
+                             f"model was trained for the {head['system']}, the run is a "
                              f"{system} run")
-        net = build_network(len(FEATURES), int(blob["hidden"]), int(blob["layers"]))
-        net.load_state_dict(blob["state_dict"])
-        return cls(blob["system"], net, np.asarray(blob["feature_mean"], float),
-                   np.asarray(blob["feature_std"], float), float(blob["target_mean"]),
-                   float(blob["target_std"]), int(blob["hidden"]), int(blob["layers"]),
-                   float(blob["sample_period_s"]), int(blob["settle"]),
-                   dict(blob.get("info", {}), package_version=blob.get("package_version"),
-                        torch_version=blob.get("torch_version")))
+        hidden, layers = head["hidden"], head["layers"]
+        require_memory(lstm_bytes(hidden, layers, len(FEATURES)), src, "hidden/layers",
+                       f"{layers} layers of {hidden} units")
+        state = _checked_state(blob.get("state_dict"), hidden, layers, src)
+        net = build_network(len(FEATURES), hidden, layers)
+        net.load_state_dict(state)
+        return cls(head["system"], net, np.asarray(head["feature_mean"], float),
+                   np.asarray(head["feature_std"], float), head["target_mean"],
+                   head["target_std"], hidden, layers, head["sample_period_s"], head["settle"],
+                   dict(head.get("info") or {}, package_version=head.get("package_version"),
+                        torch_version=head.get("torch_version")))
 
 
 # -- the estimator ----------------------------------------------------------------------------

@@ -38,7 +38,6 @@ from numba import njit
 from .. import thermal
 from ..errors import InputError
 from ..material import kernels as K
-from ..parameters import load_preset, preset_from_values
 from ..systems import coupled as W
 from ..systems.coupled import INPUT_WIRE
 from ..systems.manipulator import Manipulator
@@ -247,24 +246,27 @@ class FilterModel:
         return dataclasses.replace(self, actuator=act)
 
     @classmethod
-    def from_rig(cls, rig: dict) -> FilterModel:
-        """The nominal model of a run: preset values and rig settings from its metadata."""
-        system = rig.get("system", "v-wire")
-        if system not in SYSTEMS:
-            raise InputError("run metadata", "rig.system",
-                             f"unknown system {system!r}; valid: {', '.join(SYSTEMS)}")
-        name = rig.get("preset", "wire-table4.3")
-        values = rig.get("preset_values")
-        if values:
-            # the nominal values the run was recorded with (the truth's overrides are not
-            # in the rig metadata and never reach an estimator)
-            preset = preset_from_values(name, values, "run metadata rig.preset_values")
-        else:
-            preset = load_preset(name)
+    def from_rig(cls, rig: dict, source: str = "run metadata") -> FilterModel:
+        """The nominal model of a run: preset values and rig settings from its metadata.
+
+        The metadata is checked against its schema first. It must carry the preset's
+        values (``rig.preset_values``, which smasense records in every run it writes):
+        a name in metadata is never opened as a file (docs/decisions.md, D21).
+        """
+        from ..experiments.runfile import check_preset_values, check_rig_meta
+
+        rig = check_rig_meta(rig, source)
+        system = rig["system"]
+        # the nominal values the run was recorded with (the truth's overrides are not
+        # in the rig metadata and never reach an estimator)
+        preset = check_preset_values(rig, source)
+        if preset is None:
+            raise InputError(source, "rig.preset_values", "missing: the model needs the "
+                             "preset's values")
         rate = rig.get("sample_rate_Hz")
-        if not rate or not rate > 0:
-            raise InputError("run metadata", "rig.sample_rate_Hz", "missing or not > 0")
-        r0 = float(rig.get("series_resistor_ohm", 5.0))
+        if rate is None:
+            raise InputError(source, "rig.sample_rate_Hz", "missing value")
+        r0 = rig.get("series_resistor_ohm", 5.0)
         act = SYSTEMS[system].from_preset(
             preset, ambient_temperature=rig.get("ambient_temperature_K"), series_resistor=r0,
             model=rig.get("model") or "modified", hardening=rig.get("hardening"),

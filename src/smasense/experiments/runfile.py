@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,8 +34,11 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
+from .. import schema as S
 from ..errors import InputError
-from ..fileio import atomic_path
+from ..fileio import atomic_path, check_finite_frame, check_output, dumps_json
+from ..material.constants import MODELS
+from ..parameters import HARDENING_KINDS, YIELD_KINDS
 
 FORMAT = "smasense-run/1"
 CSV_PREFIX = "# smasense-run: "
@@ -68,6 +70,62 @@ class RunData:
         return RunData(self.frame[keep].copy(), meta)
 
 
+SYSTEMS = ("v-wire", "manipulator")
+# The metadata an estimator may use (docs/decisions.md, D21): validated before use; keys a
+# later version adds are ignored.
+RIG_META_SPEC = S.Table({
+    "system": S.string(SYSTEMS, default="v-wire"),
+    "preset": S.string(),
+    "preset_values": S.Field("any", check=lambda v: None if isinstance(v, dict)
+                             else "must be a table of preset key = value"),
+    "preset_source": S.string(nullable=True),
+    "model": S.string(MODELS, nullable=True),
+    "hardening": S.string(HARDENING_KINDS, nullable=True),
+    "yield": S.string(YIELD_KINDS, nullable=True),
+    "series_resistor_ohm": S.number(0.0, 1e6, lo_open=True),
+    "ambient_temperature_K": S.number(150.0, 500.0),
+    "sample_rate_Hz": S.number(0.0, 1e6, lo_open=True),
+    "v_total_noise_V": S.number(0.0, 1e3),
+    "v_r0_noise_V": S.number(0.0, 1e3),
+    "adc_bits": S.integer(8, 32),
+    "v_total_range_V": S.number(0.0, 1e6, lo_open=True),
+    "v_r0_range_V": S.number(0.0, 1e6, lo_open=True),
+    "source_file": S.string(),
+}, strict=False)
+META_SPEC = S.Table({
+    "format": S.string(),
+    "rig": S.table(RIG_META_SPEC),
+    "truth": S.Field("any"),
+    "provenance": S.Field("any"),
+}, strict=False)
+# what a DAQ on an SMA wire rig can read: far outside these a value is a unit mistake or
+# a damaged file, and the estimators' arithmetic would overflow
+MAX_ABS_VOLTAGE_V = 1e3
+MAX_RESISTANCE_OHM = 1e6
+
+
+def check_rig_meta(rig: Any, source: str) -> dict[str, Any]:
+    """The validated ``rig`` metadata (types and ranges), or one error naming the key."""
+    return RIG_META_SPEC.read(rig if rig is not None else {}, source, "rig")
+
+
+def check_preset_values(rig: dict[str, Any], source: str):
+    """The preset a run records, validated; a preset name without its values is refused:
+    metadata never names a file to open (D21). None when the run records no preset."""
+    values = rig.get("preset_values")
+    if not values:
+        if "preset" in rig:
+            raise InputError(source, "rig.preset_values",
+                             "missing: a run file carries its preset's values (smasense "
+                             "simulate and convert record them); a preset name alone is "
+                             "never opened")
+        return None
+    from ..parameters import preset_from_values
+
+    return preset_from_values(rig.get("preset", "run preset"), values,
+                              f"{source}: rig.preset_values")
+
+
 def _check_suffix(path: Path, option: str = "--out") -> str:
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
@@ -75,13 +133,22 @@ def _check_suffix(path: Path, option: str = "--out") -> str:
     return suffix
 
 
+def check_run_output(path: str | Path, inputs=(), option: str = "--out") -> Path:
+    """A run or estimate file to write: its suffix, not an input, writable (before work)."""
+    return check_output(path, option, inputs, suffixes=SUFFIXES)
+
+
 def write_run(run: RunData, path: str | Path) -> Path:
-    """Write atomically (no partial file on failure)."""
+    """Write atomically (no partial file on failure); a table that is empty or holds NaN
+    or infinity, or metadata that is not finite, is refused and nothing is written."""
     path = Path(path)
     suffix = _check_suffix(path)
+    if len(run.frame) == 0:
+        raise InputError(str(path), None, "nothing to write: the table has no rows")
+    check_finite_frame(run.frame, str(path))
     meta = dict(run.meta)
     meta.setdefault("format", FORMAT)
-    text = json.dumps(meta, separators=(",", ":"), default=_json_default)
+    text = dumps_json(meta, separators=(",", ":"))
     with atomic_path(path) as tmp:
         if suffix == ".csv":
             with tmp.open("w", encoding="utf-8", newline="") as fh:
@@ -98,19 +165,24 @@ def write_run(run: RunData, path: str | Path) -> Path:
     return path
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+def _parse_meta(raw: str, source: str) -> dict[str, Any]:
+    try:
+        meta = json.loads(raw)
+    except ValueError as exc:
+        raise InputError(source, "metadata", f"not valid JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise InputError(source, "metadata", f"must be a JSON object, got {S.shown(meta)}")
+    known = META_SPEC.read(meta, source)
+    return known | {k: v for k, v in meta.items() if k not in META_SPEC.fields}
 
 
 def read_table(path: str | Path, what: str = "run file") -> RunData:
-    """Any smasense table (run or estimate file) with its metadata, unvalidated."""
+    """Any smasense table (run or estimate file) with its metadata checked against the
+    metadata schema; the columns are checked by the readers that use them."""
     path = Path(path)
+    src = str(path)
     if not path.is_file():
-        raise InputError(str(path), None, f"no such {what}")
+        raise InputError(src, None, f"no such {what}")
     suffix = _check_suffix(path, "RUN")
     meta: dict[str, Any] = {}
     try:
@@ -119,48 +191,100 @@ def read_table(path: str | Path, what: str = "run file") -> RunData:
                 first = fh.readline()
             skip = 0
             if first.startswith(CSV_PREFIX):
-                meta = json.loads(first[len(CSV_PREFIX):])
+                meta = _parse_meta(first[len(CSV_PREFIX):], src)
                 skip = 1
-            frame = pd.read_csv(path, skiprows=skip)
+            frame = pd.read_csv(path, skiprows=skip, encoding="utf-8")
         else:
             import pyarrow.parquet as pq
 
             table = pq.read_table(path)
             raw = (table.schema.metadata or {}).get(b"smasense")
             if raw:
-                meta = json.loads(raw.decode())
+                try:
+                    text = raw.decode("utf-8")
+                except UnicodeDecodeError:
+                    raise InputError(src, "metadata", "not UTF-8 text") from None
+                meta = _parse_meta(text, src)
             frame = table.to_pandas()
-    except (ValueError, OSError, json.JSONDecodeError) as exc:
-        raise InputError(str(path), None, f"cannot read {what}: {exc}") from None
+    except InputError:
+        raise
+    except UnicodeDecodeError as exc:
+        raise InputError(src, None, f"cannot read {what}: not UTF-8 text (byte {exc.start})"
+                         ) from None
+    except Exception as exc:  # a truncated or foreign file: one line naming it
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise InputError(src, None, f"cannot read {what}: {text[:200]}") from None
     return RunData(frame, meta)
 
 
 def read_run(path: str | Path) -> RunData:
-    """Read a run file written by smasense (or any file with the run columns)."""
+    """Read a run file written by smasense (or any file with the run columns): columns,
+    ranges and the rig metadata are checked before anything uses them."""
     run = read_table(path)
     validate_run_frame(run.frame, str(path))
+    if "rig" in run.meta:
+        rig = run.meta["rig"]
+        check_preset_values(rig, str(path))
+        rate = rig.get("sample_rate_Hz")
+        if rate is not None:
+            dt = float(np.median(np.diff(run.frame["time_s"].to_numpy(float))))
+            if abs(dt * rate - 1.0) > 0.01:
+                raise InputError(str(path), "rig.sample_rate_Hz",
+                                 f"{rate:g} Hz, but time_s advances {dt:g} s per sample "
+                                 f"({1.0 / dt:.6g} Hz)")
     return run
 
 
+ESTIMATOR_META_SPEC = S.Table({"estimator": S.string()}, strict=False)
+OUTPUT_COLUMNS = ("delta_m", "theta_rad")
+
+
+def read_estimate(path: str | Path) -> RunData:
+    """An estimate file of ``smasense estimate``: time and the output, finite, checked."""
+    est = read_table(path, "estimate file")
+    src = str(path)
+    f = est.frame
+    if "time_s" not in f or not set(OUTPUT_COLUMNS) & set(f.columns):
+        raise InputError(src, "time_s/delta_m/theta_rad", "missing column (not an estimate file?)")
+    for col in f.columns:
+        values = pd.to_numeric(f[col], errors="coerce").to_numpy(dtype=float)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            raise InputError(src, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
+    if (np.diff(f["time_s"].to_numpy(float)) <= 0).any():
+        raise InputError(src, "time_s", "time does not increase")
+    if "estimator" in est.meta:
+        est.meta["estimator"] = ESTIMATOR_META_SPEC.read(est.meta["estimator"], src,
+                                                         "estimator")
+    return est
+
+
 def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
-    """Missing columns, NaN, time going backwards, V_r <= 0: one error naming the field."""
+    """Missing columns, NaN, values no DAQ reads, time going backwards, V_r <= 0: one
+    error naming the field and the row."""
     for col in REQUIRED:
         if col not in frame.columns:
             raise InputError(source, col, "missing column")
     if len(frame) < 2:
         raise InputError(source, None, f"needs at least 2 samples, got {len(frame)}")
 
-    def finite(col):
+    def finite(col, bound=None):
         values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
         if bad.any():
             raise InputError(source, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
+        if bound is not None:
+            big = np.abs(values) > bound
+            if big.any():
+                row = int(np.argmax(big))
+                raise InputError(source, col, f"{values[row]:g} at row {row} is beyond what the "
+                                 f"rig reads (|value| <= {bound:g})")
         return values
 
     # the measured channels first, then what is derived from them
     t = finite("time_s")
-    finite("v_total_V")
-    v_r = finite("v_r0_V")
+    finite("v_total_V", MAX_ABS_VOLTAGE_V)
+    v_r = finite("v_r0_V", MAX_ABS_VOLTAGE_V)
     dt = np.diff(t)
     if (dt <= 0).any():
         row = int(np.argmax(dt <= 0)) + 1
@@ -170,8 +294,16 @@ def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
         row = int(np.argmax(v_r <= 0))
         raise InputError(source, "v_r0_V", f"divider voltage <= 0 at row {row} "
                          f"({v_r[row]:g} V): R_sma = R0 (V_t - V_r)/V_r is undefined")
-    finite("v_sma_V")
-    finite("r_sma_ohm")
+    finite("v_sma_V", MAX_ABS_VOLTAGE_V)
+    r = finite("r_sma_ohm", MAX_RESISTANCE_OHM)
+    if (r <= 0).any():
+        row = int(np.argmax(r <= 0))
+        raise InputError(source, "r_sma_ohm", f"resistance <= 0 at row {row} ({r[row]:g} ohm)")
+    # a sensor channel or a truth column, where present, has no gaps either: the errors
+    # against it must mean something (D20)
+    for col in frame.columns:
+        if col.startswith(("measured_", "true_")) or col == "fan_level":
+            finite(col)
 
 
 # -- users' own data ------------------------------------------------------------------------
@@ -193,75 +325,103 @@ MAPPED = {
     "measured_theta_rad": ("angle", "angle", False),  # the manipulator's encoder, absolute
     "measured_force_N": ("force", "force", False),
 }
-MAPPING_TABLES = ("source", "columns", "rig")
-SOURCE_KEYS = ("format", "group")
-RIG_KEYS = ("system", "preset", "series_resistor_ohm", "ambient_temperature_K",
-            "v_total_noise_V", "v_r0_noise_V")
+DEFAULT_UNIT = {"time": "s", "voltage": "V", "length": "m", "temperature": "K", "angle": "rad",
+                "force": "N"}
+FORMATS = ("csv", "parquet", "tdms")
 
 
-def _to_si(values: np.ndarray, quantity: str, unit: str, where: str) -> np.ndarray:
-    table = UNITS[quantity]
-    if unit not in table:
-        raise InputError(where, "unit", f"unknown {quantity} unit {unit!r}; valid: "
-                         f"{', '.join(table)}")
+def _column_spec(quantity: str, required: bool) -> S.Field:
+    return S.table(S.Table({"name": S.string(required=True),
+                            "unit": S.string(tuple(UNITS[quantity]),
+                                             default=DEFAULT_UNIT[quantity])}),
+                   required=required)
+
+
+MAPPING_SPEC = S.Table({
+    "source": S.table(S.Table({"format": S.string(FORMATS), "group": S.string()}), default={}),
+    "columns": S.table(S.Table({role: _column_spec(quantity, required)
+                                for role, quantity, required in MAPPED.values()}),
+                       required=True),
+    "rig": S.table(S.Table({
+        "system": S.string(SYSTEMS, default="v-wire"),
+        "preset": S.string(),
+        "model": S.string(MODELS),
+        "hardening": S.string(HARDENING_KINDS),
+        "yield": S.string(YIELD_KINDS),
+        "series_resistor_ohm": S.number(0.0, 1e6, lo_open=True, default=5.0),
+        "ambient_temperature_K": S.number(200.0, 450.0),
+        "v_total_noise_V": S.number(0.0, 1e3),
+        "v_r0_noise_V": S.number(0.0, 1e3),
+    }), default={}),
+})
+MAPPING_TABLES = MAPPING_SPEC.keys_
+
+
+def _to_si(values: np.ndarray, quantity: str, unit: str) -> np.ndarray:
     if quantity == "temperature":
         if unit == "K":
             return values
         if unit == "degC":
             return values + 273.15
         return (values - 32.0) * 5.0 / 9.0 + 273.15
-    return values * table[unit]
+    return values * UNITS[quantity][unit]
 
 
 def load_mapping(path: str | Path) -> dict[str, Any]:
+    """A column mapping, checked against its schema; a named preset is resolved now (a
+    shipped name, or a path relative to the mapping's folder)."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(str(path), None, "no such mapping file")
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(str(path), None, f"malformed TOML: {exc}") from None
     src = str(path)
-    for name in data:
-        if name not in MAPPING_TABLES:
-            raise InputError(src, f"[{name}]", f"unknown table; valid: {', '.join(MAPPING_TABLES)}")
-    for key in data.get("source", {}):
-        if key not in SOURCE_KEYS:
-            raise InputError(src, f"source.{key}", f"unknown key; valid: {', '.join(SOURCE_KEYS)}")
-    for key in data.get("rig", {}):
-        if key not in RIG_KEYS:
-            raise InputError(src, f"rig.{key}", f"unknown key; valid: {', '.join(RIG_KEYS)}")
-    cols = data.get("columns")
-    if not isinstance(cols, dict):
-        raise InputError(src, "[columns]", "missing table")
-    known = {m[0] for m in MAPPED.values()}
-    for key, spec in cols.items():
-        if key not in known:
-            raise InputError(src, f"columns.{key}", f"unknown column role; valid: "
-                             f"{', '.join(sorted(known))}")
-        if not isinstance(spec, dict) or "name" not in spec:
-            raise InputError(src, f"columns.{key}", "must be {{ name = \"...\", unit = \"...\" }}")
-        extra = set(spec) - {"name", "unit"}
-        if extra:
-            raise InputError(src, f"columns.{key}.{sorted(extra)[0]}",
-                             "unknown key; valid: name, unit")
+    data = MAPPING_SPEC.read(S.read_toml(path, "mapping file"), src)
+    rig = data["rig"]
+    if "preset" in rig:
+        from ..parameters import load_preset, shipped_preset_names
+
+        name = rig["preset"]
+        if name not in shipped_preset_names() and not Path(name).is_absolute():
+            name = str(path.parent / name)
+        preset = load_preset(name)
+        rig["preset_values"] = dict(preset.values)
+        rig["preset_source"] = name
+        rig["preset"] = preset.name
     data["_source"] = src
     return data
 
 
-def _read_table(path: Path, fmt: str, group: str | None) -> dict[str, np.ndarray]:
+class _TdmsWarnings:
+    """npTDMS reports a damaged file by logging warnings to stderr and reading on: collect
+    them (they become the one error line) instead of letting them reach the terminal."""
+
+    def __init__(self):
+        self.messages: list[str] = []
+
+    def filter(self, record) -> bool:
+        self.messages.append(record.getMessage())
+        return False
+
+    def __enter__(self):
+        from nptdms.log import log_manager
+
+        self._handler = log_manager.console_handler
+        self._handler.addFilter(self)
+        return self
+
+    def __exit__(self, *exc):
+        self._handler.removeFilter(self)
+
+
+def _read_columns(path: Path, fmt: str, group: str | None) -> dict[str, np.ndarray]:
     src = str(path)
     try:
         if fmt == "csv":
-            frame = pd.read_csv(path, comment="#")
-            return {c: frame[c].to_numpy() for c in frame.columns}
+            frame = pd.read_csv(path, comment="#", encoding="utf-8")
+            return {str(c): frame[c].to_numpy() for c in frame.columns}
         if fmt == "parquet":
             frame = pd.read_parquet(path)
-            return {c: frame[c].to_numpy() for c in frame.columns}
-        if fmt == "tdms":
-            from nptdms import TdmsFile
+            return {str(c): frame[c].to_numpy() for c in frame.columns}
+        from nptdms import TdmsFile
 
+        with _TdmsWarnings() as warned:
             tdms = TdmsFile.read(path)
             groups = tdms.groups()
             if not groups:
@@ -274,12 +434,18 @@ def _read_table(path: Path, fmt: str, group: str | None) -> dict[str, np.ndarray
                     raise InputError(src, "source.group", f"no group {group!r}; the file has "
                                      f"{', '.join(names)}")
                 chosen = tdms[group]
-            return {ch.name: ch[:] for ch in chosen.channels()}
+            columns = {ch.name: ch[:] for ch in chosen.channels()}
+        if warned.messages:
+            raise InputError(src, None, f"damaged TDMS file: {warned.messages[0]}")
+        return columns
     except InputError:
         raise
+    except UnicodeDecodeError as exc:
+        raise InputError(src, None, f"cannot read as {fmt}: not UTF-8 text (byte {exc.start})"
+                         ) from None
     except Exception as exc:  # a malformed file from another tool: say so in one line
-        raise InputError(src, None, f"cannot read as {fmt}: {exc}") from None
-    raise InputError(src, "source.format", f"unknown format {fmt!r}; valid: csv, parquet, tdms")
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise InputError(src, None, f"cannot read as {fmt}: {text[:200]}") from None
 
 
 def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
@@ -292,37 +458,32 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
         raise InputError(str(path), None, "no such data file")
     msrc = mapping.get("_source", "mapping")
     fmt = mapping.get("source", {}).get("format") or path.suffix.lower().lstrip(".")
-    columns = _read_table(path, fmt, mapping.get("source", {}).get("group"))
+    if fmt not in FORMATS:
+        raise InputError(msrc, "source.format", f"unknown format {fmt!r} (from the file's "
+                         f"extension); valid: {', '.join(FORMATS)}")
+    columns = _read_columns(path, fmt, mapping.get("source", {}).get("group"))
     out: dict[str, np.ndarray] = {}
     spec = mapping["columns"]
-    for run_col, (role, quantity, required) in MAPPED.items():
+    for run_col, (role, quantity, _) in MAPPED.items():
         if role not in spec:
-            if required:
-                raise InputError(msrc, f"columns.{role}", "missing (required) column mapping")
             continue
         name = spec[role]["name"]
-        unit = spec[role].get("unit", {"time": "s", "voltage": "V", "length": "m",
-                                       "temperature": "K"}[quantity])
         if name not in columns:
             raise InputError(str(path), name, f"missing column (mapped as {role}); the file has "
                              f"{', '.join(map(str, list(columns)[:12]))}")
-        raw = pd.to_numeric(pd.Series(columns[name]), errors="coerce").to_numpy(dtype=float)
-        out[run_col] = _to_si(raw, quantity, unit, f"{msrc}: columns.{role}")
+        try:
+            raw = pd.to_numeric(pd.Series(columns[name]), errors="coerce").to_numpy(dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(str(path), name, "not a column of numbers") from None
+        out[run_col] = _to_si(raw, quantity, spec[role]["unit"])
     lengths = {len(v) for v in out.values()}
     if len(lengths) != 1:
         raise InputError(str(path), None, "mapped columns differ in length")
-    rig = dict(mapping.get("rig", {}))
+    rig = mapping.get("rig", {})
     r0 = float(rig.get("series_resistor_ohm", 5.0))
-    if not r0 > 0:
-        raise InputError(msrc, "rig.series_resistor_ohm", f"must be > 0, got {r0:g}")
     frame = pd.DataFrame(out)
-    for col in ("time_s", "v_total_V", "v_r0_V"):
-        bad = ~np.isfinite(frame[col].to_numpy())
-        if bad.any():
-            raise InputError(str(path), spec[MAPPED[col][0]]["name"],
-                             f"NaN or non-numeric value at row {int(np.argmax(bad))}")
     frame["v_sma_V"] = frame["v_total_V"] - frame["v_r0_V"]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         frame["r_sma_ohm"] = r0 * frame["v_sma_V"] / frame["v_r0_V"]
     order = [c for c in ("time_s", "v_total_V", "v_r0_V", "v_sma_V", "r_sma_ohm",
                          "measured_delta_m", "measured_theta_rad", "measured_force_N",
@@ -331,32 +492,37 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
     try:
         validate_run_frame(frame, str(path))
     except InputError as exc:
-        if exc.field in ("v_r0_V", "time_s"):
-            role = MAPPED[exc.field][0]
-            field = f"{spec[role]['name']} ({exc.field})"
+        if exc.field in MAPPED:  # name the user's column as well as the run's
+            field = f"{spec[MAPPED[exc.field][0]]['name']} ({exc.field})"
             raise InputError(str(path), field, exc.problem) from None
         raise
     dt = np.diff(frame["time_s"].to_numpy())
     rate = 1.0 / float(np.median(dt))
     system = rig.get("system", "v-wire")
-    if system not in ("v-wire", "manipulator"):
-        raise InputError(msrc, "rig.system", f"unknown system {system!r}; valid: v-wire, "
-                         "manipulator")
+    default_preset = "manipulator-table5.3" if system == "manipulator" else "wire-table4.3"
+    if "preset_values" not in rig:
+        from ..parameters import load_preset
+
+        preset = load_preset(rig.get("preset", default_preset))
+        preset_name, preset_values = preset.name, dict(preset.values)
+    else:
+        preset_name, preset_values = rig["preset"], rig["preset_values"]
     rig_meta = {
         "system": system,
-        "preset": rig.get("preset", "manipulator-table5.3" if system == "manipulator"
-                          else "wire-table4.3"),
+        "preset": preset_name,
+        "preset_values": preset_values,
+        "model": rig.get("model", "modified"),
+        "hardening": rig.get("hardening"),
+        "yield": rig.get("yield"),
         "series_resistor_ohm": r0,
         "sample_rate_Hz": rate,
         "source_file": str(path),
     }
-    if "ambient_temperature_K" in rig:
-        rig_meta["ambient_temperature_K"] = float(rig["ambient_temperature_K"])
-    for key in ("v_total_noise_V", "v_r0_noise_V"):
+    if rig.get("preset_source"):
+        rig_meta["preset_source"] = rig["preset_source"]
+    for key in ("ambient_temperature_K", "v_total_noise_V", "v_r0_noise_V"):
         if key in rig:
             rig_meta[key] = float(rig[key])
-    if not math.isfinite(rate):
-        raise InputError(str(path), "time_s", "cannot infer a sample rate")
     meta = {"format": FORMAT, "rig": rig_meta,
             "provenance": {"smasense": __version__, "imported_from": str(path),
                            "mapping": msrc}}

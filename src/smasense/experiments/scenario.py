@@ -36,15 +36,14 @@ Every problem is one :class:`~smasense.errors.InputError` naming the file and th
 
 from __future__ import annotations
 
-import difflib
-import math
-import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from .. import schema as S
 from ..errors import InputError
-from ..parameters import SCHEMA
+from ..material.constants import MODELS
+from ..parameters import HARDENING_KINDS, SCHEMA, YIELD_KINDS
 from . import protocols
 
 SYSTEMS = ("v-wire", "manipulator")
@@ -172,225 +171,202 @@ class Scenario:
         return tomli_w.dumps(self.to_dict())
 
 
-# -- reading and validation ------------------------------------------------------------------
-def _close(word, options) -> str:
-    m = difflib.get_close_matches(word, list(options), n=1)
-    return f" (did you mean {m[0]!r}?)" if m else ""
+# -- reading and validation (the schema layer, docs/decisions.md, D19) ------------------------
+MAX_SUPPLY_V = 20.0
+MAX_VOLTAGE_POINTS = 100_000
+MAX_FAN_EVENTS = 10_000
+SCENARIO_SPEC = S.Table({
+    "name": S.string(),
+    "description": S.string(),
+    "system": S.string(SYSTEMS, default="v-wire"),
+    "preset": S.string(),
+    "model": S.string(MODELS, default="modified"),
+    "hardening": S.string(HARDENING_KINDS),
+    "yield": S.string(YIELD_KINDS),
+    "duration_s": S.number(0.0, lo_open=True),
+    "time_step_s": S.number(0.0, 1.0, lo_open=True, default=0.01),
+    "sample_rate_Hz": S.number(0.0, 1e5, lo_open=True, default=20.0),
+    "ambient_temperature_K": S.number(200.0, 450.0),
+    "seed": S.integer(0, 2**63 - 1, default=0),
+})
+VOLTAGE_SPEC = S.Table({"protocol": S.string(tuple(protocols.PROTOCOLS)),
+                        "points": S.Field("any"), "levels": S.Field("any")})
+FAN_SPEC = S.Table({
+    "start_s": S.number(0.0, required=True),
+    "duration_s": S.number(0.0, lo_open=True, required=True),
+    "level": S.string(FAN_LEVELS),
+    "air_speed_m_per_s": S.number(0.0, 100.0, lo_open=True),
+})
+FAN_MODEL_SPEC = S.Table({
+    "time_constant_s": S.number(0.0, 60.0, default=FanModel.time_constant_s),
+    "air_speed_high_m_per_s": S.number(0.0, 100.0, lo_open=True,
+                                       default=FanModel.air_speed_high_m_per_s),
+})
 
 
-class _Reader:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, key: str, problem: str):
-        raise InputError(self.source, key, problem)
-
-    def table(self, data, name, allowed, required=False):
-        t = data.get(name)
-        if t is None:
-            if required:
-                self.fail(f"[{name}]", "missing table")
-            return {}
-        if not isinstance(t, dict):
-            self.fail(name, "must be a table")
-        for key in t:
-            if key not in allowed:
-                self.fail(f"{name}.{key}", f"unknown key{_close(key, allowed)}; valid: "
-                          f"{', '.join(allowed)}")
-        return t
-
-    def number(self, t, table, key, default=None, positive=False, non_negative=False,
-               integer=False):
-        if key not in t:
-            if default is None and not (positive or non_negative or integer):
-                return None
-            return default
-        v = t[key]
-        where = f"{table}.{key}"
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            self.fail(where, f"must be a number, got {v!r}")
-        if integer and not float(v).is_integer():
-            self.fail(where, f"must be an integer, got {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            self.fail(where, f"must be finite, got {v!r}")
-        if positive and v <= 0:
-            self.fail(where, f"must be > 0, got {v:g}")
-        if non_negative and v < 0:
-            self.fail(where, f"must be >= 0, got {v:g}")
-        return int(v) if integer else v
-
-    def string(self, t, table, key, default=None, choices=None):
-        if key not in t:
-            return default
-        v = t[key]
-        if not isinstance(v, str):
-            self.fail(f"{table}.{key}", f"must be a string, got {v!r}")
-        if choices and v not in choices:
-            self.fail(f"{table}.{key}", f"unknown value {v!r}; valid: {', '.join(choices)}")
-        return v
+def _rig_field(key: str) -> S.Field:
+    default = getattr(Rig, key)
+    if key == "adc_bits":
+        return S.integer(8, 32, default=default)
+    if key in ("laser_zero_V", "encoder_zero_V"):
+        return S.number(-100.0, 100.0, default=default)
+    if key in ("series_resistor_ohm", "v_total_range_V", "v_r0_range_V", "laser_gain_mm_per_V",
+               "encoder_gain_deg_per_V"):
+        return S.number(0.0, 1e6, lo_open=True, default=default)
+    return S.number(0.0, 1e3, default=default)  # noise levels and time constants
 
 
-SCENARIO_KEYS = ("name", "description", "system", "preset", "model", "hardening", "yield",
-                 "duration_s", "time_step_s", "sample_rate_Hz", "ambient_temperature_K", "seed")
-VOLTAGE_KEYS = ("protocol", "points", "levels")
-FAN_KEYS = ("start_s", "duration_s", "level", "air_speed_m_per_s")
-FAN_MODEL_KEYS = tuple(FanModel.__dataclass_fields__)
-RIG_KEYS = tuple(Rig.__dataclass_fields__)
+RIG_SPEC = S.Table({key: _rig_field(key) for key in Rig.__dataclass_fields__})
 TABLES = ("scenario", "voltage", "fan", "fan_model", "rig", "truth_overrides")
+SCENARIO_KEYS = SCENARIO_SPEC.keys_
+FAN_KEYS = FAN_SPEC.keys_
+RIG_KEYS = RIG_SPEC.keys_
 
 
-def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
-    r = _Reader(source)
-    for name in data:
-        if name not in TABLES:
-            r.fail(f"[{name}]", f"unknown table{_close(name, TABLES)}; valid: {', '.join(TABLES)}")
-    head = r.table(data, "scenario", SCENARIO_KEYS, required=True)
-    name = r.string(head, "scenario", "name", default=Path(source).stem)
-    system = r.string(head, "scenario", "system", "v-wire", SYSTEMS)
-    preset = r.string(head, "scenario", "preset", DEFAULT_PRESETS[system])
-    model = r.string(head, "scenario", "model", "modified")
-    time_step = r.number(head, "scenario", "time_step_s", 0.01, positive=True)
-    rate = r.number(head, "scenario", "sample_rate_Hz", 20.0, positive=True)
-    ratio = 1.0 / (rate * time_step)
-    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
-        r.fail("scenario.sample_rate_Hz",
-               f"the sample period 1/{rate:g} s must be a whole multiple of time_step_s "
-               f"({time_step:g} s)")
-    seed = r.number(head, "scenario", "seed", 0, integer=True)
-    if seed < 0:
-        r.fail("scenario.seed", f"must be >= 0, got {seed}")
+def _level_field(name: str, default) -> S.Field:
+    """The range of one protocol keyword, from its name: ``*_s`` a duration (> 0),
+    ``*_v`` a supply voltage (0-20 V), a tuple of voltages a list of them."""
+    if isinstance(default, tuple):
+        return S.number_list(0.0, MAX_SUPPLY_V, max_items=1000)
+    if name.endswith("_s"):
+        return S.number(0.0, 1e6, lo_open=True)
+    return S.number(0.0, MAX_SUPPLY_V)
 
-    volt = r.table(data, "voltage", VOLTAGE_KEYS, required=True)
-    protocol = r.string(volt, "voltage", "protocol", None, tuple(protocols.PROTOCOLS))
+
+def _protocol_levels(protocol: str, levels, source: str) -> dict:
+    import inspect
+
+    params = inspect.signature(protocols.PROTOCOLS[protocol]).parameters
+    spec = S.Table({k: _level_field(k, p.default) for k, p in params.items()})
+    return spec.read(levels, source, "voltage.levels")
+
+
+def _read_points(raw, source: str) -> list[tuple[float, float]]:
+    where = "voltage.points"
+    if not isinstance(raw, list) or len(raw) < 2:
+        raise InputError(source, where, "must be a list of at least two [time_s, volts] pairs")
+    if len(raw) > MAX_VOLTAGE_POINTS:
+        raise InputError(source, where, f"at most {MAX_VOLTAGE_POINTS} points, got {len(raw)}")
+    pair = S.number_list(min_items=2, max_items=2)
+    return [tuple(pair.read(p, source, f"{where}[{i}]")) for i, p in enumerate(raw)]
+
+
+def _read_voltage(data: dict, source: str):
+    if "voltage" not in data:
+        raise InputError(source, "[voltage]", "missing table")
+    volt = VOLTAGE_SPEC.read(data["voltage"], source, "voltage")
+    protocol = volt.get("protocol")
     if (protocol is None) == ("points" not in volt):
-        r.fail("voltage", "give either protocol or points")
+        raise InputError(source, "voltage", "give either protocol or points")
     if protocol is not None:
-        levels = volt.get("levels", {})
-        if not isinstance(levels, dict):
-            r.fail("voltage.levels", "must be a table of protocol keyword = value")
-        try:
-            points = protocols.protocol_points(protocol, **levels)
-        except TypeError as exc:
-            r.fail("voltage.levels", f"not accepted by protocol {protocol!r}: {exc}")
+        levels = _protocol_levels(protocol, volt.get("levels", {}), source)
+        points = protocols.protocol_points(protocol, **levels)
+
+        def at(i):  # a protocol's points come from its levels
+            return "voltage.levels"
     else:
-        raw = volt["points"]
-        if not isinstance(raw, list) or len(raw) < 2:
-            r.fail("voltage.points", "must be a list of at least two [time_s, volts] pairs")
-        points = []
-        for i, pair in enumerate(raw):
-            if (not isinstance(pair, list) or len(pair) != 2
-                    or not all(isinstance(x, int | float) and not isinstance(x, bool)
-                               for x in pair)):
-                r.fail(f"voltage.points[{i}]", f"must be [time_s, volts], got {pair!r}")
-            points.append((float(pair[0]), float(pair[1])))
-        times = [p[0] for p in points]
-        if times[0] != 0.0:
-            r.fail("voltage.points[0]", f"must start at time 0, got {times[0]:g} s")
-        for i in range(1, len(times)):
-            if times[i] <= times[i - 1]:
-                r.fail(f"voltage.points[{i}]", f"time goes backwards or repeats ({times[i]:g} s "
-                       f"after {times[i - 1]:g} s)")
+        if "levels" in volt:
+            raise InputError(source, "voltage.levels", "only a protocol takes levels")
+        points = _read_points(volt["points"], source)
+
+        def at(i):
+            return f"voltage.points[{i}]"
+    # the same rules for a protocol's points as for points written by hand
+    if points[0][0] != 0.0:
+        raise InputError(source, at(0), f"must start at time 0, got {points[0][0]:g} s")
+    for i in range(1, len(points)):
+        if not points[i][0] > points[i - 1][0]:
+            raise InputError(source, at(i), f"time goes backwards or repeats ({points[i][0]:g} s "
+                             f"after {points[i - 1][0]:g} s)")
     for i, (_, volts) in enumerate(points):
-        if not 0.0 <= volts <= 20.0:
-            r.fail(f"voltage.points[{i}]", f"{volts:g} V is outside the supply's 0-20 V")
+        if not 0.0 <= volts <= MAX_SUPPLY_V:
+            raise InputError(source, at(i), f"{volts:g} V is outside the supply's "
+                             f"0-{MAX_SUPPLY_V:g} V")
+    return protocol, points
 
-    duration = r.number(head, "scenario", "duration_s", None)
-    if duration is not None and duration <= 0:
-        r.fail("scenario.duration_s", f"must be > 0, got {duration:g}")
-    end = duration if duration is not None else points[-1][0]
-    ambient = r.number(head, "scenario", "ambient_temperature_K", None)
-    if ambient is not None and ambient <= 0:
-        r.fail("scenario.ambient_temperature_K", f"must be > 0 K, got {ambient:g}")
 
-    fans_raw = data.get("fan", [])
-    if isinstance(fans_raw, dict):
-        fans_raw = [fans_raw]
-    if not isinstance(fans_raw, list):
-        r.fail("fan", "must be an array of tables ([[fan]])")
+def _read_fans(data: dict, end: float, source: str) -> tuple[FanEvent, ...]:
+    raw = S.tables(FAN_SPEC, max_items=MAX_FAN_EVENTS, default=[]).read(
+        data.get("fan", []), source, "fan")
     fans = []
-    for i, ev in enumerate(fans_raw):
+    for i, ev in enumerate(raw):
         tag = f"fan[{i}]"
-        if not isinstance(ev, dict):
-            r.fail(tag, "must be a table")
-        for key in ev:
-            if key not in FAN_KEYS:
-                r.fail(f"{tag}.{key}", f"unknown key{_close(key, FAN_KEYS)}; valid: "
-                       f"{', '.join(FAN_KEYS)}")
-        start = r.number(ev, tag, "start_s", 0.0, non_negative=True)
-        if "start_s" not in ev:
-            r.fail(f"{tag}.start_s", "missing value")
-        dur = r.number(ev, tag, "duration_s", 0.0, positive=True)
-        level = r.string(ev, tag, "level", None, FAN_LEVELS)
-        speed = r.number(ev, tag, "air_speed_m_per_s", None)
+        level, speed = ev.get("level"), ev.get("air_speed_m_per_s")
         if (level is None) == (speed is None):
-            r.fail(tag, "give either level or air_speed_m_per_s")
-        if speed is not None and speed <= 0:
-            r.fail(f"{tag}.air_speed_m_per_s", f"must be > 0, got {speed:g}")
-        if start + dur > end + 1e-9:
-            r.fail(f"{tag}.duration_s", f"the fan runs past the end of the run ({start + dur:g} s "
-                   f"> {end:g} s)")
-        fans.append(FanEvent(start, dur, level, speed))
+            raise InputError(source, tag, "give either level or air_speed_m_per_s")
+        if ev["start_s"] + ev["duration_s"] > end + 1e-9:
+            raise InputError(source, f"{tag}.duration_s", f"the fan runs past the end of the run "
+                             f"({ev['start_s'] + ev['duration_s']:g} s > {end:g} s)")
+        fans.append(FanEvent(ev["start_s"], ev["duration_s"], level, speed))
     fans.sort(key=lambda e: e.start_s)
     for a, b in zip(fans, fans[1:], strict=False):
         if b.start_s < a.end_s:
-            r.fail("fan", f"events overlap ({a.start_s:g}-{a.end_s:g} s and {b.start_s:g} s)")
+            raise InputError(source, "fan", f"events overlap ({a.start_s:g}-{a.end_s:g} s and "
+                             f"{b.start_s:g} s)")
+    return tuple(fans)
 
-    fm = r.table(data, "fan_model", FAN_MODEL_KEYS)
-    fan_model = FanModel(
-        time_constant_s=r.number(fm, "fan_model", "time_constant_s", 0.5, non_negative=True),
-        air_speed_high_m_per_s=r.number(fm, "fan_model", "air_speed_high_m_per_s", 2.5,
-                                        positive=True),
-    )
-    rg = r.table(data, "rig", RIG_KEYS)
-    defaults = Rig()
-    rig_values = {}
-    for key in RIG_KEYS:
-        default = getattr(defaults, key)
-        if key == "adc_bits":
-            bits = r.number(rg, "rig", key, default, integer=True)
-            if not 8 <= bits <= 32:
-                r.fail("rig.adc_bits", f"must lie in 8-32, got {bits}")
-            rig_values[key] = bits
-        elif key in ("series_resistor_ohm", "v_total_range_V", "v_r0_range_V",
-                     "laser_gain_mm_per_V", "encoder_gain_deg_per_V"):
-            rig_values[key] = r.number(rg, "rig", key, default, positive=True)
-        elif key in ("laser_zero_V", "encoder_zero_V"):
-            rig_values[key] = r.number(rg, "rig", key, default)
-        else:
-            rig_values[key] = r.number(rg, "rig", key, default, non_negative=True)
-    rig = Rig(**rig_values)
 
-    overrides_raw = data.get("truth_overrides", {})
-    if not isinstance(overrides_raw, dict):
-        r.fail("truth_overrides", "must be a table of preset key = factor")
-    overrides = []
-    for key, factor in overrides_raw.items():
+def _read_truth_overrides(data: dict, source: str) -> tuple[tuple[str, float], ...]:
+    raw = data.get("truth_overrides", {})
+    if not isinstance(raw, dict):
+        raise InputError(source, "truth_overrides", "must be a table of preset key = factor")
+    factor = S.number(0.0, 100.0, lo_open=True)
+    out = []
+    for key, value in raw.items():
         spec = SCHEMA.get(key)
         if spec is None or spec.kind is not float:
-            r.fail(f"truth_overrides.{key}", f"not a numeric preset key{_close(key, SCHEMA)}")
-        factor = r.number(overrides_raw, "truth_overrides", key, None)
-        if factor <= 0:
-            r.fail(f"truth_overrides.{key}", f"factor must be > 0, got {factor:g}")
-        overrides.append((key, factor))
+            raise InputError(source, f"truth_overrides.{key}",
+                             f"not a numeric preset key{S.close_match(key, SCHEMA)}")
+        out.append((key, factor.read(value, source, f"truth_overrides.{key}")))
+    return tuple(out)
 
+
+def _check_size(end: float, time_step: float, rate: float, source: str) -> None:
+    from .. import limits
+
+    steps = end / time_step
+    needed = steps * limits.BYTES_PER_SIMULATION_STEP + end * rate * limits.BYTES_PER_SAMPLE
+    limits.require_memory(needed, source, "scenario.duration_s",
+                          f"{steps:.3g} simulation steps ({end:g} s at a {time_step:g} s step)")
+
+
+def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
+    if not isinstance(data, dict):
+        raise InputError(source, None, "must be a TOML document of tables")
+    for name in data:
+        if name not in TABLES:
+            raise InputError(source, f"[{name}]", f"unknown table{S.close_match(name, TABLES)}; "
+                             f"valid: {', '.join(TABLES)}")
+    if "scenario" not in data:
+        raise InputError(source, "[scenario]", "missing table")
+    head = SCENARIO_SPEC.read(data["scenario"], source, "scenario")
+    system = head["system"]
+    time_step, rate = head["time_step_s"], head["sample_rate_Hz"]
+    ratio = 1.0 / (rate * time_step)
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+        raise InputError(source, "scenario.sample_rate_Hz",
+                         f"the sample period 1/{rate:g} s must be a whole multiple of "
+                         f"time_step_s ({time_step:g} s)")
+    protocol, points = _read_voltage(data, source)
+    duration = head.get("duration_s")
+    end = duration if duration is not None else points[-1][0]
+    _check_size(end, time_step, rate, source)
+    if end * rate < 2:
+        raise InputError(source, "scenario.duration_s", f"{end:g} s at {rate:g} Hz gives fewer "
+                         "than 2 samples")
+    fm = FAN_MODEL_SPEC.read(data.get("fan_model", {}), source, "fan_model")
     return Scenario(
-        name=name, description=r.string(head, "scenario", "description", ""), system=system,
-        preset=preset, model=model, hardening=r.string(head, "scenario", "hardening", None),
-        yield_function=r.string(head, "scenario", "yield", None), voltage_protocol=protocol,
-        voltage_points=tuple(points), duration_s=duration, time_step_s=time_step,
-        sample_rate_Hz=rate, ambient_temperature_K=ambient, seed=seed, fan=tuple(fans),
-        fan_model=fan_model, rig=rig, truth_overrides=tuple(overrides),
+        name=head.get("name", Path(source).stem), description=head.get("description", ""),
+        system=system, preset=head.get("preset", DEFAULT_PRESETS[system]), model=head["model"],
+        hardening=head.get("hardening"), yield_function=head.get("yield"),
+        voltage_protocol=protocol, voltage_points=tuple(points), duration_s=duration,
+        time_step_s=time_step, sample_rate_Hz=rate,
+        ambient_temperature_K=head.get("ambient_temperature_K"), seed=head["seed"],
+        fan=_read_fans(data, end, source), fan_model=FanModel(**fm),
+        rig=Rig(**RIG_SPEC.read(data.get("rig", {}), source, "rig")),
+        truth_overrides=_read_truth_overrides(data, source),
     )
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(str(path), None, "no such scenario file")
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(str(path), None, f"malformed TOML: {exc}") from None
-    return scenario_from_dict(data, str(path))
+    return scenario_from_dict(S.read_toml(path, "scenario file"), str(path))

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
+from ..errors import InputError
 from ..material import kernels as K
 from ..parameters import load_preset
 from ..systems import coupled as W
@@ -42,9 +43,8 @@ def truth_preset(scenario: Scenario):
     changed = {}
     for key, factor in factors.items():
         if key not in base:
-            from ..errors import InputError
-
-            raise InputError("truth_overrides", key, f"preset {base.name} has no value to scale")
+            raise InputError(scenario.name, f"truth_overrides.{key}",
+                             f"preset {base.name} has no value to scale")
         changed[key] = base[key] * factor
     return base.with_overrides(changed, where=f"truth_overrides of {scenario.name}")
 
@@ -119,6 +119,15 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
                        temp_lagged[idx], scenario.sample_rate_Hz)
         frame = pd.DataFrame({"time_s": truth.time_s[idx], **cols})
         frame["true_delta_m"] = s[idx, W.W_X]
+    bad = ~np.isfinite(frame["r_sma_ohm"].to_numpy())
+    if bad.any():
+        # the supply is so low that V_r drowns in the channel's noise (D20)
+        k = int(np.argmax(bad))
+        raise InputError(scenario.name, "voltage",
+                         f"at t = {frame.time_s.iloc[k]:g} s the supply gives "
+                         f"{truth.v_total[idx][k]:.3g} V: the drop across R0 is within the "
+                         "channel's noise and R_sma cannot be measured; keep the supply above "
+                         "about 0.2 V (the study's protocols rest at 1 V)")
     frame["true_temperature_K"] = s[idx, K.S_T]
     frame["true_stress_Pa"] = s[idx, K.S_SIG]
     frame["true_xi"] = s[idx, K.S_XI]

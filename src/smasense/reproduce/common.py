@@ -19,7 +19,7 @@ def write_table(frame: pd.DataFrame, out_dir: Path, stem: str, title: str,
     csv_path = out_dir / f"{stem}.csv"
     md_path = out_dir / f"{stem}.md"
     with atomic_path(csv_path) as tmp:
-        frame.to_csv(tmp, index=False)
+        frame.to_csv(tmp, index=False, na_rep="")  # a value the study does not give: empty
     write_text_atomic(md_path, markdown_table(frame, title, float_format, note))
     return [csv_path, md_path]
 
@@ -42,7 +42,7 @@ def markdown_table(frame: pd.DataFrame, title: str = "", float_format: str = "{:
                    note: str = "") -> str:
     def fmt(v):
         if isinstance(v, float):
-            return float_format.format(v)
+            return float_format.format(v) if np.isfinite(v) else "–"
         return str(v)
 
     lines = []

@@ -105,13 +105,13 @@ class TaskStore:
         import pyarrow.parquet as pq
 
         from .. import __version__
-        from ..fileio import atomic_path
+        from ..fileio import atomic_path, dumps_json
 
         table = pa.Table.from_pandas(result.frame, preserve_index=False)
         meta = {"job": asdict(result.job), "metrics": result.metrics,
                 "package_version": __version__}
         table = table.replace_schema_metadata({**(table.schema.metadata or {}),
-                                               self.META_KEY: json.dumps(meta).encode()})
+                                               self.META_KEY: dumps_json(meta).encode()})
         target = self.path(result.job)
         with atomic_path(target) as tmp:
             pq.write_table(table, tmp)
