@@ -255,10 +255,13 @@ def test_reproduce_ch4_quick(tmp_path):
     lines = reproduce_ch4(tmp_path, quick=True, workers=1, particles=200)
     table = pd.read_csv(tmp_path / "table_all.csv")
     assert set(table.estimator) == {"ekf", "pf", "ekf-h", "pf-h", "ukf-h", "ukf"}
-    assert table.error.isna().all()  # an empty error column: no task failed
+    assert len(table) == 4 * 5 + 2 and not (tmp_path / "failed_tasks.csv").exists()
+    assert table.notna().all().all()  # every value present
     natural = table[table.case.str.contains("natural")]
     assert (natural.rms_pct < 3.0).all()
-    assert natural.study_rms_pct.notna().sum() == 4  # Table 4.4 beside ours
+    study = pd.read_csv(tmp_path / "study_values.csv")  # Table 4.4 beside ours
+    assert len(study[(study.quantity == "rms_pct") & study.case.str.contains("natural")]) == 4
+    assert "–" in (tmp_path / "table_all.md").read_text()  # where the study gives no value
     for name in ("table4_4.md", "table_groups.md", "fig4_7.png"):
         assert (tmp_path / name).exists()
     assert any("PF-h" in line for line in lines)

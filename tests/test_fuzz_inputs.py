@@ -234,7 +234,11 @@ RIG_BAD = [("series_resistor_ohm", -5.0), ("series_resistor_ohm", "5"), ("sample
            ("ambient_temperature_K", -3.0), ("system", "tripod"), ("preset_values", 3),
            ("preset_values", {"E_A_Pa": "x"}), ("preset_values", {"bogus": 1.0}),
            ("preset_values", None), ("model", "nope"), ("hardening", 7), ("adc_bits", 3.5),
-           ("sample_rate_Hz", 40.0)]
+           ("sample_rate_Hz", 40.0), ("sample_rate_Hz", 1e-300), ("series_resistor_ohm", 1e-320),
+           ("preset_values", {"__patch__": {"wire_diameter_m": 1e-300}}),
+           ("preset_values", {"__patch__": {"rho_A0_ohm_m": 1e-300}}),
+           ("preset_values", {"__patch__": {"E_A_Pa": 1e300}}),
+           ("preset_values", {"__patch__": {"h0_W_per_m2K": 1e300}})]
 
 
 @FUZZ
@@ -245,6 +249,8 @@ def test_run_metadata_rig(capsys, ws, valid_run, item, fmt, command):
     meta = copy.deepcopy(valid_run.meta)
     if value is None:
         meta["rig"].pop(key)
+    elif isinstance(value, dict) and "__patch__" in value:
+        meta["rig"][key].update(value["__patch__"])
     else:
         meta["rig"][key] = value
     case = _fresh(ws)
@@ -266,7 +272,8 @@ def test_run_metadata_shape(capsys, ws, valid_run, meta, fmt):
 
 
 COLUMN_DAMAGE = ["nan", "inf", "huge", "text", "drop", "one-row", "backwards", "vr-zero",
-                 "r-negative", "laser-nan", "truth-nan"]
+                 "r-negative", "laser-nan", "truth-nan", "boolean", "inconsistent", "r-tiny",
+                 "duplicate-header", "laser-huge", "temperature-negative"]
 
 
 @FUZZ
@@ -299,9 +306,22 @@ def test_run_columns(capsys, ws, valid_run, damage, row, column, fmt, command):
         f.loc[row, "measured_delta_m"] = math.nan
     elif damage == "truth-nan":
         f.loc[row, "true_delta_m"] = math.nan
+    elif damage == "boolean":
+        f[column] = f[column] > f[column].median()
+    elif damage == "inconsistent":
+        f.loc[row, "v_sma_V"] = f.v_sma_V.iloc[row] + 0.5
+    elif damage == "r-tiny":
+        f.loc[row, "r_sma_ohm"] = 1e-300
+    elif damage == "laser-huge":
+        f.loc[row, "measured_delta_m"] = 1e9
+    elif damage == "temperature-negative":
+        f.loc[row, "measured_temperature_K"] = -30.0
+    elif damage == "duplicate-header":
+        f = f.rename(columns={"v_laser_V": column})
+        fmt = "csv"
     case = _fresh(ws)
     target = case / f"r.{fmt}"
-    if fmt == "parquet" and f.dtypes.eq(object).any():
+    if fmt == "parquet" and (f.dtypes.eq(object).any() or f.columns.duplicated().any()):
         fmt = "csv"
         target = case / "r.csv"
     _write_run_raw(target, f, json.dumps(valid_run.meta))
@@ -599,10 +619,25 @@ def test_out_that_cannot_be_written(capsys, ws, where):
     ["reproduce", "ch2", "--steps-per-segment", "100000000000", "--out", "{root}/ch2"],
     ["demo", "--out", "{o}"],
 ])
-def test_absurd_options(capsys, ws, argv):
+def test_absurd_options(capsys, monkeypatch, ws, argv):
+    # a 4 GB machine: the refusals must not depend on how much memory this one has
+    monkeypatch.setenv("SMASENSE_MEMORY_LIMIT", str(2 * 2**30))
     r = ws.root
     filled = [a.format(run=r / "run.csv", o=r / "out.csv", root=r) for a in argv]
     refused(capsys, ws, *filled)
+
+
+def test_a_reference_that_never_moves_gives_no_percent_figure(capsys, ws, valid_run):
+    """δ_max = 0: the errors in metres are given, the % figures are null with the reason."""
+    f = valid_run.frame.copy()
+    f["true_delta_m"] = 0.0
+    target = _fresh(ws) / "still.csv"
+    _write_run_raw(target, f, json.dumps(valid_run.meta))
+    code = main(["estimate", str(target), "--estimator", "ekf", "--out",
+                 str(ws.root / "e.csv"), "--json"])
+    obj = json.loads(capsys.readouterr().out)
+    assert code == 0 and obj["rms_pct"] is None and "does not move" in obj["metrics"]
+    assert obj["rms_m"] >= 0
 
 
 def test_json_output_is_strict(capsys, ws):

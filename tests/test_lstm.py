@@ -164,7 +164,7 @@ def test_reproduce_ch6_quick(tmp_path):
     table = pd.read_csv(tmp_path / "table6_test.csv")
     assert set(table.system) == {"linear", "manipulator"}
     assert set(table.estimator) == {"lstm", "pf-h"}
-    assert table.error.isna().all() and table.rms_pct.notna().all()
+    assert "error" not in table and table.notna().all().all() and len(table) == 8
     for name in ("fig6_4.png", "fig6_6.png", "fig6_10.png", "training_curves.png",
                  "lstm_linear.pt", "lstm_manipulator.pt", "table6_test.md"):
         assert (tmp_path / name).exists(), name

@@ -209,7 +209,7 @@ def test_reproduce_ch5_quick(tmp_path):
 
     lines = reproduce_ch5(tmp_path, quick=True, workers=1, particles=200)
     table = pd.read_csv(tmp_path / "table_all.csv")
-    assert table.error.isna().all()
+    assert not (tmp_path / "failed_tasks.csv").exists() and table.notna().all().all()
     assert (table[table.case.str.contains("natural")].rms_pct < 3.0).all()
     pfh = table[table.estimator == "pf-h"]
     assert (pfh.rms_pct < 5.0).all()

@@ -59,7 +59,8 @@ def test_user_toml_loads(tmp_path):
 @pytest.mark.parametrize(
     "mutate,key,fragment",
     [
-        (lambda t: t.replace("E_A_Pa = 75000000000.0", "E_A_Pa = -75e9"), "E_A_Pa", "> 0"),
+        (lambda t: t.replace("E_A_Pa = 75000000000.0", "E_A_Pa = -75e9"), "E_A_Pa",
+         "must lie in [1e+08, 1e+13], got -7.5e+10"),
         (lambda t: t.replace("M_f_K = 305.0", "M_f_K = 330.0"), "M_f_K", "below M_s_K"),
         (lambda t: t + "E_X_Pa = 1.0\n", "E_X_Pa", "unknown key"),
         (lambda t: t.replace("H = 0.034\n", ""), "H", "missing value"),

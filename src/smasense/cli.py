@@ -26,13 +26,13 @@ EXIT_USAGE = 2
 
 MAX_ABS_STRAIN = 0.5  # far beyond any NiTi wire (H is a few percent)
 MAX_ABS_STRESS_PA = 1e10  # 10 GPa: beyond the strength of any alloy
-MAX_TEMPERATURE_K = 2000.0  # NiTi melts at about 1580 K
+MIN_TEMPERATURE_K, MAX_TEMPERATURE_K = 1.0, 2000.0  # NiTi melts at about 1580 K
 MAX_PATH_POINTS = 100_000
 
 
 def _parse_list(option: str, text: str | None, bound: float | None = None,
-                positive: bool = False, unit: str = "") -> list[float] | None:
-    """Comma-separated numbers: finite, within ``bound`` in magnitude (and > 0)."""
+                lowest: float | None = None, unit: str = "") -> list[float] | None:
+    """Comma-separated numbers: finite, within ``bound`` in magnitude, >= ``lowest``."""
     if text is None:
         return None
     values = []
@@ -49,8 +49,8 @@ def _parse_list(option: str, text: str | None, bound: float | None = None,
             raise InputError(option, None, f"not a number: {item[:40]!r}") from None
         if not math.isfinite(value):
             raise InputError(option, None, f"must be finite, got {item[:40]!r}")
-        if positive and value <= 0:
-            raise InputError(option, None, f"must be > 0{unit}, got {value:g}")
+        if lowest is not None and value < lowest:
+            raise InputError(option, None, f"must be >= {lowest:g}{unit}, got {value:g}")
         if bound is not None and abs(value) > bound:
             raise InputError(option, None, f"{value:g} is beyond what the model represents "
                              f"(|value| <= {bound:g}{unit})")
@@ -83,14 +83,15 @@ def _at_least(*checks: tuple[str, int | None, int]) -> None:
 
 
 def _check_grid(out: Path, workers: int | None, particles: int | None,
-                inputs=()) -> None:
+                inputs=(), tasks: int | None = None) -> None:
     """The checks every reproduction shares, before any work: the output folder, the
-    worker count (each worker is a process) and the particle count."""
+    worker count (each worker is a process; no more start than there are ``tasks``) and
+    the particle count."""
     from .limits import check_particles, check_workers
 
     _at_least(("--workers", workers, 1), ("--particles", particles, 2))
     if workers is not None:
-        check_workers(workers)
+        check_workers(min(workers, tasks) if tasks else workers)
     if particles is not None:
         check_particles(particles)
     check_output(out, "--out", inputs, folder=True)
@@ -210,16 +211,16 @@ def material(preset, sets, model, hardening, yield_function, temperature, strain
 
     strains = _parse_list("--strain-path", strain_path, MAX_ABS_STRAIN)
     stresses = _parse_list("--stress-path", stress_path, MAX_ABS_STRESS_PA, unit=" Pa")
-    temps = _parse_list("--temperature-path", temperature_path, MAX_TEMPERATURE_K, positive=True,
-                        unit=" K")
+    temps = _parse_list("--temperature-path", temperature_path, MAX_TEMPERATURE_K,
+                        lowest=MIN_TEMPERATURE_K, unit=" K")
     if (strains is None) == (stresses is None):
         raise InputError("material", "--strain-path/--stress-path", "give exactly one of them")
     if temps is None:
         if temperature is None:
             raise InputError("material", "--temperature", "missing (or give --temperature-path)")
-        if not 0 < temperature <= MAX_TEMPERATURE_K:
-            raise InputError("--temperature", None, f"must be > 0 K and <= "
-                             f"{MAX_TEMPERATURE_K:g} K, got {temperature:g}")
+        if not MIN_TEMPERATURE_K <= temperature <= MAX_TEMPERATURE_K:
+            raise InputError("--temperature", None, f"must lie in [{MIN_TEMPERATURE_K:g}, "
+                             f"{MAX_TEMPERATURE_K:g}] K, got {temperature:g}")
         temps = [temperature]
     elif temperature is not None and abs(temps[0] - temperature) > 1e-12:
         raise InputError("--temperature-path", None,
@@ -286,7 +287,7 @@ def cases(system, show) -> None:
 def simulate(scenario, out, seed) -> None:
     """Run a named case or a scenario file on the virtual rig and write a run file."""
     from .experiments import run_scenario, write_run
-    from .experiments.runfile import check_run_output
+    from .experiments.runfile import check_run_output, validate_run_frame
 
     check_run_output(out, [scenario if Path(scenario).is_file() else None])
     _at_least(("--seed", seed, 0))
@@ -294,6 +295,7 @@ def simulate(scenario, out, seed) -> None:
     if sc.preset and Path(sc.preset).is_file():
         check_run_output(out, [sc.preset])
     run = run_scenario(sc, seed=seed, command=" ".join(sys.argv))
+    validate_run_frame(run.frame, f"{sc.name} (simulated)")  # what we write can be read
     write_run(run, out)
     f = run.frame
     click.echo(f"{sc.name}: {len(f)} samples over {f.time_s.iloc[-1]:g} s -> {out} "
@@ -408,21 +410,26 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
         obj = {k: (metrics[k] if metrics else None) for k in keys}
         if not metrics:
             obj["metrics"] = "no reference in the run (no truth, laser or encoder column)"
+        elif metrics.get("pct_note"):
+            obj["metrics"] = metrics["pct_note"]
         obj["seconds"] = result.seconds
         click.echo(dumps_json(obj))
         return
     click.echo(f"{name} on {run_file}: {len(result.frame)} samples -> {out} "
                f"({result.seconds:.2f} s)")
+    def pct(key):
+        return "no % figure" if metrics[key] is None else f"{metrics[key]:.2f} %"
+
     if metrics and system == "manipulator":
         click.echo(f"  theta error ({metrics['reference']}): RMS {metrics['rms_deg']:.3f} deg "
-                   f"({metrics['rms_pct']:.2f} % of theta_span = "
+                   f"({pct('rms_pct')} of theta_span = "
                    f"{math.degrees(metrics['theta_span_rad']):.2f} deg), max "
-                   f"{metrics['max_deg']:.3f} deg ({metrics['max_pct']:.2f} %)")
+                   f"{metrics['max_deg']:.3f} deg ({pct('max_pct')})")
     elif metrics:
         click.echo(f"  delta error ({metrics['reference']}): RMS {metrics['rms_m'] * 1e3:.3f} mm "
-                   f"({metrics['rms_pct']:.2f} % of delta_max = "
+                   f"({pct('rms_pct')} of delta_max = "
                    f"{metrics['delta_max_m'] * 1e3:.2f} mm), max {metrics['max_m'] * 1e3:.3f} mm "
-                   f"({metrics['max_pct']:.2f} %)")
+                   f"({pct('max_pct')})")
     else:
         click.echo("  no reference in the run (no truth, laser or encoder column): no errors")
 
@@ -451,6 +458,10 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
 
     _at_least(("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
               ("--layers", layers, 1))
+    for option, value, most in (("--hidden", hidden, 4096), ("--layers", layers, 64),
+                                ("--epochs", epochs, 100_000)):
+        if value > most:
+            raise InputError(option, None, f"at most {most}, got {value}")
     require_memory(lstm_bytes(hidden, layers, 5), "--hidden/--layers", None,
                    f"{layers} layers of {hidden} units")
     check_output(out, "--out", suffixes=(".pt",))
@@ -509,9 +520,10 @@ def reproduce_ch3(out, seed) -> None:
 @_grid_options("A small subset (4 cases), for CI.")
 def reproduce_ch4(out, quick, workers, particles) -> None:
     """Tables 4.4-4.7 and Figs 4.7-4.33: EKF, PF, EKF-h, PF-h, UKF-h on the fan matrix."""
+    from .reproduce.ch4 import jobs
     from .reproduce.ch4 import reproduce_ch4 as run
 
-    _check_grid(out, workers, particles)
+    _check_grid(out, workers, particles, tasks=len(jobs(quick, particles)))
     for line in run(out, quick=quick, workers=workers, particles=particles):
         click.echo(line)
 
@@ -520,9 +532,10 @@ def reproduce_ch4(out, quick, workers, particles) -> None:
 @_grid_options("A small subset (3 cases), for CI.")
 def reproduce_ch5(out, quick, workers, particles) -> None:
     """Figs 5.13-5.32 and Table 5.4: the rotary manipulator, PF against PF-h."""
+    from .reproduce.ch5 import jobs
     from .reproduce.ch5 import reproduce_ch5 as run
 
-    _check_grid(out, workers, particles)
+    _check_grid(out, workers, particles, tasks=len(jobs(quick, particles)))
     for line in run(out, quick=quick, workers=workers, particles=particles):
         click.echo(line)
 
@@ -539,10 +552,13 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
               help="Reuse lstm_linear.pt and lstm_manipulator.pt from this folder.")
 def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> None:
     """Figs 6.4-6.13: the LSTM networks against PF-h on the Table 6.5 test runs."""
+    from .reproduce.ch6 import pf_jobs
     from .reproduce.ch6 import reproduce_ch6 as run
 
     _at_least(("--epochs", epochs, 1), ("--seed", seed, 0))
-    _check_grid(out, workers, particles)
+    _check_grid(out, workers, particles, tasks=len(pf_jobs(quick, particles)))
+    if model_dir is not None and not model_dir.is_dir():
+        raise InputError("--model-dir", str(model_dir), "no such folder")
     for line in run(out, quick=quick, workers=workers, particles=particles, epochs=epochs,
                     seed=seed, model_dir=model_dir):
         click.echo(line)
@@ -567,7 +583,11 @@ def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters)
     from .reproduce.all_chapters import reproduce_all as run
 
     _check_grid(out, workers, particles, [data_dir])
-    names = tuple(c.strip() for c in chapters.split(",") if c.strip()) if chapters else None
+    names = None
+    if chapters is not None:
+        names = tuple(c.strip() for c in chapters.split(",") if c.strip())
+        if not names:
+            raise InputError("--chapters", None, "empty list; give chapters such as ch2,ch4")
     command = " ".join(["smasense reproduce all --out", str(out)]
                        + ([f"--scheduler {scheduler}"] if scheduler else [])
                        + ([f"--workers {workers}"] if workers else [])
@@ -635,6 +655,12 @@ def main(argv: list[str] | None = None) -> int:
         except (KeyboardInterrupt, click.exceptions.Abort):
             click.echo("smasense: interrupted", err=True)
             return 130
+        except SystemError as exc:
+            # Ctrl-C while a compiled kernel runs surfaces as a SystemError around it
+            if isinstance(exc.__context__ or exc.__cause__, KeyboardInterrupt):
+                click.echo("smasense: interrupted", err=True)
+                return 130
+            raise
         except click.UsageError as exc:
             cmd = exc.ctx.command_path if exc.ctx is not None else "smasense"
             click.echo(f"smasense: error: {cmd}: {_one_line(exc.format_message())} "

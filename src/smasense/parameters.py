@@ -61,20 +61,27 @@ class ParamSpec:
         return (self.group, *self.also_in)
 
 
-def _positive(v: float) -> str | None:
-    return None if v > 0 else f"must be > 0, got {v:g}"
+def _range(lo: float, hi: float, lo_open: bool = False):
+    """A check for a physically plausible range: far outside it a value is a unit or sign
+    mistake, and the model's arithmetic would overflow or divide by (almost) zero (D20)."""
+    def check(v: float) -> str | None:
+        bad = v <= lo if lo_open else v < lo
+        if bad or v > hi:
+            return f"must lie in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v:g}"
+        return None
+    return check
 
 
-def _non_negative(v: float) -> str | None:
-    return None if v >= 0 else f"must be >= 0, got {v:g}"
-
-
-def _strain(v: float) -> str | None:
-    return None if 0 < v <= 0.2 else f"must lie in (0, 0.2], got {v:g}"
-
-
-def _exponent(v: float) -> str | None:
-    return None if v >= 1 else f"must be >= 1 (smooth hardening exponent), got {v:g}"
+_exponent = _range(1.0, 100.0)
+_temperature = _range(1.0, 2000.0)
+_modulus = _range(1e8, 1e13)
+_expansion = _range(-1e-3, 1e-3)
+_slope = _range(1e3, 1e10)
+_heat_capacity = _range(1e4, 1e9)
+_resistivity = _range(1e-10, 1e-3)
+_resistivity_slope = _range(-1e-6, 1e-6)
+_length = _range(1e-6, 1e3)
+_small_length = _range(1e-7, 1.0)
 
 
 def _spec(key, group, unit, description, kind=float, required=False, check=None, choices=(),
@@ -86,41 +93,42 @@ def _spec(key, group, unit, description, kind=float, required=False, check=None,
 _SPECS: list[ParamSpec] = [
     # -- material: Tables 2.1, 3.2, 4.3 --------------------------------------------------
     _spec("E_A_Pa", "material", "Pa", "Young's modulus of austenite", required=True,
-          check=_positive),
+          check=_modulus),
     _spec("E_M_Pa", "material", "Pa", "Young's modulus of detwinned martensite",
-          required=True, check=_positive),
-    _spec("alpha_A_per_K", "material", "1/K", "thermal expansion of austenite", required=True),
+          required=True, check=_modulus),
+    _spec("alpha_A_per_K", "material", "1/K", "thermal expansion of austenite", required=True,
+          check=_expansion),
     _spec("alpha_M_per_K", "material", "1/K", "thermal expansion of martensite",
-          required=True),
+          required=True, check=_expansion),
     _spec("C_A_Pa_per_K", "material", "Pa/K",
           "slope of the reverse (austenite) transformation boundaries", required=True,
-          check=_positive),
+          check=_slope),
     _spec("C_M_Pa_per_K", "material", "Pa/K",
           "slope of the forward (martensite) transformation boundaries", required=True,
-          check=_positive),
+          check=_slope),
     _spec("M_f_K", "material", "K", "martensite finish temperature at zero stress",
-          required=True, check=_positive),
+          required=True, check=_temperature),
     _spec("M_s_K", "material", "K", "martensite start temperature at zero stress",
-          required=True, check=_positive),
+          required=True, check=_temperature),
     _spec("A_s_K", "material", "K", "austenite start temperature at zero stress",
-          required=True, check=_positive),
+          required=True, check=_temperature),
     _spec("A_f_K", "material", "K", "austenite finish temperature at zero stress",
-          required=True, check=_positive),
+          required=True, check=_temperature),
     _spec("H", "material", "-", "maximum (full detwinning) transformation strain",
-          required=True, check=_strain),
+          required=True, check=_range(1e-5, 0.2)),
     _spec("T0_K", "material", "K", "reference temperature of the Gibbs energy (2.1)",
-          required=True, check=_positive),
+          required=True, check=_temperature),
     _spec("density_kg_per_m3", "material", "kg/m^3", "mass density (NiTi about 6450)",
-          check=_positive),
+          check=_range(100.0, 1e5)),
     _spec("cv_A_J_per_m3K", "material", "J/(m^3 K)", "volumetric heat capacity, austenite",
-          check=_positive),
+          check=_heat_capacity),
     _spec("cv_M_J_per_m3K", "material", "J/(m^3 K)", "volumetric heat capacity, martensite",
-          check=_positive),
+          check=_heat_capacity),
     _spec("latent_heat_J_per_kg", "material", "J/kg",
           "latent heat of transformation (lambda; times density per unit volume, NOTES 4)",
-          check=_non_negative),
+          check=_range(0.0, 1e7)),
     _spec("gamma", "material", "-", "exponent of the exponential yield threshold (2.20)",
-          check=_positive),
+          check=_range(0.0, 1000.0, lo_open=True)),
     _spec("n1", "material", "-", "smooth hardening exponent, forward, xi^n1 (4.6)",
           check=_exponent),
     _spec("n2", "material", "-", "smooth hardening exponent, forward, (1-xi)^n2 (4.6)",
@@ -132,7 +140,7 @@ _SPECS: list[ParamSpec] = [
     _spec("calibration_stress_Pa", "material", "Pa",
           "stress at which the phase diagram is met exactly despite the Delta-S terms "
           "(absent: the study's choice, the phase-diagram stresses at T0)",
-          check=_non_negative),
+          check=_range(0.0, 1e10)),
     # -- model options ---------------------------------------------------------------------
     _spec("hardening", "model", "-", "default hardening function", kind=str,
           choices=HARDENING_KINDS),
@@ -143,59 +151,62 @@ _SPECS: list[ParamSpec] = [
           kind=bool),
     # -- thermal (Eq. 3.11, NOTES 17) -----------------------------------------------------------
     _spec("h0_W_per_m2K", "thermal", "W/(m^2 K)", "natural convection coefficient h0 (3.11)",
-          check=_non_negative),
+          check=_range(0.0, 1e4)),
     _spec("h1_W_per_m2K3", "thermal", "W/(m^2 K^3)", "quadratic coefficient h1 (3.11)",
-          check=_non_negative),
+          check=_range(0.0, 10.0)),
     _spec("h_temperature_scale", "thermal", "-",
           "temperature scale of T in h0 + h1 T^2 (NOTES 17)", kind=str,
           choices=("celsius", "kelvin")),
     # -- electrical (Eqs 3.38, 4.9, 4.10) ------------------------------------------------------
     _spec("rho_A0_ohm_m", "electrical", "ohm m", "austenite resistivity at A_f (4.10)",
-          check=_positive),
+          check=_resistivity),
     _spec("rho_A1_ohm_m_per_K", "electrical", "ohm m/K",
-          "temperature coefficient of austenite resistivity (4.10)"),
+          "temperature coefficient of austenite resistivity (4.10)", check=_resistivity_slope),
     _spec("rho_M0_ohm_m", "electrical", "ohm m", "martensite resistivity at ambient (4.9)",
-          check=_positive),
+          check=_resistivity),
     _spec("rho_M1_ohm_m_per_K", "electrical", "ohm m/K",
-          "temperature coefficient of martensite resistivity (4.9)"),
+          "temperature coefficient of martensite resistivity (4.9)", check=_resistivity_slope),
     # -- spring-biased V-shaped wire (Table 3.1, Fig. 3.3, NOTES 7) --------------------------
-    _spec("wire_diameter_m", "v_wire", "m", "wire diameter d", check=_positive,
+    _spec("wire_diameter_m", "v_wire", "m", "wire diameter d", check=_range(1e-6, 0.01),
           also_in=("manipulator",)),
     _spec("wire_length_m", "v_wire", "m", "installed (pre-strained) length of both halves",
-          check=_positive),
+          check=_length),
     _spec("spring_stiffness_N_per_m", "v_wire", "N/m", "bias spring stiffness K_s",
-          check=_positive),
+          check=_range(0.0, 1e8, lo_open=True)),
     _spec("initial_stress_Pa", "v_wire", "Pa", "wire stress in the initial configuration",
-          check=_positive),
+          check=_range(0.0, 1e10, lo_open=True)),
     _spec("initial_temperature_K", "v_wire", "K", "wire temperature at the start, T_i",
-          check=_positive, also_in=("manipulator",)),
+          check=_range(150.0, 500.0), also_in=("manipulator",)),
     _spec("D1_m", "v_wire", "m",
           "distance from the apex X to the supports' line along the spring axis (Fig. 3.3)",
-          check=_positive),
+          check=_length),
     # -- 1-DOF rotary manipulator (Table 5.3, Figs 5.1, 5.3) ------------------------------
-    _spec("link_mass_kg", "manipulator", "kg", "mass of the link M_l", check=_positive),
-    _spec("payload_mass_kg", "manipulator", "kg", "payload mass M_p", check=_non_negative),
+    _spec("link_mass_kg", "manipulator", "kg", "mass of the link M_l",
+          check=_range(0.0, 1e4, lo_open=True)),
+    _spec("payload_mass_kg", "manipulator", "kg", "payload mass M_p", check=_range(0.0, 1e4)),
     _spec("link_length_m", "manipulator", "m", "effective length of the link L_l",
-          check=_positive),
+          check=_length),
     _spec("wire_offset_m", "manipulator", "m",
-          "offset e of the wire from the link's centre line (its moment arm)", check=_positive),
+          "offset e of the wire from the link's centre line (its moment arm)", check=_small_length),
     _spec("link_inertia_kg_m2", "manipulator", "kg m^2",
           "moment of inertia I_l of the link about its axis (Table 5.3 prints kg m^4, NOTES 2)",
-          check=_positive),
+          check=_range(0.0, 1e4, lo_open=True)),
     _spec("torsional_stiffness_N_m_per_rad", "manipulator", "N m/rad",
-          "bias torsional spring K_theta", check=_non_negative),
+          "bias torsional spring K_theta", check=_range(0.0, 1e6)),
     _spec("damping_N_m_s_per_rad", "manipulator", "N m s/rad", "joint damping c",
-          check=_non_negative),
+          check=_range(0.0, 1e6)),
     _spec("gravity_m_per_s2", "manipulator", "m/s^2", "gravitational acceleration g",
-          check=_non_negative),
+          check=_range(0.0, 100.0)),
     _spec("unstretched_wire_length_m", "manipulator", "m",
-          "unstretched length L_0 of the wire (Eq. 5.9)", check=_positive),
+          "unstretched length L_0 of the wire (Eq. 5.9)", check=_length),
     _spec("pulley_radius_m", "manipulator", "m", "radius R_p of pulleys 1 and 3",
-          check=_positive),
+          check=_small_length),
     _spec("initial_angle_rad", "manipulator", "rad",
-          "initial link angle theta_0 from the horizontal, the spring's neutral angle"),
+          "initial link angle theta_0 from the horizontal, the spring's neutral angle",
+          check=_range(-math.pi / 2, math.pi / 2)),
 ]
 
+MAX_EXTENDS = 32  # presets a chain of ``extends`` may pass through
 SCHEMA: Mapping[str, ParamSpec] = MappingProxyType({s.key: s for s in _SPECS})
 GROUPS = ("material", "model", "thermal", "electrical", "v_wire", "manipulator")
 SYSTEM_GROUPS = ("v_wire", "manipulator")
@@ -376,8 +387,9 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
             values[key] = _coerce(spec, value, where)
     if "extends" in meta:
         # a preset that names a base takes every value of it that it does not set itself
-        if _depth > 8:
-            raise ParameterError(where, "preset.extends", "presets extend each other in a loop")
+        if _depth > MAX_EXTENDS:
+            raise ParameterError(where, "preset.extends", f"more than {MAX_EXTENDS} presets "
+                                 "extend each other (a loop?)")
         base_name = meta["extends"]
         if (folder is not None and base_name not in _shipped()
                 and not Path(base_name).is_absolute()):

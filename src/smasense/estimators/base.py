@@ -177,6 +177,10 @@ class Estimator(ABC):
                 "model_noise_ohm": self.model_noise_ohm}
 
 
+STILL_DISPLACEMENT_M = 1e-6  # a reference that moves less has no stroke to compare with
+STILL_ANGLE_RAD = 1e-5
+
+
 def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
     """RMS and maximum error of the output (true root mean square, NOTES 1) against the
     run's reference (truth, else the laser or encoder).
@@ -204,11 +208,17 @@ def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
     mx = float(np.max(np.abs(err)))
     if angle:
         span = float(np.max(ref) - np.min(ref))
-        return {"rms_rad": rms, "max_rad": mx, "rms_deg": float(np.degrees(rms)),
-                "max_deg": float(np.degrees(mx)), "rms_pct": 100 * rms / span,
-                "max_pct": 100 * mx / span, "theta_span_rad": span,
-                "seconds": result.seconds, "reference": ref_col}
-    delta_max = float(np.max(np.abs(ref)))
-    return {"rms_m": rms, "max_m": mx, "rms_pct": 100 * rms / delta_max,
-            "max_pct": 100 * mx / delta_max, "delta_max_m": delta_max,
-            "seconds": result.seconds, "reference": ref_col}
+        out = {"rms_rad": rms, "max_rad": mx, "rms_deg": float(np.degrees(rms)),
+               "max_deg": float(np.degrees(mx)), "theta_span_rad": span}
+        scale, still = span, span < STILL_ANGLE_RAD
+    else:
+        delta_max = float(np.max(np.abs(ref)))
+        out = {"rms_m": rms, "max_m": mx, "delta_max_m": delta_max}
+        scale, still = delta_max, delta_max < STILL_DISPLACEMENT_M
+    # an actuator that never moves has no stroke to relate the error to: no % figure
+    out["rms_pct"] = None if still else 100 * rms / scale
+    out["max_pct"] = None if still else 100 * mx / scale
+    if still:
+        out["pct_note"] = f"{ref_col} does not move: no % figure"
+    out.update(seconds=result.seconds, reference=ref_col)
+    return out

@@ -98,6 +98,7 @@ def cooling_walk(c, regime, prior, z, u_switch, u_start):
         return math.exp(_reflect(prior[2] * z, prior[4], prior[5])), 0, 0.0
     return math.exp(_reflect(math.log(c) + prior[3] * z, prior[6], prior[7])), 1, 0.0
 LOG_2PI = math.log(2.0 * math.pi)
+LOGLIK_FLOOR = -1e6  # the log-likelihood increment recorded for a sample no particle explains
 
 
 @njit(cache=True)
@@ -378,7 +379,10 @@ class ParticleFilter(Estimator):
             resampled = True
             self.resamplings += 1
             w = self._weights()
-        est = self._estimate(inc, ess, resampled, recovered, w)
+        # a sample no particle can explain has probability 0 under the model: it is
+        # recorded at a finite floor and flagged ``recovered`` (files hold no -inf, D20)
+        est = self._estimate(inc if math.isfinite(inc) else LOGLIK_FLOOR, ess, resampled,
+                             recovered, w)
         if self._companion is not None:
             self._inject(w)
         return est

@@ -24,6 +24,7 @@ and ``provenance`` (package version, command).
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from dataclasses import dataclass, field
@@ -64,13 +65,16 @@ class RunData:
         return any(c.startswith("true_") for c in self.frame.columns)
 
     def without_truth(self) -> RunData:
-        """The run as an estimator may see it: no truth columns, no truth metadata."""
-        keep = [c for c in self.frame.columns if not c.startswith("true_") and c != "fan_level"]
+        """The run as an estimator may see it: the divider channels and what is derived
+        from them (``REQUIRED``), the rig metadata; no truth, and no sensor an estimator is
+        meant to replace (laser, encoder, force sensor, thermocouple)."""
+        keep = [c for c in REQUIRED if c in self.frame.columns]
         meta = {k: v for k, v in self.meta.items() if k != "truth"}
         return RunData(self.frame[keep].copy(), meta)
 
 
 SYSTEMS = ("v-wire", "manipulator")
+MIN_RATE_HZ, MAX_RATE_HZ = 1e-3, 1e6  # a DAQ's sample rate
 # The metadata an estimator may use (docs/decisions.md, D21): validated before use; keys a
 # later version adds are ignored.
 RIG_META_SPEC = S.Table({
@@ -82,14 +86,14 @@ RIG_META_SPEC = S.Table({
     "model": S.string(MODELS, nullable=True),
     "hardening": S.string(HARDENING_KINDS, nullable=True),
     "yield": S.string(YIELD_KINDS, nullable=True),
-    "series_resistor_ohm": S.number(0.0, 1e6, lo_open=True),
+    "series_resistor_ohm": S.number(1e-3, 1e6),
     "ambient_temperature_K": S.number(150.0, 500.0),
-    "sample_rate_Hz": S.number(0.0, 1e6, lo_open=True),
-    "v_total_noise_V": S.number(0.0, 1e3),
-    "v_r0_noise_V": S.number(0.0, 1e3),
+    "sample_rate_Hz": S.number(MIN_RATE_HZ, MAX_RATE_HZ),
+    "v_total_noise_V": S.number(0.0, 10.0),
+    "v_r0_noise_V": S.number(0.0, 10.0),
     "adc_bits": S.integer(8, 32),
-    "v_total_range_V": S.number(0.0, 1e6, lo_open=True),
-    "v_r0_range_V": S.number(0.0, 1e6, lo_open=True),
+    "v_total_range_V": S.number(0.1, 1e4),
+    "v_r0_range_V": S.number(0.01, 1e4),
     "source_file": S.string(),
 }, strict=False)
 META_SPEC = S.Table({
@@ -101,7 +105,7 @@ META_SPEC = S.Table({
 # what a DAQ on an SMA wire rig can read: far outside these a value is a unit mistake or
 # a damaged file, and the estimators' arithmetic would overflow
 MAX_ABS_VOLTAGE_V = 1e3
-MAX_RESISTANCE_OHM = 1e6
+MIN_RESISTANCE_OHM, MAX_RESISTANCE_OHM = 1e-3, 1e6
 
 
 def check_rig_meta(rig: Any, source: str) -> dict[str, Any]:
@@ -176,6 +180,15 @@ def _parse_meta(raw: str, source: str) -> dict[str, Any]:
     return known | {k: v for k, v in meta.items() if k not in META_SPEC.fields}
 
 
+def _check_header(names: list[str], source: str) -> None:
+    """A column named twice is ambiguous (pandas would rename the second): refuse it."""
+    seen = set()
+    for name in names:
+        if name in seen:
+            raise InputError(source, name, "column appears twice in the header")
+        seen.add(name)
+
+
 def read_table(path: str | Path, what: str = "run file") -> RunData:
     """Any smasense table (run or estimate file) with its metadata checked against the
     metadata schema; the columns are checked by the readers that use them."""
@@ -189,10 +202,12 @@ def read_table(path: str | Path, what: str = "run file") -> RunData:
         if suffix == ".csv":
             with path.open("r", encoding="utf-8") as fh:
                 first = fh.readline()
+                header = fh.readline() if first.startswith(CSV_PREFIX) else first
             skip = 0
             if first.startswith(CSV_PREFIX):
                 meta = _parse_meta(first[len(CSV_PREFIX):], src)
                 skip = 1
+            _check_header(next(csv.reader([header]), []), src)
             frame = pd.read_csv(path, skiprows=skip, encoding="utf-8")
         else:
             import pyarrow.parquet as pq
@@ -251,6 +266,11 @@ def read_estimate(path: str | Path) -> RunData:
         bad = ~np.isfinite(values)
         if bad.any():
             raise InputError(src, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
+        bound = 100.0 if col in OUTPUT_COLUMNS else 1e12  # m or rad; anything else
+        if (np.abs(values) > bound).any():
+            row = int(np.argmax(np.abs(values) > bound))
+            raise InputError(src, col, f"{values[row]:g} at row {row} is beyond any actuator "
+                             f"(|value| <= {bound:g})")
     if (np.diff(f["time_s"].to_numpy(float)) <= 0).any():
         raise InputError(src, "time_s", "time does not increase")
     if "estimator" in est.meta:
@@ -259,32 +279,50 @@ def read_estimate(path: str | Path) -> RunData:
     return est
 
 
+# The range of every known column (lo, hi) by the end of its name: far outside it a value is
+# a unit mistake or a damaged file (D20). Temperatures above absolute zero, ξ a fraction.
+COLUMN_RANGES = {
+    "_delta_m": (-10.0, 10.0), "_theta_rad": (-100.0, 100.0), "_temperature_K": (1e-9, 1e4),
+    "_stress_Pa": (-1e11, 1e11), "_force_N": (-1e6, 1e6), "_xi": (0.0, 1.0),
+    "_h_W_m2K": (0.0, 1e7), "_r_sma_ohm": (0.0, MAX_RESISTANCE_OHM), "_power_W": (0.0, 1e6),
+    "_air_speed_m_per_s": (0.0, 1e3), "fan_level": (0.0, 4.0),
+}
+
+
+def _column_range(col: str) -> tuple[float, float]:
+    for end, bounds in COLUMN_RANGES.items():
+        if col.endswith(end):
+            return bounds
+    return (-1e12, 1e12)
+
+
 def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
-    """Missing columns, NaN, values no DAQ reads, time going backwards, V_r <= 0: one
-    error naming the field and the row."""
+    """Missing columns, NaN, values no DAQ reads, time going backwards, V_r <= 0, derived
+    columns that do not follow from the channels: one error naming the field and the row."""
     for col in REQUIRED:
         if col not in frame.columns:
             raise InputError(source, col, "missing column")
     if len(frame) < 2:
         raise InputError(source, None, f"needs at least 2 samples, got {len(frame)}")
 
-    def finite(col, bound=None):
+    def finite(col, lo=-math.inf, hi=math.inf):
+        if frame[col].dtype == bool:
+            raise InputError(source, col, "must be numbers, not true/false")
         values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
         if bad.any():
             raise InputError(source, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
-        if bound is not None:
-            big = np.abs(values) > bound
-            if big.any():
-                row = int(np.argmax(big))
-                raise InputError(source, col, f"{values[row]:g} at row {row} is beyond what the "
-                                 f"rig reads (|value| <= {bound:g})")
+        out = (values < lo) | (values > hi)
+        if out.any():
+            row = int(np.argmax(out))
+            raise InputError(source, col, f"{values[row]:g} at row {row} is outside "
+                             f"[{lo:g}, {hi:g}], what a rig reads")
         return values
 
     # the measured channels first, then what is derived from them
-    t = finite("time_s")
-    finite("v_total_V", MAX_ABS_VOLTAGE_V)
-    v_r = finite("v_r0_V", MAX_ABS_VOLTAGE_V)
+    t = finite("time_s", -1e12, 1e12)
+    v_t = finite("v_total_V", -MAX_ABS_VOLTAGE_V, MAX_ABS_VOLTAGE_V)
+    v_r = finite("v_r0_V", -MAX_ABS_VOLTAGE_V, MAX_ABS_VOLTAGE_V)
     dt = np.diff(t)
     if (dt <= 0).any():
         row = int(np.argmax(dt <= 0)) + 1
@@ -294,16 +332,23 @@ def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
         row = int(np.argmax(v_r <= 0))
         raise InputError(source, "v_r0_V", f"divider voltage <= 0 at row {row} "
                          f"({v_r[row]:g} V): R_sma = R0 (V_t - V_r)/V_r is undefined")
-    finite("v_sma_V", MAX_ABS_VOLTAGE_V)
-    r = finite("r_sma_ohm", MAX_RESISTANCE_OHM)
-    if (r <= 0).any():
-        row = int(np.argmax(r <= 0))
-        raise InputError(source, "r_sma_ohm", f"resistance <= 0 at row {row} ({r[row]:g} ohm)")
+    v_sma = finite("v_sma_V", -MAX_ABS_VOLTAGE_V, MAX_ABS_VOLTAGE_V)
+    # V_SMA = V_t - V_r, within the rounding of a file written to 10 digits
+    off = np.abs(v_sma - (v_t - v_r)) > 1e-6 * (np.abs(v_t) + np.abs(v_r)) + 1e-9
+    if off.any():
+        row = int(np.argmax(off))
+        raise InputError(source, "v_sma_V", f"{v_sma[row]:g} V at row {row} is not "
+                         f"v_total_V - v_r0_V = {v_t[row] - v_r[row]:g} V")
+    r = finite("r_sma_ohm", -math.inf, MAX_RESISTANCE_OHM)
+    if (r < MIN_RESISTANCE_OHM).any():
+        row = int(np.argmax(r < MIN_RESISTANCE_OHM))
+        raise InputError(source, "r_sma_ohm", f"resistance {r[row]:g} ohm at row {row}: below "
+                         f"{MIN_RESISTANCE_OHM:g} ohm (V_t below V_r?)")
     # a sensor channel or a truth column, where present, has no gaps either: the errors
     # against it must mean something (D20)
     for col in frame.columns:
         if col.startswith(("measured_", "true_")) or col == "fan_level":
-            finite(col)
+            finite(col, *_column_range(col))
 
 
 # -- users' own data ------------------------------------------------------------------------
@@ -348,10 +393,10 @@ MAPPING_SPEC = S.Table({
         "model": S.string(MODELS),
         "hardening": S.string(HARDENING_KINDS),
         "yield": S.string(YIELD_KINDS),
-        "series_resistor_ohm": S.number(0.0, 1e6, lo_open=True, default=5.0),
+        "series_resistor_ohm": S.number(1e-3, 1e6, default=5.0),
         "ambient_temperature_K": S.number(200.0, 450.0),
-        "v_total_noise_V": S.number(0.0, 1e3),
-        "v_r0_noise_V": S.number(0.0, 1e3),
+        "v_total_noise_V": S.number(0.0, 10.0),
+        "v_r0_noise_V": S.number(0.0, 10.0),
     }), default={}),
 })
 MAPPING_TABLES = MAPPING_SPEC.keys_
@@ -380,7 +425,11 @@ def load_mapping(path: str | Path) -> dict[str, Any]:
         name = rig["preset"]
         if name not in shipped_preset_names() and not Path(name).is_absolute():
             name = str(path.parent / name)
-        preset = load_preset(name)
+        try:
+            preset = load_preset(name)
+        except InputError as exc:  # name the mapping, where the preset was named
+            text = str(exc).removeprefix("preset: ")
+            raise InputError(src, "rig.preset", text) from None
         rig["preset_values"] = dict(preset.values)
         rig["preset_source"] = name
         rig["preset"] = preset.name
@@ -498,6 +547,10 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
         raise
     dt = np.diff(frame["time_s"].to_numpy())
     rate = 1.0 / float(np.median(dt))
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        raise InputError(str(path), f"{spec['time']['name']} (time_s)",
+                         f"{rate:.3g} samples per second is not a DAQ's rate (expected "
+                         f"{MIN_RATE_HZ:g}-{MAX_RATE_HZ:g} Hz; is the unit right?)")
     system = rig.get("system", "v-wire")
     default_preset = "manipulator-table5.3" if system == "manipulator" else "wire-table4.3"
     if "preset_values" not in rig:

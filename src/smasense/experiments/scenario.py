@@ -184,8 +184,8 @@ SCENARIO_SPEC = S.Table({
     "hardening": S.string(HARDENING_KINDS),
     "yield": S.string(YIELD_KINDS),
     "duration_s": S.number(0.0, lo_open=True),
-    "time_step_s": S.number(0.0, 1.0, lo_open=True, default=0.01),
-    "sample_rate_Hz": S.number(0.0, 1e5, lo_open=True, default=20.0),
+    "time_step_s": S.number(1e-6, 1.0, default=0.01),
+    "sample_rate_Hz": S.number(1e-3, 1e5, default=20.0),
     "ambient_temperature_K": S.number(200.0, 450.0),
     "seed": S.integer(0, 2**63 - 1, default=0),
 })
@@ -204,16 +204,23 @@ FAN_MODEL_SPEC = S.Table({
 })
 
 
+RIG_RANGES = {  # what a DAQ and sensors on an SMA wire rig can be (lo, hi), SI units
+    "series_resistor_ohm": (1e-3, 1e6), "v_total_noise_V": (0.0, 10.0),
+    "v_r0_noise_V": (0.0, 10.0), "v_total_range_V": (0.1, 1e4), "v_r0_range_V": (0.01, 1e4),
+    "laser_noise_V": (0.0, 10.0), "laser_gain_mm_per_V": (1e-3, 1e6),
+    "laser_zero_V": (-100.0, 100.0), "encoder_noise_V": (0.0, 10.0),
+    "encoder_gain_deg_per_V": (1e-3, 1e6), "encoder_zero_V": (-100.0, 100.0),
+    "force_noise_N": (0.0, 1e3), "thermocouple_noise_K": (0.0, 100.0),
+    "thermocouple_time_constant_s": (0.0, 100.0),
+}
+
+
 def _rig_field(key: str) -> S.Field:
     default = getattr(Rig, key)
     if key == "adc_bits":
         return S.integer(8, 32, default=default)
-    if key in ("laser_zero_V", "encoder_zero_V"):
-        return S.number(-100.0, 100.0, default=default)
-    if key in ("series_resistor_ohm", "v_total_range_V", "v_r0_range_V", "laser_gain_mm_per_V",
-               "encoder_gain_deg_per_V"):
-        return S.number(0.0, 1e6, lo_open=True, default=default)
-    return S.number(0.0, 1e3, default=default)  # noise levels and time constants
+    lo, hi = RIG_RANGES[key]
+    return S.number(lo, hi, default=default)
 
 
 RIG_SPEC = S.Table({key: _rig_field(key) for key in Rig.__dataclass_fields__})

@@ -24,8 +24,6 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-import pandas as pd
-
 from .. import __version__
 from ..errors import InputError
 from ..fileio import atomic_path, write_text_atomic
@@ -276,15 +274,19 @@ def _inline(text: str) -> str:
 
 
 def _table_html(md_path: Path, text: str) -> str:
-    """A table file as HTML: its title, the CSV beside it as a table, its note."""
+    """A table file as HTML: its title, the Markdown table (ours with the study's values
+    beside) as an HTML table, its note."""
     lines = text.splitlines()
     title = lines[0].removeprefix("### ") if lines and lines[0].startswith("### ") else ""
+    rows = [ln for ln in lines if ln.startswith("|")]
     note = lines[-1] if lines and not lines[-1].startswith("|") else ""
-    csv = md_path.with_suffix(".csv")
-    if csv.is_file():
-        table = pd.read_csv(csv).to_html(index=False, na_rep="", float_format="{:.4g}".format)
+    if len(rows) >= 2:
+        cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in cells[0])
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
+                       for r in cells[2:])
+        table = f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
     else:
         table = "<pre>" + html.escape(text) + "</pre>"
     return (f"<h3>{html.escape(title)}</h3>" + table
             + (f"<p><small>{_inline(note)}</small></p>" if note else ""))
-

@@ -17,6 +17,7 @@ is shown beside it, which tells how much of the a-priori error the measurement r
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -95,11 +96,13 @@ def reproduce_ch3(out_dir: str | Path, seed: int = 3) -> list[str]:
                      "max_pct": m["max_pct"], "seconds": m["seconds"]})
     delta_max = float(np.max(np.abs(f.true_delta_m)))
     n_rest = rest_samples(f.time_s.to_numpy(), f.v_total_V.to_numpy(), 10.0)
+    t_loop = time.perf_counter()
     loop = open_loop_delta(model.calibrated(f.r_sma_ohm.to_numpy()[:n_rest]), f.v_sma_V.to_numpy())
+    seconds = time.perf_counter() - t_loop
     e = loop - f.true_delta_m.to_numpy()
     rows.append({"estimator": "model only", "estimate": "open loop at 0.5 s",
                  "rms_pct": 100 * np.sqrt(np.mean(e**2)) / delta_max,
-                 "max_pct": 100 * np.max(np.abs(e)) / delta_max, "seconds": np.nan})
+                 "max_pct": 100 * np.max(np.abs(e)) / delta_max, "seconds": seconds})
     table = pd.DataFrame(rows)
     note = (f"Truth: {PRESET} at a {TRUTH_STEP_S} s step; filters at {FILTER_STEP_S} s on the "
             "noisy divider channels. Errors in % of δ_max = "

@@ -123,17 +123,17 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     subset([f"PC-L-{r}-{lv}" for lv in LEVELS for r in ROMAN[:3]], ("ekf-h", "pf-h"),
            "table4_7", "Table 4.7: PC I-III, EKF-h and PF-h")
 
-    summary = (table.groupby(["protocol", "stage", "estimator"], sort=False)
-               .agg(cases=("case", "nunique"), mean_rms_pct=("rms_pct", "mean"),
-                    worst_rms_pct=("rms_pct", "max"), worst_max_pct=("max_pct", "max"))
-               .reset_index()
-               .pivot_table(index=["protocol", "stage"], columns="estimator",
-                            values="worst_rms_pct", sort=False)
-               .reset_index())
-    summary.columns = [str(c) if c in ("protocol", "stage") else f"worst RMS % {c}"
-                       for c in summary.columns]
-    written += write_table(summary, out, "table_groups", "Worst RMS error per case group",
-                           float_format="{:.2f}", note=note)
+    ok = table[table.error.fillna("") == ""]
+    groups = (ok.groupby(["protocol", "stage", "estimator"], sort=False)
+              .agg(cases=("case", "nunique"), mean_rms_pct=("rms_pct", "mean"),
+                   worst_rms_pct=("rms_pct", "max"), worst_max_pct=("max_pct", "max"))
+              .reset_index())
+    view = (groups.pivot_table(index=["protocol", "stage"], columns="estimator",
+                               values="worst_rms_pct", sort=False).reset_index())
+    view.columns = [str(c) if c in ("protocol", "stage") else f"worst RMS % {c}"
+                    for c in view.columns]
+    written += write_table(groups, out, "table_groups", "Worst RMS error per case group",
+                           float_format="{:.2f}", note=note, view=view)
 
     truths = {}
     for case in cases:

@@ -37,7 +37,7 @@ from ..estimators.lstm import (
     training_cases,
 )
 from ..plotting import plt, save_figure
-from .common import plot_cases, write_table
+from .common import plot_cases, write_study_values, write_table
 from .grid import PF_PARTICLES, EstimationJob, EstimationResult, run_grid
 
 SYSTEMS = (("v-wire", "linear", "L"), ("manipulator", "manipulator", "NL"))
@@ -180,6 +180,7 @@ def reproduce_ch6(out_dir: str | Path, quick: bool = False, workers: int | None 
             f"PF-h with {n_part} particles. Command: {cmd}.")
     written += write_table(table, out, "table6_test", "LSTM and PF-h on the test runs "
                            "(Table 6.5: cases II and V, fan 3 s)", note=note)
+    written += write_study_values(table, out, keys=("system", "case", "estimator"))
     if histories:
         written.append(_training_figure(histories, out))
     lines = [f"wrote {p}" for p in written] + lines

@@ -8,27 +8,70 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..fileio import atomic_path, write_text_atomic
+from ..fileio import atomic_path, check_finite_frame, write_text_atomic
 from ..plotting import plt, save_figure
 
 
+def _is_study(col) -> bool:
+    return str(col).startswith("study_")
+
+
 def write_table(frame: pd.DataFrame, out_dir: Path, stem: str, title: str,
-                float_format: str = "{:.4g}", note: str = "") -> list[Path]:
-    """Write ``stem.csv`` and ``stem.md``; returns the two paths."""
+                float_format: str = "{:.4g}", note: str = "",
+                view: pd.DataFrame | None = None) -> list[Path]:
+    """Write ``stem.csv`` and ``stem.md``; returns the two paths.
+
+    The CSV holds our results only, every value present (D20): rows of failed tasks
+    (``error`` set) and the study's printed values (``study_*``) are left out of it --
+    :func:`write_study_values` and :func:`write_case_tables` write those in their own
+    files. The Markdown (``view`` if given, else the frame) puts the study's values beside
+    ours, "–" where the study gives none.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / f"{stem}.csv"
     md_path = out_dir / f"{stem}.md"
+    data = frame
+    if "error" in data:
+        data = data[data["error"].fillna("").astype(str) == ""]
+    data = data.drop(columns=[c for c in data.columns if _is_study(c) or c == "error"])
+    check_finite_frame(data, str(csv_path), "table")
     with atomic_path(csv_path) as tmp:
-        frame.to_csv(tmp, index=False, na_rep="")  # a value the study does not give: empty
-    write_text_atomic(md_path, markdown_table(frame, title, float_format, note))
+        data.to_csv(tmp, index=False)
+    write_text_atomic(md_path, markdown_table(frame if view is None else view, title,
+                                              float_format, note))
     return [csv_path, md_path]
 
 
+def write_study_values(table: pd.DataFrame, out_dir: Path, keys=("case", "estimator")
+                       ) -> list[Path]:
+    """The study's printed values of a table, one row per value it gives (long format:
+    ``case, estimator, quantity, value``), as ``study_values.csv``."""
+    rows = []
+    for col in [c for c in table.columns if _is_study(c)]:
+        for rec in table[[*keys, col]].dropna().itertuples(index=False):
+            rows.append({**dict(zip(keys, rec[:-1], strict=True)),
+                         "quantity": col.removeprefix("study_"), "value": float(rec[-1])})
+    if not rows:
+        return []
+    frame = pd.DataFrame(rows).drop_duplicates()
+    path = out_dir / "study_values.csv"
+    with atomic_path(path) as tmp:
+        frame.to_csv(tmp, index=False)
+    return [path]
+
+
 def write_case_tables(table: pd.DataFrame, cols: list[str], out_dir: Path, note: str):
-    """``table_all`` (every case and estimator) and a function that writes a subset of it,
-    ``subset(cases, estimators, stem, title)``; the written paths collect in the list."""
+    """``table_all`` (every case and estimator), the study's values and the failed tasks,
+    and a function that writes a subset of it, ``subset(cases, estimators, stem, title)``;
+    the written paths collect in the list."""
     written = write_table(table[cols], out_dir, "table_all", "Every case and estimator",
                           note=note)
+    written += write_study_values(table, out_dir)
+    failed = table[table["error"].fillna("").astype(str) != ""] if "error" in table else []
+    if len(failed):
+        written += write_table(failed[["case", "estimator"]].assign(
+            failure=failed["error"].astype(str).str.split("|").str[0].str.strip()),
+            out_dir, "failed_tasks", "Tasks that failed")
 
     def subset(cases, estimators, stem: str, title: str) -> None:
         sub = table[table.case.isin(list(cases)) & table.estimator.isin(list(estimators))]

@@ -202,7 +202,7 @@ def run_grid(jobs: Iterable[EstimationJob], workers: int | None = None,
             backend.store.save(result)
 
     if pending:
-        workers = default_workers() if workers is None else workers
+        workers = min(default_workers() if workers is None else workers, len(pending))
         if backend is not None and backend.client is not None:
             from dask.distributed import as_completed as dask_completed
 
