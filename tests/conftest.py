@@ -2,17 +2,11 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from smasense.material import Material
 from smasense.material import kernels as K
-
-SHARED_DATA = Path(os.environ.get("SMASENSE_SHARED_DATA", Path(__file__).resolve().parents[2]
-                                  / "shared" / "data"))
 
 # (preset, hardening) pairs of the calibration tests: every hardening on a pseudoelastic
 # material (Table 2.1) and on the actuator wire (Table 4.3, which carries n1..n4).
@@ -48,3 +42,15 @@ def bisect_stress(m, state, temperature, lo, hi, predicate, iterations=80):
 @pytest.fixture(scope="session")
 def table21_cosine():
     return Material.from_preset("branco-table2.1", "modified", "cosine", "exponential")
+
+
+def assert_rms_within_bands(table, expected: dict, rel: float = 0.15, abs_: float = 0.05,
+                            keys=("case", "estimator")) -> None:
+    """Each (case, estimator) RMS of a reproduction table within a band around its
+    documented value (docs/testing.md: the quick subsets' figures, measured by the command
+    in the test); tight enough that a planted bug that doubles an error fails."""
+    got = {tuple(getattr(r, k) for k in keys): r.rms_pct for r in table.itertuples()}
+    assert set(got) == set(expected), set(got) ^ set(expected)
+    for key, value in expected.items():
+        lo, hi = value * (1 - rel) - abs_, value * (1 + rel) + abs_
+        assert lo <= got[key] <= hi, f"{key}: RMS {got[key]:.3f} % outside [{lo:.3f}, {hi:.3f}]"

@@ -9,8 +9,6 @@ import pytest
 
 from smasense.cli import main
 
-from .conftest import SHARED_DATA
-
 
 def run(capsys, *args):
     code = main(list(args))
@@ -131,11 +129,9 @@ def test_reproduce_ch2(tmp_path, capsys):
         modified.start_stress_MPa)
 
 
-@pytest.mark.skipif(not (SHARED_DATA / "flexinol-isobaric").is_dir(),
-                    reason="../shared/data/flexinol-isobaric is not present")
 def test_reproduce_flexinol(tmp_path, capsys):
-    code, out, err = run(capsys, "reproduce", "flexinol", "--data",
-                         str(SHARED_DATA / "flexinol-isobaric"), "--out", str(tmp_path))
+    """On the measurements that ship with the package: it runs on any installation."""
+    code, out, err = run(capsys, "reproduce", "flexinol", "--out", str(tmp_path))
     assert code == 0, err
     table = pd.read_csv(tmp_path / "flexinol_rms.csv")
     assert list(table.stress_MPa) == [50, 100, 200]

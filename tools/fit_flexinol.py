@@ -1,6 +1,6 @@
 """Least-squares fit of the flexinol-isobaric preset to the real isobaric cycles.
 
-Run:  python tools/fit_flexinol.py [../shared/data/flexinol-isobaric]
+Run:  python tools/fit_flexinol.py [DATA_DIR]   (default: the data shipped with smasense)
 
 Fits the transformation temperatures, the boundary slopes C_M and C_A, H, E_M, one thermal
 expansion coefficient and the four smooth-hardening exponents to the three cycles at once
@@ -38,7 +38,7 @@ def to_overrides(x):
     }
 
 
-def main(data_dir: str = "../shared/data/flexinol-isobaric") -> None:
+def main(data_dir: str | None = None) -> None:
     cycles = load_isobaric(data_dir)
     base = load_preset("flexinol-isobaric")
     x0 = np.array([base["M_f_K"], base["M_s_K"] - base["M_f_K"], base["A_s_K"],

@@ -573,9 +573,8 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
 @click.option("--quick", is_flag=True, help="Every chapter's quick subset (minutes, for CI).")
 @click.option("--particles", type=int, default=None,
               help="Particles for pf and pf-h (default 1000; quick: fewer).")
-@click.option("--data", "data_dir", default="../shared/data/flexinol-isobaric",
-              show_default=True, type=click.Path(path_type=Path),
-              help="The Flexinol measurements (that chapter is skipped if absent).")
+@click.option("--data", "data_dir", default=None, type=click.Path(path_type=Path),
+              help="A folder of Flexinol-format measurements (default: the shipped data).")
 @click.option("--chapters", default=None, metavar="LIST",
               help="Only these, comma-separated (ch2,ch3,ch4,ch5,ch6,flexinol).")
 def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters) -> None:
@@ -601,9 +600,9 @@ def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters)
 
 
 @reproduce.command("flexinol")
-@click.option("--data", "data_dir", default="../shared/data/flexinol-isobaric",
-              show_default=True, type=click.Path(path_type=Path),
-              help="Folder with filtered_data_{50,100,200}MPa.txt.")
+@click.option("--data", "data_dir", default=None, type=click.Path(path_type=Path),
+              help="Folder with filtered_data_{50,100,200}MPa.txt (default: the data that "
+                   "ships with smasense).")
 @click.option("--preset", default="flexinol-isobaric", show_default=True)
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
 def reproduce_flexinol(data_dir, preset, out) -> None:

@@ -39,7 +39,6 @@ CHAPTER_TITLES = {
     "ch6": "Chapter 6: the LSTM network against PF-h (Figs 6.4-6.13)",
     "flexinol": "Real data: Flexinol isobaric cycles",
 }
-DEFAULT_DATA = Path("../shared/data/flexinol-isobaric")
 
 
 @dataclass
@@ -107,7 +106,7 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
         raise InputError("chapters", ",".join(unknown),
                          f"unknown; valid: {', '.join(CHAPTER_TITLES)}")
     workers = workers or default_workers()
-    data_dir = Path(data_dir) if data_dir else DEFAULT_DATA
+    data_dir = Path(data_dir) if data_dir else flexinol.shipped_data_dir()
     learn = _torch_available()
     t_start = time.perf_counter()
     client, cluster = _client(scheduler, workers)  # before anything is written

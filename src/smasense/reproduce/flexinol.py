@@ -1,8 +1,9 @@
 """The model against real measurements: isobaric heating/cooling cycles of a Flexinol wire.
 
-Data: ``../shared/data/flexinol-isobaric`` (public repository Mecanon/morphing_wing, MIT
-licence), three files ``filtered_data_{50,100,200}MPa.txt`` with columns temperature [°C],
-strain [-] (offset so that its minimum is 0) and stress [MPa]. The model is driven at the
+Data: shipped with the package (``smasense/data/flexinol-isobaric``, from the public
+repository Mecanon/morphing_wing under the MIT licence beside the files), three files
+``filtered_data_{50,100,200}MPa.txt`` with columns temperature [°C], strain [-] (offset so
+that its minimum is 0) and stress [MPa]. The model is driven at the
 nominal stress along the measured temperature sequence, starting fully martensitic, and its
 strain is offset the same way (minimum 0) before comparison.
 """
@@ -33,15 +34,22 @@ class IsobaricCycle:
     stress_Pa: np.ndarray
 
 
-def load_isobaric(data_dir: str | Path) -> list[IsobaricCycle]:
+def shipped_data_dir() -> Path:
+    """The Flexinol measurements that ship with smasense (with their MIT licence)."""
+    from importlib import resources
+
+    return Path(str(resources.files("smasense.data") / "flexinol-isobaric"))
+
+
+def load_isobaric(data_dir: str | Path | None = None) -> list[IsobaricCycle]:
     """Read the three cycles; every problem names the file and what is wrong."""
-    data_dir = Path(data_dir)
+    data_dir = shipped_data_dir() if data_dir is None else Path(data_dir)
     cycles = []
     for mpa in STRESSES_MPA:
         path = data_dir / f"filtered_data_{mpa}MPa.txt"
         if not path.is_file():
-            raise InputError(str(path), None, "file not found (see ../shared/data/"
-                             "flexinol-isobaric/SOURCE.md)")
+            raise InputError(str(path), None, "file not found (the shipped data is in "
+                             f"{shipped_data_dir()}; see SOURCE.md there)")
         try:
             raw = np.loadtxt(path, dtype=float)
         except ValueError as exc:
@@ -87,7 +95,7 @@ def compare(material: Material, cycles: list[IsobaricCycle]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def reproduce_flexinol(data_dir: str | Path, out_dir: str | Path,
+def reproduce_flexinol(data_dir: str | Path | None, out_dir: str | Path,
                        preset: str = "flexinol-isobaric") -> list[str]:
     out = Path(out_dir)
     cycles = load_isobaric(data_dir)
@@ -113,8 +121,7 @@ def reproduce_flexinol(data_dir: str | Path, out_dir: str | Path,
     target = out / "flexinol_isobaric.png"
     save_figure(fig, target)
     note = ("RMS is the true root mean square of the strain difference over every sample of "
-            "the cycle. Command: `smasense reproduce flexinol --data "
-            "../shared/data/flexinol-isobaric --out DIR`.")
+            "the cycle. Command: `smasense reproduce flexinol --out DIR` (the shipped data).")
     written = [target, *write_table(table, out, "flexinol_rms", "Model against Flexinol "
                                     "isobaric cycles", float_format="{:.5f}", note=note)]
     lines = [f"wrote {p}" for p in written]
