@@ -22,6 +22,8 @@ from smasense.experiments import case_scenario, read_run, read_table, run_scenar
 from smasense.reproduce.ch3 import reproduce_ch3
 from smasense.reproduce.ch4 import reproduce_ch4
 
+from .conftest import assert_rms_within_bands
+
 
 def test_ekf_and_ukf_equal_kalman_on_a_linear_model():
     ys = simulate_linear()
@@ -250,10 +252,29 @@ def test_reproduce_ch3_posterior_corrects_the_prior(tmp_path):
     assert any("posterior" in line for line in lines)
 
 
+# `reproduce_ch4(DIR, quick=True, particles=200)`: true RMS in % of δ_max (docs/testing.md)
+CH4_QUICK_RMS_PCT = {
+    ("PH-L-natural", "ekf"): 0.744, ("PH-L-natural", "pf"): 0.436,
+    ("PH-L-natural", "ekf-h"): 0.311, ("PH-L-natural", "pf-h"): 0.267,
+    ("PH-L-natural", "ukf-h"): 0.411, ("PH-L-natural", "ukf"): 1.065,
+    ("PC-L-natural", "ekf"): 1.148, ("PC-L-natural", "pf"): 0.638,
+    ("PC-L-natural", "ekf-h"): 0.319, ("PC-L-natural", "pf-h"): 0.411,
+    ("PC-L-natural", "ukf-h"): 0.718, ("PC-L-natural", "ukf"): 2.501,
+    ("PH-L-II-medium", "ekf"): 1.547, ("PH-L-II-medium", "pf"): 7.568,
+    ("PH-L-II-medium", "ekf-h"): 3.449, ("PH-L-II-medium", "pf-h"): 0.621,
+    ("PH-L-II-medium", "ukf-h"): 8.74,
+    ("PC-L-V-high", "ekf"): 3.373, ("PC-L-V-high", "pf"): 13.05,
+    ("PC-L-V-high", "ekf-h"): 4.872, ("PC-L-V-high", "pf-h"): 0.701,
+    ("PC-L-V-high", "ukf-h"): 4.992,
+}
+
+
 def test_reproduce_ch4_quick(tmp_path):
-    """The CI version of Tables 4.4-4.7: four cases, every estimator, fewer particles."""
+    """The CI version of Tables 4.4-4.7: four cases, every estimator, fewer particles;
+    each error within its band around the documented figure."""
     lines = reproduce_ch4(tmp_path, quick=True, workers=1, particles=200)
     table = pd.read_csv(tmp_path / "table_all.csv")
+    assert_rms_within_bands(table, CH4_QUICK_RMS_PCT)
     assert set(table.estimator) == {"ekf", "pf", "ekf-h", "pf-h", "ukf-h", "ukf"}
     assert len(table) == 4 * 5 + 2 and not (tmp_path / "failed_tasks.csv").exists()
     assert table.notna().all().all()  # every value present

@@ -105,20 +105,34 @@ def test_killed_grid_resumes_and_recomputes_only_what_is_missing(tmp_path, clust
 
 
 def test_a_killed_worker_does_not_lose_tasks(tmp_path, reference):
-    """Kill one worker process while the grid runs: its tasks are run again elsewhere."""
+    """Kill a worker process while it runs a task and other tasks are still to come (the
+    kill is made to land mid-grid: after the first result is stored, on a busy worker):
+    its tasks are run again elsewhere and every result equals the in-process one."""
+    store_dir = tmp_path / "tasks"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as c, Client(c) as client:
-        pids = list(client.run(os.getpid).values())
+        pids = client.run(os.getpid)
+        killed = {}
 
-        def kill_one():
-            time.sleep(3.0)
-            os.kill(pids[0], signal.SIGKILL)
+        def kill_mid_grid():
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:
+                done = len(list(store_dir.glob("*.parquet"))) if store_dir.is_dir() else 0
+                busy = {w: keys for w, keys in client.processing().items() if keys}
+                if done >= 1 and busy:
+                    worker, keys = next(iter(busy.items()))
+                    killed.update(done=done, keys=list(keys))
+                    os.kill(pids[worker], signal.SIGKILL)
+                    return
+                time.sleep(0.02)
 
-        killer = threading.Thread(target=kill_one)
+        killer = threading.Thread(target=kill_mid_grid)
         killer.start()
-        with grid_backend(client, TaskStore(tmp_path / "tasks")) as backend:
+        with grid_backend(client, TaskStore(store_dir)) as backend:
             results = run_grid(SLOW_JOBS)
         killer.join()
+    assert killed, "the worker was never killed"
+    assert 1 <= killed["done"] < len(SLOW_JOBS) and killed["keys"]  # mid-grid, mid-task
     assert not backend.failed
     assert _metrics(results) == reference
 

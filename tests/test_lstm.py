@@ -29,6 +29,8 @@ from smasense.estimators.lstm import (  # noqa: E402
 )
 from smasense.experiments import write_run  # noqa: E402
 
+from .conftest import assert_rms_within_bands  # noqa: E402
+
 TINY = TrainingConfig(hidden=8, layers=1, epochs=4, window=200, batch_size=16,
                       validation_runs=1, seed=3)
 
@@ -65,6 +67,20 @@ def test_features_are_causal_differences_and_power():
     # a feature at sample k never depends on later samples
     x2 = lstm_features(t[:3], v[:3], r[:3])
     np.testing.assert_array_equal(x2, x[:3])
+
+
+def test_lstm_reaches_the_study_accuracy():
+    """A small network (2 x 16 units, 60 epochs on eight runs, about 10 s) self-senses two
+    forced-cooling runs it never saw within the study's 2.5 % RMS of δ_max (Sec. 6.7)."""
+    names = ["PH-L-I-high", "PC-L-I-high", "PH-L-IV-medium", "PC-L-IV-medium", "PH-L-VI-low",
+             "PC-L-VI-low", "PH-L-III-medium", "PC-L-III-low"]
+    config = TrainingConfig(hidden=16, layers=2, epochs=60, window=200, batch_size=16,
+                            validation_runs=1, seed=1, patience=15)
+    model, _ = train_lstm(simulate_cases(names, progress=False), "v-wire", config,
+                          progress=False)
+    for run in simulate_cases(["PH-L-II-high", "PC-L-V-medium"], progress=False).runs:
+        err = errors_against_truth(LSTMEstimator(model).run(run), run)
+        assert err["rms_pct"] < 2.5, err
 
 
 def test_training_loss_falls(trained):
@@ -162,6 +178,12 @@ def test_reproduce_ch6_quick(tmp_path):
 
     lines = reproduce_ch6(tmp_path, quick=True, workers=1, progress=False)
     table = pd.read_csv(tmp_path / "table6_test.csv")
+    # PF-h's documented figures of this command (docs/testing.md); the quick networks
+    # (8 units, 3 epochs) only show the machinery, test_lstm_reaches_the_study_accuracy
+    # checks a trained one
+    assert_rms_within_bands(table[table.estimator == "pf-h"], {
+        ("PH-L-II-high", "pf-h"): 0.546, ("PC-L-V-medium", "pf-h"): 0.611,
+        ("PH-NL-II-high", "pf-h"): 1.793, ("PC-NL-V-medium", "pf-h"): 4.079})
     assert set(table.system) == {"linear", "manipulator"}
     assert set(table.estimator) == {"lstm", "pf-h"}
     assert "error" not in table and table.notna().all().all() and len(table) == 8

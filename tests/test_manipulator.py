@@ -18,6 +18,8 @@ from smasense.parameters import load_preset
 from smasense.systems import coupled as C
 from smasense.systems.manipulator import Manipulator
 
+from .conftest import assert_rms_within_bands
+
 
 @pytest.fixture(scope="module")
 def manipulator():
@@ -210,6 +212,12 @@ def test_reproduce_ch5_quick(tmp_path):
     lines = reproduce_ch5(tmp_path, quick=True, workers=1, particles=200)
     table = pd.read_csv(tmp_path / "table_all.csv")
     assert not (tmp_path / "failed_tasks.csv").exists() and table.notna().all().all()
+    # the documented figures of this command, % of θ_span (docs/testing.md)
+    assert_rms_within_bands(table, {
+        ("PH-NL-natural", "ekf"): 1.33, ("PH-NL-natural", "ukf"): 1.167,
+        ("PH-NL-natural", "pf"): 0.995, ("PH-NL-natural", "pf-h"): 1.418,
+        ("PC-NL-II-high", "pf"): 15.908, ("PC-NL-II-high", "pf-h"): 3.674,
+        ("NP-natural", "pf"): 0.958, ("NP-natural", "pf-h"): 0.635})
     assert (table[table.case.str.contains("natural")].rms_pct < 3.0).all()
     pfh = table[table.estimator == "pf-h"]
     assert (pfh.rms_pct < 5.0).all()

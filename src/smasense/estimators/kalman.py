@@ -140,10 +140,11 @@ class EKF(_GaussianEstimator):
         self.fd = np.array([fd_temperature, fd_stress] + ([fd_h, fd_ka] if estimate_h else []))
         super().__init__(model, estimate_h, **kw)
 
-    def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
+    def linearise_process(self, v_sma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The time update from the current mean: (x_pred, F, s_pred), F the forward
+        differences (3.47) in T, σ and c (k_A does not enter the process), s_pred the
+        propagated full state of the mean."""
         m = self.model
-        n = self.n
-        # time update: forward differences (3.47) in T, σ and c (k_A does not enter it)
         n_proc = 3 if self.estimates_h else 2
         pts = np.tile(self.x, (n_proc + 1, 1))
         for i in range(n_proc):
@@ -156,12 +157,15 @@ class EKF(_GaussianEstimator):
         fx = self._propagate_parameters(pts)
         fx[:, IT] = out[:, K.S_T]
         fx[:, IS] = out[:, K.S_SIG]
-        x_pred = fx[0].copy()
-        J = np.eye(n)
-        J[:, :n_proc] = ((fx[1:] - fx[0]) / self.fd[:n_proc, None]).T
-        P_pred = J @ self.P @ J.T + np.diag(self.q_diag)
-        s_pred = out[0]
-        # measurement update: forward differences (3.49) in T, σ and k_A
+        jac = np.eye(self.n)
+        jac[:, :n_proc] = ((fx[1:] - fx[0]) / self.fd[:n_proc, None]).T
+        return fx[0].copy(), jac, out[0]
+
+    def linearise_measurement(self, x_pred: np.ndarray, s_pred: np.ndarray
+                              ) -> tuple[float, np.ndarray]:
+        """The predicted resistance at ``x_pred`` (its internal state rebuilt on the
+        history ``s_pred``) and its forward differences (3.49) in T, σ and k_A."""
+        m = self.model
         mpts = np.tile(x_pred, (3 + (1 if self.estimates_h else 0), 1))
         mpts[1, IT] += self.fd[0]
         mpts[2, IS] += self.fd[1]
@@ -170,13 +174,19 @@ class EKF(_GaussianEstimator):
         r = np.empty(mpts.shape[0])
         tmp = np.empty((mpts.shape[0], W.NW))
         resistance_points(m.p, m.q, s_pred, mpts, self.ik, r, tmp)
-        Hm = np.zeros((1, n))
-        Hm[0, IT] = (r[1] - r[0]) / self.fd[0]
-        Hm[0, IS] = (r[2] - r[0]) / self.fd[1]
+        hm = np.zeros((1, self.n))
+        hm[0, IT] = (r[1] - r[0]) / self.fd[0]
+        hm[0, IS] = (r[2] - r[0]) / self.fd[1]
         if self.estimates_h:
-            Hm[0, self.ik] = (r[3] - r[0]) / self.fd[3]
-        innov = np.array([r_sma - r[0]])
-        x_new, P_new, _, S = joseph_update(x_pred, P_pred, innov, Hm, np.array([[var_r]]))
+            hm[0, self.ik] = (r[3] - r[0]) / self.fd[3]
+        return float(r[0]), hm
+
+    def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
+        x_pred, jac, s_pred = self.linearise_process(v_sma)
+        P_pred = jac @ self.P @ jac.T + np.diag(self.q_diag)
+        r_pred, hm = self.linearise_measurement(x_pred, s_pred)
+        innov = np.array([r_sma - r_pred])
+        x_new, P_new, _, S = joseph_update(x_pred, P_pred, innov, hm, np.array([[var_r]]))
         s_var = float(S[0, 0])
         loglik = -0.5 * (innov[0] ** 2 / s_var + math.log(s_var) + LOG_2PI)
         est = self._finish(x_new, P_new, s_pred, loglik)

@@ -353,6 +353,7 @@ class LSTMEstimator:
                                  f"{self.model.sample_period_s:g} s")
 
     def filter(self, run: RunData, source: str = "run") -> Iterator[StepEstimate]:
+        run = run.without_truth()  # the network sees what the filters see
         self._check_run(run, source)
         run_features(run, source)  # validates the inputs
         f = run.frame
@@ -363,6 +364,7 @@ class LSTMEstimator:
 
     def run(self, run: RunData, source: str = "run") -> EstimateResult:
         """Batch: one pass of the network over the whole run (what ``filter`` gives too)."""
+        run = run.without_truth()
         self._check_run(run, source)
         x = run_features(run, source)
         t0 = time.perf_counter()

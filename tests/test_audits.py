@@ -1,0 +1,302 @@
+"""Audits against expectations the code does not supply itself.
+
+Each test here would fail on a plausible bug that the rest of the suite let through
+(docs/testing.md lists them): the constants come from the preset and from first
+principles, not from the model's packed arrays; the linearisations are checked against
+independent differences of the model they linearise; the actuator UKF against the generic
+UKF; the PF-h proposal against the prior it must leave unchanged; memory with tracemalloc
+over a long online run; Newmark-beta against the closed form of the average-acceleration
+rule; online use the way a data-acquisition loop calls it; and the truth firewall for every
+estimator, the LSTM and the sensor channels included.
+"""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from numba import njit
+
+from smasense.estimators import ESTIMATORS, FilterModel, make_estimator
+from smasense.estimators.gaussian import ukf_filter
+from smasense.estimators.kalman import IS, IT, propagate_points, resistance_points
+from smasense.estimators.particle import CoolingPrior, cooling_walk
+from smasense.experiments import RunData, case_scenario, run_scenario
+from smasense.experiments.runfile import REQUIRED
+from smasense.material import kernels as K
+from smasense.parameters import load_preset
+from smasense.systems import VWireActuator
+from smasense.systems import coupled as W
+from smasense.systems.manipulator import Manipulator
+
+
+@pytest.fixture(scope="module")
+def heating_run():
+    """80 s of the partial-heating protocol: a full reverse and forward transformation."""
+    return run_scenario(replace(case_scenario("PH-L-natural"), duration_s=80.0))
+
+
+# -- the heat balance ---------------------------------------------------------------------------
+@pytest.mark.parametrize("system", ["wire-table4.3", "manipulator-table5.3"])
+def test_latent_heat_of_the_reverse_transformation_from_first_principles(system):
+    """Heating from rest: Joule heat in, minus convection out, minus the sensible heat
+    of the wire, is what the reverse transformation absorbed -- λ ρ V per unit of ξ
+    transformed (λ per mass times the density, NOTES 4). Every constant is the preset's
+    and the wire's geometry, V = π d² L / 4 and A = π d L; only P, h, T and ξ are the
+    model's. A latent heat left out, of the wrong sign or not times the density fails."""
+    pre = load_preset(system)
+    act = (VWireActuator if system.startswith("wire") else Manipulator).from_preset(pre)
+    dt = 0.01
+    t = np.arange(1, 4001) * dt
+    s = act.simulate(np.interp(t, [0.0, 2.0, 17.0, 40.0], [1.0, 1.0, 20.0, 20.0]), dt)
+    d = pre["wire_diameter_m"]
+    if system.startswith("wire"):
+        length = pre["wire_length_m"]
+    else:  # installed length: the unstretched wire at its initial strain (Eq. 5.9)
+        length = pre["unstretched_wire_length_m"] * (1.0 + s[0, K.S_EPS])
+    volume, area = math.pi * d * d / 4.0 * length, math.pi * d * length
+    cv_a, cv_m = pre["cv_A_J_per_m3K"], pre["cv_M_J_per_m3K"]
+    temp, xi = s[:, K.S_T], s[:, K.S_XI]
+    joule_minus_convection = dt * np.sum(
+        s[1:, W.W_POWER] - s[1:, W.W_H] * area * (temp[1:] - pre["initial_temperature_K"]))
+    sensible = np.sum(volume * (cv_a + xi[:-1] * (cv_m - cv_a)) * np.diff(temp))
+    transformed = xi[0] - xi[-1]
+    assert transformed > 0.5  # most of the wire transformed
+    latent = pre["latent_heat_J_per_kg"] * pre["density_kg_per_m3"] * volume * transformed
+    assert joule_minus_convection - sensible == pytest.approx(latent, rel=1e-4)
+
+
+# -- Newmark-beta -------------------------------------------------------------------------------
+def test_newmark_is_the_average_acceleration_rule():
+    """On x'' + ω² x = 0 the average-acceleration rule (γ = 1/2, β = 1/4) keeps the energy
+    exactly and advances the phase by 2 atan(ω Δt / 2) per step: x_n = cos(n θ). The
+    linear-acceleration rule (β = 1/6), also second order, does neither."""
+    omega, dt = 2.0 * math.pi, 0.05
+    x, v, a = 1.0, 0.0, -omega**2
+    theta = 2.0 * math.atan(omega * dt / 2.0)
+    energy = []
+    for n in range(1, 2001):
+        _, acc0, _, dacc = W.newmark(0.0, x, v, a, dt)  # acc(x) = acc0 + dacc x
+        x_new = -acc0 / (dacc + omega**2)
+        v, a = W.newmark(x_new, x, v, a, dt)[:2]
+        x = x_new
+        assert x == pytest.approx(math.cos(n * theta), abs=1e-9)
+        energy.append(0.5 * v * v + 0.5 * omega**2 * x * x)
+    assert np.ptp(energy) < 1e-10 * energy[0]
+
+
+# -- PF-h's proposal of fan starts -------------------------------------------------------------
+@njit(cache=True)
+def _walk_many(prior, regime, z, u_switch, u_start):
+    n = z.size
+    regimes = np.empty(n, np.int64)
+    log_w = np.empty(n)
+    for i in range(n):
+        _, regimes[i], log_w[i] = cooling_walk(1.0, regime, prior, z[i], u_switch[i],
+                                               u_start[i])
+    return regimes, log_w
+
+
+@pytest.mark.parametrize("proposal_rate", [1.0, 0.05])
+def test_pf_h_proposal_leaves_the_prior_switching_rate_unchanged(proposal_rate):
+    """PF-h proposes fan starts far more often than the prior expects them and corrects by
+    prior/proposal: the weighted rate of starts must be the prior's, 1 - exp(-r Δt), and the
+    weights must average 1 (E_q[p/q] = 1). Without the correction the rate is the
+    proposal's, twenty times the prior's."""
+    prior = CoolingPrior(proposal_on_rate_per_s=proposal_rate)
+    dt = 0.05
+    rng = np.random.default_rng(7)
+    n = 2_000_000
+    regimes, log_w = _walk_many(prior.packed(dt), 0, rng.standard_normal(n), rng.random(n),
+                                rng.random(n))
+    w = np.exp(log_w)
+    on = (regimes == 1).astype(float)
+    p_on = -math.expm1(-prior.on_rate_per_s * dt)
+    rate = np.sum(w * on) / np.sum(w)
+    standard_error = math.sqrt(np.sum((w * (on - rate)) ** 2)) / np.sum(w)
+    assert abs(rate - p_on) < 5 * standard_error and standard_error < 0.05 * p_on
+    assert abs(w.mean() - 1.0) <= 5 * w.std() / math.sqrt(n)
+    # a fan that runs is switched off at its own rate, with no correction
+    regimes, log_w = _walk_many(prior.packed(dt), 1, rng.standard_normal(n), rng.random(n),
+                                rng.random(n))
+    assert np.all(log_w == 0.0)
+    assert np.mean(regimes == 0) == pytest.approx(-math.expm1(-prior.off_rate_per_s * dt),
+                                                  rel=0.05)
+
+
+# -- the Gaussian filters' linearisations ---------------------------------------------------------
+def _model_functions(est, v_sma, s_prev, s_pred):
+    """The process and measurement functions the filter linearises, built from the
+    compiled model directly: x -> x' (one step from the state rebuilt on ``s_prev``) and
+    x -> R (the state rebuilt on ``s_pred``)."""
+    m = est.model
+
+    def process(x):
+        out = np.empty((1, W.NW))
+        status = np.empty(1, np.int64)
+        propagate_points(m.p, m.q, s_prev, x[None], v_sma, m.dt, est.ic, out, status)
+        assert status[0] >= 0
+        y = x.copy()
+        if est.estimates_h:
+            y[est.ic] = 1.0 + est.h_reversion * (x[est.ic] - 1.0)
+        y[IT], y[IS] = out[0, K.S_T], out[0, K.S_SIG]
+        return y
+
+    def measurement(x):
+        r = np.empty(1)
+        resistance_points(m.p, m.q, s_pred, x[None], est.ik, r, np.empty((1, W.NW)))
+        return r
+
+    return process, measurement
+
+
+@pytest.mark.parametrize("name", ["ekf", "ekf-h"])
+def test_ekf_jacobians_against_central_differences_of_the_model(heating_run, name):
+    """While the wire transforms (the model is smooth there), the EKF's forward-difference
+    Jacobians (3.47), (3.49) agree with central differences of the compiled model at twice
+    the step to within 2 %: a Jacobian entry scaled by mistake (∂R/∂σ halved) fails."""
+    f = heating_run.frame
+    est = make_estimator(name, FilterModel.from_rig(heating_run.rig))
+    est.calibrate = False
+    est.reset()
+    steps = 2.0 * est.fd
+    checked = 0
+    for k in range(1, len(f)):
+        v, r = float(f.v_sma_V.iloc[k]), float(f.r_sma_ohm.iloc[k])
+        if 0.05 < est.s[K.S_XI] < 0.95 and k % 5 == 0:
+            x_pred, jac, s_pred = est.linearise_process(v)
+            _, hm = est.linearise_measurement(x_pred, s_pred)
+            process, measurement = _model_functions(est, v, est.s, s_pred)
+            for i in range(2):  # T and σ
+                e = np.zeros(est.n)
+                e[i] = steps[i]
+                col = (process(est.x + e) - process(est.x - e)) / (2 * steps[i])
+                assert jac[:2, i] == pytest.approx(col[:2], rel=0.02, abs=1e-12), (k, i)
+                dr = (measurement(x_pred + e) - measurement(x_pred - e))[0] / (2 * steps[i])
+                assert hm[0, i] == pytest.approx(dr, rel=0.02), (k, i)
+            checked += 1
+        est._step(v, r, 0.05**2)
+    assert checked >= 10
+
+
+@pytest.mark.parametrize("name", ["ukf", "ukf-h"])
+def test_actuator_ukf_equals_the_generic_ukf(heating_run, name):
+    """Every step of the actuator UKF equals the generic UKF (smasense.estimators.gaussian,
+    itself equal to the Kalman filter on a linear model) run on the same process and
+    measurement functions: covariance, log-likelihood and, where the update needs no
+    consistency correction, the mean."""
+    f = heating_run.frame
+    ukf = make_estimator(name, FilterModel.from_rig(heating_run.rig))
+    ukf.calibrate = False
+    ukf.reset()
+    var_r = 0.05**2
+    compared_means = 0
+    for k in range(1, 900):
+        v, r = float(f.v_sma_V.iloc[k]), float(f.r_sma_ohm.iloc[k])
+        x0, p0, s0 = ukf.x.copy(), ukf.P.copy(), ukf.s.copy()
+        central, _ = _model_functions(ukf, v, s0, s0)
+        # the mean's history after the step: the propagated central point
+        out = np.empty((1, W.NW))
+        propagate_points(ukf.model.p, ukf.model.q, s0, x0[None], v, ukf.model.dt, ukf.ic, out,
+                         np.empty(1, np.int64))
+        process, measurement = _model_functions(ukf, v, s0, out[0].copy())
+        means, covs, loglik = ukf_filter(lambda x, u, p=process: p(x), measurement,
+                                         np.diag(ukf.q_diag), np.array([[var_r]]), x0, p0,
+                                         np.array([[r]]), alpha=ukf.alpha, beta=ukf.beta,
+                                         kappa=ukf.kappa)
+        est = ukf._step(v, r, var_r)
+        scale = np.sqrt(np.outer(np.diag(ukf.P), np.diag(ukf.P)))
+        assert np.max(np.abs(covs[0] - ukf.P) / scale) < 1e-9, k
+        assert est.loglik == pytest.approx(loglik, abs=1e-9)
+        if 0.0 < ukf.s[K.S_XI] < 1.0 and (not ukf.estimates_h or
+                                           1.0 < means[0][ukf.ic] < 5.0):
+            assert np.allclose(means[0][:2], ukf.x[:2], rtol=1e-12, atol=0.0), k
+            compared_means += 1
+    assert compared_means > 50
+
+
+# -- memory ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["pf-h", "ekf-h", "ukf"])
+def test_online_memory_stays_flat_over_a_long_run(heating_run, name):
+    """tracemalloc over 2 x 1200 online steps: after the first pass the memory held grows
+    by less than 4 bytes a step (a leak of one float per step would be 16 kB)."""
+    f = heating_run.frame.iloc[:1201]
+    est = make_estimator(name, FilterModel.from_rig(heating_run.rig), particles=100, seed=1)
+    est.calibrate_resistance(f.r_sma_ohm.to_numpy()[:40])
+    cols = [f[c].to_numpy(float) for c in ("v_sma_V", "r_sma_ohm", "v_total_V", "v_r0_V")]
+    tracemalloc.start()
+    try:
+        held = []
+        for _ in range(2):
+            for k in range(1, len(f)):
+                est.step(cols[0][k], cols[1][k], cols[2][k], cols[3][k])
+            held.append(tracemalloc.get_traced_memory()[0])
+    finally:
+        tracemalloc.stop()
+    assert held[1] - held[0] < 4 * len(f), held
+
+
+# -- online as a DAQ loop calls it, and the truth firewall ------------------------------------
+def test_a_daq_loop_gets_the_batch_estimates(heating_run):
+    """Online use written as a data-acquisition loop would (calibrate on the samples at
+    rest, then one ``step`` per sample with the divider channels), not through ``filter``:
+    the same numbers as the batch ``run``."""
+    from smasense.estimators.base import rest_samples
+
+    f = heating_run.frame
+    batch = make_estimator("pf-h", FilterModel.from_rig(heating_run.rig), particles=60,
+                           seed=3).run(heating_run).frame
+    est = make_estimator("pf-h", FilterModel.from_rig(heating_run.rig), particles=60, seed=3)
+    n_rest = rest_samples(f.time_s.to_numpy(), f.v_total_V.to_numpy(), est.calibration_max_s)
+    est.calibrate_resistance(f.r_sma_ohm.to_numpy()[:n_rest])
+    online = [est.current().delta_m]
+    for k in range(1, len(f)):
+        online.append(est.step(f.v_sma_V.iloc[k], f.r_sma_ohm.iloc[k], f.v_total_V.iloc[k],
+                               f.v_r0_V.iloc[k]).delta_m)
+    assert np.array_equal(np.array(online), batch.delta_m.to_numpy())
+
+
+def _estimators():
+    names = list(ESTIMATORS)
+    try:
+        import torch  # noqa: F401
+
+        names.append("lstm")
+    except ImportError:
+        pass
+    return names
+
+
+@pytest.mark.parametrize("name", _estimators())
+def test_no_estimator_sees_truth_or_sensors(heating_run, name):
+    """With every column but the divider channels poisoned (NaN: laser, thermocouple,
+    truth, fan) and the truth metadata replaced, and again with those columns removed,
+    every estimator gives the same estimates as on the clean run."""
+    run = RunData(heating_run.frame.iloc[:600].copy(), heating_run.meta)
+    poisoned = run.frame.copy()
+    for col in poisoned.columns:
+        if col not in REQUIRED:
+            poisoned[col] = np.nan
+    meta = {**run.meta, "truth": {"scenario": "tampered", "seed": -1}}
+    removed = run.frame[list(REQUIRED)].copy()
+
+    def estimate(r):
+        if name == "lstm":
+            import torch
+
+            from smasense.estimators.lstm import FEATURES, LSTMEstimator, LSTMModel, build_network
+
+            torch.manual_seed(0)
+            net = build_network(len(FEATURES), 4, 1)
+            model = LSTMModel("v-wire", net, np.zeros(5), np.ones(5), 0.0, 1.0, 4, 1, 0.05, 5)
+            return LSTMEstimator(model).run(r).frame
+        est = make_estimator(name, FilterModel.from_rig(run.rig), particles=40, seed=2)
+        return est.run(r).frame.drop(columns=[], errors="ignore")
+
+    clean = estimate(run)
+    for other in (RunData(poisoned, meta), RunData(removed, meta)):
+        got = estimate(other)
+        assert got.equals(clean)
