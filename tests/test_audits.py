@@ -44,7 +44,7 @@ def heating_run():
 def test_latent_heat_of_the_reverse_transformation_from_first_principles(system):
     """Heating from rest: Joule heat in, minus convection out, minus the sensible heat
     of the wire, is what the reverse transformation absorbed -- λ ρ V per unit of ξ
-    transformed (λ per mass times the density, NOTES 4). Every constant is the preset's
+    transformed (λ per mass times the density, D4). Every constant is the preset's
     and the wire's geometry, V = π d² L / 4 and A = π d L; only P, h, T and ξ are the
     model's. A latent heat left out, of the wrong sign or not times the density fails."""
     pre = load_preset(system)

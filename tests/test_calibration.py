@@ -245,7 +245,7 @@ def test_a4_keeps_gibbs_energy_continuous_and_corrects_printed_sign(xi_r):
 
 
 def test_major_loop_amplitudes_vanish_at_the_ends():
-    """NOTES 13: the products Y2 ξ_r and Y3 (1 - ξ_r) stay finite; on the major loop
+    """D13: the products Y2 ξ_r and Y3 (1 - ξ_r) stay finite; on the major loop
     (ξ_r = 0 forward, ξ_r = 1 reverse) they are exactly zero."""
     for preset, hardening in HARDENING_CASES:
         c = derive_constants(load_preset(preset), "modified", hardening)

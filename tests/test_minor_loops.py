@@ -192,7 +192,7 @@ def test_closed_cycles_dissipate(model, preset, hardening, temp):
 
 
 def test_nested_reversals_update_xi_r():
-    """ξ_r is history (NOTES 14): the ξ at which the current branch started."""
+    """ξ_r is history (D14): the ξ at which the current branch started."""
     m = Material.from_preset("branco-table2.1", "modified", "cosine")
     e_a, e_b = plateau(m, 295.0)
     span = e_b - e_a

@@ -25,7 +25,7 @@ def test_table_values_are_in_si_units():
     assert p["n1"] == 2 and p["n2"] == 10 and p["n3"] == 5 and p["n4"] == 2
     assert p["rho_A1_ohm_m_per_K"] == 1.43e-9 and p["latent_heat_J_per_kg"] == 5000.0
     t21 = load_preset("branco-table2.1")
-    assert t21["C_M_Pa_per_K"] == 7e6  # NOTES 2: 7 MPa/K, not 7e6 MPa/K
+    assert t21["C_M_Pa_per_K"] == 7e6  # D2: 7 MPa/K, not 7e6 MPa/K
     for key in p.values:
         assert key in SCHEMA
 

@@ -79,7 +79,7 @@ def test_no_transformation_below_A_s(actuator):
 
 
 def test_full_natural_cycle_reaches_delta_max():
-    """NOTES 7: δ_max ≈ 9.8 mm (Table 4.4: 0.3596 mm is 3.67 % of δ_max)."""
+    """D7: δ_max ≈ 9.8 mm (Table 4.4: 0.3596 mm is 3.67 % of δ_max)."""
     for overrides in (True, False):
         sc = case_scenario("PH-L-natural")
         if not overrides:
@@ -131,7 +131,7 @@ def test_forced_convection_truth():
     assert hs[0] < hs[1] < hs[2]
     assert 250 < hs[0] < 500 and 450 < hs[2] < 800
     assert h_forced_cylinder(0.0, 125e-6, 330.0, 297.0) == 0.0
-    # NOTES 17: with T in °C, Table 4.3 gives ≈172 W/m²K at 25 °C and ≈360 at 100 °C
+    # D17: with T in °C, Table 4.3 gives ≈172 W/m²K at 25 °C and ≈360 at 100 °C
     assert h_natural(160.0, 0.02, 298.15, 273.15)[0] == pytest.approx(172.5)
     assert h_natural(160.0, 0.02, 373.15, 273.15)[0] == pytest.approx(360.0)
 

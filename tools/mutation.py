@@ -92,7 +92,7 @@ PLANTED = [
             'q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
             'q[Q_LATENT] = -pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
             ("tests/test_audits.py", "tests/test_vwire.py")),
-    Planted("latent heat per mass, not times the density (NOTES 4)", "systems/vwire.py",
+    Planted("latent heat per mass, not times the density (D4)", "systems/vwire.py",
             'q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
             'q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0)',
             ("tests/test_audits.py", "tests/test_vwire.py")),

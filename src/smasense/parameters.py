@@ -125,7 +125,7 @@ _SPECS: list[ParamSpec] = [
     _spec("cv_M_J_per_m3K", "material", "J/(m^3 K)", "volumetric heat capacity, martensite",
           check=_heat_capacity),
     _spec("latent_heat_J_per_kg", "material", "J/kg",
-          "latent heat of transformation (lambda; times density per unit volume, NOTES 4)",
+          "latent heat of transformation (lambda; times density per unit volume, decisions D4)",
           check=_range(0.0, 1e7)),
     _spec("gamma", "material", "-", "exponent of the exponential yield threshold (2.20)",
           check=_range(0.0, 1000.0, lo_open=True)),
@@ -149,13 +149,13 @@ _SPECS: list[ParamSpec] = [
     _spec("delta_cv_in_theta", "model", "-",
           "keep the Delta-C_v term of Eq. (3.23) in Theta (default false, see docs/material.md)",
           kind=bool),
-    # -- thermal (Eq. 3.11, NOTES 17) -----------------------------------------------------------
+    # -- thermal (Eq. 3.11, D17) -----------------------------------------------------------
     _spec("h0_W_per_m2K", "thermal", "W/(m^2 K)", "natural convection coefficient h0 (3.11)",
           check=_range(0.0, 1e4)),
     _spec("h1_W_per_m2K3", "thermal", "W/(m^2 K^3)", "quadratic coefficient h1 (3.11)",
           check=_range(0.0, 10.0)),
     _spec("h_temperature_scale", "thermal", "-",
-          "temperature scale of T in h0 + h1 T^2 (NOTES 17)", kind=str,
+          "temperature scale of T in h0 + h1 T^2 (decisions D17)", kind=str,
           choices=("celsius", "kelvin")),
     # -- electrical (Eqs 3.38, 4.9, 4.10) ------------------------------------------------------
     _spec("rho_A0_ohm_m", "electrical", "ohm m", "austenite resistivity at A_f (4.10)",
@@ -166,7 +166,7 @@ _SPECS: list[ParamSpec] = [
           check=_resistivity),
     _spec("rho_M1_ohm_m_per_K", "electrical", "ohm m/K",
           "temperature coefficient of martensite resistivity (4.9)", check=_resistivity_slope),
-    # -- spring-biased V-shaped wire (Table 3.1, Fig. 3.3, NOTES 7) --------------------------
+    # -- spring-biased V-shaped wire (Table 3.1, Fig. 3.3, D7) --------------------------
     _spec("wire_diameter_m", "v_wire", "m", "wire diameter d", check=_range(1e-6, 0.01),
           also_in=("manipulator",)),
     _spec("wire_length_m", "v_wire", "m", "installed (pre-strained) length of both halves",
@@ -189,7 +189,7 @@ _SPECS: list[ParamSpec] = [
     _spec("wire_offset_m", "manipulator", "m",
           "offset e of the wire from the link's centre line (its moment arm)", check=_small_length),
     _spec("link_inertia_kg_m2", "manipulator", "kg m^2",
-          "moment of inertia I_l of the link about its axis (Table 5.3 prints kg m^4, NOTES 2)",
+          "moment of inertia I_l of the link (Table 5.3 prints kg m^4, decisions D2)",
           check=_range(0.0, 1e4, lo_open=True)),
     _spec("torsional_stiffness_N_m_per_rad", "manipulator", "N m/rad",
           "bias torsional spring K_theta", check=_range(0.0, 1e6)),

@@ -1,9 +1,9 @@
-"""Heat transfer and resistivity of a thin SMA wire (Eqs 3.9-3.11, 4.8-4.10; NOTES 4, 10, 17).
+"""Heat transfer and resistivity of a thin SMA wire (Eqs 3.9-3.11, 4.8-4.10; D4, D10, D17).
 
 - natural convection: h = h0 + h1 T², Eq. (3.11), with T in °C or K as the preset says
-  (NOTES 17: the Table 4.3 constants are consistent with the rig only for T in °C);
+  (D17: the Table 4.3 constants are consistent with the rig only for T in °C);
 - forced convection under the fan: a cylinder in cross-flow, Churchill-Bernstein correlation,
-  air properties at the film temperature (NOTES 10). The fan's air speed per level is a
+  air properties at the film temperature (D10). The fan's air speed per level is a
   property of the virtual rig, never of an estimator;
 - mixed convection: Nu³ = Nu_natural³ + Nu_forced³ (Churchill's combination for assisting
   flows), i.e. h = (h_nat³ + h_forced³)^(1/3), so a stopped fan gives back h_nat exactly;

@@ -182,7 +182,7 @@ STILL_ANGLE_RAD = 1e-5
 
 
 def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
-    """RMS and maximum error of the output (true root mean square, NOTES 1) against the
+    """RMS and maximum error of the output (true root mean square, D1) against the
     run's reference (truth, else the laser or encoder).
 
     V-wire: in metres and in % of δ_max, the largest displacement of the reference. The

@@ -6,7 +6,7 @@ k_A of the austenite resistivity (see :func:`~smasense.estimators.model.measured
 
 The EKF's Jacobians are the forward differences of Eqs (3.47) and (3.49); the UKF
 propagates 2n + 1 sigma points through the same process model. Every point is a full
-actuator state rebuilt from its (T, σ) with the history of the mean (NOTES 16), and after
+actuator state rebuilt from its (T, σ) with the history of the mean (D16), and after
 each measurement update the mean's internal state is rebuilt from the updated (T, σ).
 """
 

@@ -2,7 +2,7 @@
 
 State. The filters' state is [T, σ] (Sec. 3.6, 4.6) or [T, σ, h] (Sec. 4.9). Each mean,
 sigma point or particle also carries the full internal state of the actuator (ξ, ε^t, the
-reversal history, δ, R; NOTES 16), because the response depends on history. Whenever a
+reversal history, δ, R; D16), because the response depends on history. Whenever a
 filter changes T or σ (a finite-difference perturbation, a sigma point, process noise, a
 measurement update) the internal state is rebuilt from (T, σ) so that it stays consistent:
 δ from the equilibrium (3.28), ε = ψ(σ) from the kinematics, then ξ from the constitutive
@@ -58,7 +58,7 @@ PRECISE_TOLERANCES = (1e-8, 1e-9, 1.0, 1e-13)
 
 @njit(cache=True)
 def reconstruct(p, q, s_ref, temp, sigma, out, snap=PURE_SNAP):
-    """A consistent system state at (T, σ) with the history of ``s_ref`` (NOTES 16).
+    """A consistent system state at (T, σ) with the history of ``s_ref`` (D16).
 
     ``snap``: how far from a pure phase of ``s_ref`` a new ξ is still snapped to it (the
     particle filters' default; the Gaussian filters pass 0 so that their finite

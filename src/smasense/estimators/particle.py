@@ -1,6 +1,6 @@
 """Bootstrap particle filter (Sec. 4.3, Algorithm 1) and PF-h (Sec. 4.9, Eq. 4.20).
 
-- Each particle is a full actuator state (NOTES 16), propagated by the compiled process
+- Each particle is a full actuator state (D16), propagated by the compiled process
   model; process noise on T and σ is added after the step and the particle's internal
   state rebuilt consistently.
 - PF-h: each particle also carries the factor c of h = c (h0 + h1 T²) and performs a random

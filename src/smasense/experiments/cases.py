@@ -1,5 +1,5 @@
 """The study's forced-cooling test matrices as named cases (Tables 4.1, 4.2, 5.1, 5.2;
-NOTES 9).
+D9).
 
 Names: ``PH-L-natural``, ``PC-L-natural`` and ``{PH,PC}-L-{I..IX}-{low,medium,high}``
 (PH: the partial-heating protocol, PC: partial cooling, L: the linear V-wire system);

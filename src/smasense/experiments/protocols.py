@@ -1,4 +1,4 @@
-"""Voltage protocols of the study as concrete piecewise-linear profiles (NOTES 8).
+"""Voltage protocols of the study as concrete piecewise-linear profiles (D8).
 
 The study shows its protocols only as pictures (Figs 3.14, 4.6, 5.11). The profiles below
 are the voltage of the supply across wire plus R0 = 5 Ω (0-20 V), as turning points

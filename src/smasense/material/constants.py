@@ -1,10 +1,10 @@
-"""Model constants derived from the phase diagram (Sec. 2.4, Appendices A-C, NOTES 12-18).
+"""Model constants derived from the phase diagram (Sec. 2.4, Appendices A-C, D12–D18).
 
 Every variant is calibrated on the same four points of the σ-T phase diagram (start and
 finish of the forward and reverse transformation) and, for the modified model, on the two
 partial-transformation start conditions 6 and 7 of Sec. 2.4. The constants are branch
 specific: ρΔs0 = -C H with C = C_M on the forward branch and C = C_A on the reverse branch
-(NOTES 15), and ρΔu0, a3, Y1 + a4 follow from it on each branch.
+(D15), and ρΔu0, a3, Y1 + a4 follow from it on each branch.
 
 Notation used throughout (one branch b ∈ {forward, reverse}):
 
@@ -14,7 +14,7 @@ Notation used throughout (one branch b ∈ {forward, reverse}):
     Y_f(ξ) = K_f + A_f(ξ_r) L_f(ξ)/L_f(ξ_r),   Y_r(ξ) = K_r + A_r(ξ_r) L_r(ξ)/L_r(ξ_r)
 
 where g_b = ∂h_f/∂ξ - (a3 ± a4) is the shape of the hardening slope and K_b = Y1 + a4.
-a4 cancels from every φ (NOTES 13); it is computed here only to report the Gibbs energy
+a4 cancels from every φ (D13); it is computed here only to report the Gibbs energy
 continuity of condition 5. The amplitudes A_f = g_f(0) - g_f(ξ_r) and A_r = g_r(ξ_r) - g_r(1)
 are the products Y2 ξ_r L_f(ξ_r) and Y3 (1-ξ_r) L_r(ξ_r) of Eqs (2.19), (2.21), (4.7): they
 stay finite at ξ_r ∈ {0, 1}, where Y2 and Y3 themselves are 0/0.
@@ -155,7 +155,7 @@ class MaterialConstants:
         return float(K.hardening_slope(kind, b.c, b.n_a, b.n_b, float(xi)))
 
     def hardening_energy(self, branch: str, xi: float) -> float:
-        """The ξ-dependent part of h_f(ξ) exactly as Eqs (2.17), (4.6) and NOTES 12 write it."""
+        """The ξ-dependent part of h_f(ξ) exactly as Eqs (2.17), (4.6) and D12 write it."""
         b = self.forward if branch == "forward" else self.reverse
         if self.hardening == "polynomial":
             return 0.5 * b.c * xi * xi
@@ -280,7 +280,7 @@ def derive_constants(
     tolerance: float = DEFAULT_TOLERANCE,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
 ) -> MaterialConstants:
-    """Derive all model constants from a preset (Eqs 2.19, 2.21, 4.7 and NOTES 12)."""
+    """Derive all model constants from a preset (Eqs 2.19, 2.21, 4.7 and D12)."""
     model, hardening, yield_function = resolve_options(preset, model, hardening, yield_function)
     v = preset
     M_f, M_s, A_s, A_f = v["M_f_K"], v["M_s_K"], v["A_s_K"], v["A_f_K"]
@@ -328,7 +328,7 @@ def derive_constants(
                 c, na, nb = 0.5 * rds0 * (A_s - A_f), n[2], n[3]  # ½ a2
             return BranchConstants(rds0, rdu0, a3, k, c, na, nb)
         a3 = a3_ds
-        k = 0.5 * rds0 * (M_s - A_f)  # (A.13), and NOTES 12 for the polynomial form
+        k = 0.5 * rds0 * (M_s - A_f)  # (A.13), and D12 for the polynomial form
         span = (M_s - M_f) if which == "forward" else (A_f - A_s)
         if hardening == "cosine":
             c = -rds0 * span / math.pi  # -ρΔs0 / a1, a1 = π / (M_s - M_f)  (A.7, A.11)

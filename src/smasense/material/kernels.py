@@ -48,11 +48,11 @@ P_REV = 20  # first index of the reverse-branch block
 NP = 27
 
 # layout of one branch block (forward or reverse); the study's constants are branch
-# specific because ρΔs0 = -C H uses C_M forward and C_A reverse (NOTES 15)
+# specific because ρΔs0 = -C H uses C_M forward and C_A reverse (D15)
 B_RDS0 = 0  # ρΔs0 [J/(m^3 K)]
 B_RDU0 = 1  # ρΔu0 [J/m^3]
 B_A3 = 2  # a3 [J/m^3]
-B_K = 3  # Y1 + a4: the only combination of Y1 and a4 that enters φ (NOTES 13) [J/m^3]
+B_K = 3  # Y1 + a4: the only combination of Y1 and a4 that enters φ (D13) [J/m^3]
 B_C = 4  # coefficient of the hardening shape g(ξ) [J/m^3]
 B_NA = 5  # smooth exponent on ξ (n1 forward, n3 reverse)
 B_NB = 6  # smooth exponent on 1-ξ (n2 forward, n4 reverse)
@@ -64,7 +64,7 @@ HARD_SMOOTH = 2
 YIELD_CONSTANT = 0  # original Boyd-Lagoudas: Y_f = Y
 YIELD_LINEAR = 1  # Eq. (2.18)
 YIELD_EXPONENTIAL = 2  # Eq. (2.20)
-YIELD_BRANCO = 3  # reconstruction of Branco et al. (NOTES 11)
+YIELD_BRANCO = 3  # reconstruction of Branco et al. (D11)
 
 # layout of the state vector
 S_SIG = 0  # stress [Pa]
@@ -119,7 +119,7 @@ def _pow(x, n):
     return x**n
 
 
-# hardening shape g(ξ) = ∂h_f/∂ξ - (a3 ± a4), Eqs (2.17), (4.6) and NOTES 12
+# hardening shape g(ξ) = ∂h_f/∂ξ - (a3 ± a4), Eqs (2.17), (4.6) and D12
 @njit(cache=True, inline="always")
 def hardening_slope(kind, c, na, nb, xi):
     if kind == HARD_POLYNOMIAL:

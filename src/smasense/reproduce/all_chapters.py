@@ -213,7 +213,7 @@ def write_report(out: Path, outcomes: list[ChapterOutcome], failures, summary: d
         f"run, {summary['failed']} failed.",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()) + ".",
         "Every table puts the study's printed value beside ours where the study gives one "
-        "(columns `study_*`); errors are true root-mean-square values (NOTES 1).",
+        "(columns `study_*`); errors are true root-mean-square values (docs/decisions.md D1).",
     ]
     md = ["# smasense: the study reproduced", ""] + [f"- {h}" for h in head] + [""]
     body = ["<h1>smasense: the study reproduced</h1><ul>"

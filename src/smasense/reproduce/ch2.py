@@ -6,8 +6,8 @@ Two pseudoelastic strain cycles at T0 = 295 K on the Table 2.1 material (Fig. 2.
 - case (b), reversal during the reverse transformation: 9 % -> 0 -> 9 % -> 4 % -> 9 %,
   starting fully martensitic at 9 %.
 
-Fig. 2.4 gives each model its own hardening (Boyd-Lagoudas polynomial, NOTES 12; the
-Branco et al. reconstruction, NOTES 11, with the polynomial form standing in for Eq. (17)
+Fig. 2.4 gives each model its own hardening (Boyd-Lagoudas polynomial, D12; the
+Branco et al. reconstruction, D11, with the polynomial form standing in for Eq. (17)
 of [58], which is not at hand; the modified model with cosine hardening and the linear
 and exponential Y_f). Fig. 2.5 uses the cosine hardening for all three, as the study does.
 """

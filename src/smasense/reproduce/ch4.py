@@ -6,7 +6,7 @@ differs from the filters' nominal model (``experiments.cases.TRUTH_OVERRIDES``, 
 h(t)); each estimator sees only V_SMA, R_sma and the rig metadata. Errors are the true
 RMS and the maximum of δ_est - δ_true, in % of δ_max (the run's largest true δ, 9.8 mm).
 The study's printed values (Tables 4.4-4.7, real measurements; their "RMS" lacks the square
-root, NOTES 1) are shown beside ours where it gives them.
+root, docs/decisions.md D1) are shown beside ours where it gives them.
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
            f" ({n_part} particles for pf and pf-h)")
     note = ("RMS is the true root mean square of δ_est - δ_true over the run; % of δ_max. "
             "study_*: the study's printed values (measured data; its RMS lacks the square "
-            f"root, NOTES 1). Command: {cmd}.")
+            f"root, docs/decisions.md D1). Command: {cmd}.")
     cols = ["case", "estimator", "rms_mm", "rms_pct", "max_mm", "max_pct", "seconds",
             "study_rms_pct", "study_max_pct", "error"]
     written, subset = write_case_tables(table, cols, out, note)

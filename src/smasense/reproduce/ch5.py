@@ -5,8 +5,8 @@ its own noise seed and a truth that differs from the filters' nominal model
 (``experiments.cases.TRUTH_OVERRIDES``, the fan's h(t)); the estimators see only V_SMA,
 R_sma and the rig metadata, never the encoder or the force sensor. Errors are the true RMS
 and the maximum of θ_est - θ_true, in degrees and in % of θ_span (the truth's range of
-angles). The study's Table 5.4 (measured data, "RMS" without the square root, NOTES 1) is
-shown beside ours.
+angles). The study's Table 5.4 (measured data, "RMS" without the square root,
+docs/decisions.md D1) is shown beside ours.
 
 - Fig. 5.13: natural cooling, PF against the truth (and the EKF/UKF, which hold up here);
 - Table 5.4 and Figs 5.14-5.17: PF against PF-h at the high level, with normalised h;
@@ -167,7 +167,7 @@ def reproduce_ch5(out_dir: str | Path, quick: bool = False, workers: int | None 
            f" ({n_part} particles)")
     note = ("RMS is the true root mean square of θ_est - θ_true over the run; % of θ_span. "
             "study_*: the study's printed values (measured data; its RMS lacks the square "
-            f"root, NOTES 1). Command: {cmd}.")
+            f"root, docs/decisions.md D1). Command: {cmd}.")
     cols = ["case", "estimator", "rms_deg", "rms_pct", "max_deg", "max_pct", "seconds",
             "study_rms_pct", "study_max_pct", "error"]
     written, subset = write_case_tables(table, cols, out, note)

@@ -77,7 +77,7 @@ def simulate_cycle(material: Material, cycle: IsobaricCycle) -> np.ndarray:
 
 
 def rms(a: np.ndarray, b: np.ndarray) -> float:
-    """The true root-mean-square difference (NOTES 1)."""
+    """The true root-mean-square difference (D1)."""
     return float(np.sqrt(np.mean((a - b) ** 2)))
 
 

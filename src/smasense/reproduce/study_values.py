@@ -1,6 +1,6 @@
 """Numbers printed in the study's tables, for side-by-side comparison.
 
-The study's "RMS" (Eqs 3.52, 5.29) is printed without the square root (NOTES 1); its values
+The study's "RMS" (Eqs 3.52, 5.29) is printed without the square root (D1); its values
 are reproduced here as printed. smasense's tables always give the true root mean square.
 Percentages are of δ_max (linear system) or θ_span (manipulator).
 """

@@ -7,7 +7,7 @@ wire, backward Euler in time,
 
 with the Joule power P = V²/R of the voltage across the wire, or P = V² R/(R0 + R)² of the
 voltage across wire and series resistor R0 (the rig's supply, Fig. 3.12); λ per unit mass
-times the density (NOTES 4); v_m and A_s of the installed wire (the study neglects their
+times the density (D4); v_m and A_s of the installed wire (the study neglects their
 change with strain). The system's mechanics enter through one generalised coordinate x
 and its kinematics: the wire strain ε(x) and the stress σ_eq(x) that the mechanism's
 equilibrium (or equation of motion) asks of the wire, with their derivatives:
@@ -94,7 +94,7 @@ W_VEL = K.NS + 4  # dx/dt (manipulator; 0 for the V-wire)
 W_ACC = K.NS + 5  # d²x/dt²
 W_XP = K.NS + 6  # x, dx/dt, d²x/dt² at the previous step, and its time step: what the
 W_VP = K.NS + 7  # Newmark equilibrium of this step depends on (a state rebuilt from
-W_AP = K.NS + 8  # (T, σ) solves that equilibrium again, NOTES 16)
+W_AP = K.NS + 8  # (T, σ) solves that equilibrium again, D16)
 W_DT = K.NS + 9  # 0 at rest: the equilibrium is then static
 NW = K.NS + 10
 
