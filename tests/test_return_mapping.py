@@ -192,3 +192,22 @@ def test_random_stress_temperature_paths(points, which, steps):
     for k in np.flatnonzero(path.branch > 0):
         if 0.0 < path.xi[k] < 1.0:
             assert abs(K.active_phi(m.p, path.states[k])) <= tol, k
+
+
+def test_a_replaced_material_packs_its_own_values():
+    """The packed array is derived from the fields: a copy with another tolerance (as the
+    Gaussian filters make of their model) packs the new tolerance, not the cached old one."""
+    import dataclasses
+
+    from smasense.estimators import FilterModel
+    from smasense.estimators.model import FILTER_TOLERANCES, PRECISE_TOLERANCES
+    from smasense.experiments import case_scenario, run_scenario
+
+    c = Material.from_preset("wire-table4.3").constants
+    assert c.packed()[K.P_TOL] == c.tolerance
+    other = dataclasses.replace(c, tolerance=3e-5)
+    assert other.packed()[K.P_TOL] == 3e-5 and c.packed()[K.P_TOL] == c.tolerance
+    run = run_scenario(dataclasses.replace(case_scenario("PH-L-natural"), duration_s=5.0))
+    model = FilterModel.from_rig(run.rig)
+    assert model.p[K.P_TOL] == FILTER_TOLERANCES[0]  # packed before the copy is made
+    assert model.with_tolerances(PRECISE_TOLERANCES).p[K.P_TOL] == PRECISE_TOLERANCES[0]

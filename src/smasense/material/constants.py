@@ -87,7 +87,9 @@ class MaterialConstants:
     reverse: BranchConstants
     tolerance: float = DEFAULT_TOLERANCE
     max_iterations: int = DEFAULT_MAX_ITERATIONS
-    _packed: np.ndarray = field(default=None, repr=False, compare=False)
+    # derived from the fields on first use; not an init field, so that a copy made with
+    # dataclasses.replace never inherits the packing of the values it replaced
+    _packed: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def S_A(self) -> float:
