@@ -15,7 +15,6 @@ temperatures each give one :class:`~smasense.errors.ParameterError` naming the k
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -212,11 +211,6 @@ GROUPS = ("material", "model", "thermal", "electrical", "v_wire", "manipulator")
 SYSTEM_GROUPS = ("v_wire", "manipulator")
 
 
-def _close(word: str, candidates: Iterable[str]) -> str:
-    match = difflib.get_close_matches(word, list(candidates), n=1)
-    return f" (did you mean {match[0]!r}?)" if match else ""
-
-
 def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
     if spec.kind is bool:
         if isinstance(value, bool):
@@ -302,7 +296,7 @@ class Preset:
             if key in SCHEMA:
                 raise ParameterError(self.origin or self.name, key, "missing value") from None
             raise ParameterError(
-                self.origin or self.name, key, f"unknown key{_close(key, SCHEMA)}"
+                self.origin or self.name, key, f"unknown key{S.close_match(key, SCHEMA)}"
             ) from None
 
     def __contains__(self, key: str) -> bool:
@@ -326,7 +320,7 @@ class Preset:
         values = dict(self.values)
         for key, value in overrides.items():
             if key not in SCHEMA:
-                raise ParameterError(where, key, f"unknown key{_close(key, SCHEMA)}")
+                raise ParameterError(where, key, f"unknown key{S.close_match(key, SCHEMA)}")
             values[key] = _coerce(SCHEMA[key], value, where)
         _check_relations(values, where)
         return Preset(
@@ -373,14 +367,15 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
         if group == "preset":
             continue
         if group not in GROUPS:
-            raise ParameterError(where, group, f"unknown table{_close(group, GROUPS)}; "
+            raise ParameterError(where, group, f"unknown table{S.close_match(group, GROUPS)}; "
                                  f"valid: {', '.join(GROUPS)}")
         if not isinstance(table, Mapping):
             raise ParameterError(where, group, "must be a table of key = value")
         for key, value in table.items():
             spec = SCHEMA.get(key)
             if spec is None:
-                raise ParameterError(where, f"{group}.{key}", f"unknown key{_close(key, SCHEMA)}")
+                raise ParameterError(where, f"{group}.{key}",
+                                     f"unknown key{S.close_match(key, SCHEMA)}")
             if group not in spec.groups:
                 raise ParameterError(where, f"{group}.{key}",
                                      f"belongs in table [{'] or ['.join(spec.groups)}]")
@@ -459,7 +454,7 @@ def _load(text: str, depth: int = 0) -> Preset:
         return _parse(_read_toml(path, text), text, path.stem, depth, folder=path.parent)
     raise ParameterError(
         "preset", text,
-        f"unknown preset{_close(text, shipped)}; valid: {', '.join(sorted(shipped))} "
+        f"unknown preset{S.close_match(text, shipped)}; valid: {', '.join(sorted(shipped))} "
         "(or a path to a .toml file)",
     )
 
@@ -481,7 +476,7 @@ def preset_from_values(name: str, values: Mapping[str, Any], where: str,
     for key, value in values.items():
         spec = SCHEMA.get(key)
         if spec is None:
-            raise ParameterError(where, key, f"unknown key{_close(key, SCHEMA)}")
+            raise ParameterError(where, key, f"unknown key{S.close_match(key, SCHEMA)}")
         tables.setdefault(spec.group, {})[key] = value
     data = {"preset": {"name": name, "source": source or where, "citation": citation},
             **tables}
@@ -495,5 +490,5 @@ def parse_override(text: str) -> tuple[str, Any]:
     if not sep or not key:
         raise ParameterError("--set", text, "expected KEY=VALUE")
     if key not in SCHEMA:
-        raise ParameterError("--set", key, f"unknown key{_close(key, SCHEMA)}")
+        raise ParameterError("--set", key, f"unknown key{S.close_match(key, SCHEMA)}")
     return key, value.strip()

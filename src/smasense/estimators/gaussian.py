@@ -12,11 +12,12 @@ noise covariance ``R`` (p, p); process noise ``Q`` (n, n). Each step is predict 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
 
-LOG_2PI = float(np.log(2.0 * np.pi))
+LOG_2PI = math.log(2.0 * math.pi)  # one definition for every estimator
 
 
 def gaussian_loglik(innovation: np.ndarray, s: np.ndarray) -> float:

@@ -21,7 +21,7 @@ from ..errors import SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as W
 from .base import Estimator, StepEstimate
-from .gaussian import joseph_update, sigma_points
+from .gaussian import LOG_2PI, joseph_update, sigma_points
 from .model import PRECISE_TOLERANCES, FilterModel, measured_resistance, reconstruct, step_state
 
 # The factor c of h = c (h0 + h1 T²) stays in [C_MIN, C_MAX]: a draught or a fan only adds
@@ -31,7 +31,6 @@ C_MIN = 0.7
 C_MAX = 5.0
 H_REVERSION_S = 10.0  # time constant of c's return to 1 (a fan is a passing event)
 KA_BOUNDS = (0.95, 1.05)  # the austenite resistivity is known to a few percent
-LOG_2PI = math.log(2.0 * math.pi)
 IT, IS = 0, 1  # indices of T and σ in every state vector
 
 

@@ -24,7 +24,7 @@ rather than h itself keeps the known temperature dependence of natural convectio
 in the model: the random walk (4.20) then only has to carry what the model does not know,
 a fan or a draught, and c = 1 is the nominal model. Measurement model: the wire's resistance (4.8).
 Measurement noise: the variance of R_sma that the rig's two divider channels produce
-(``experiments.measurement.resistance_noise_std``), plus each estimator's model-error floor.
+(``experiments.measurement.resistance_variance``), plus each estimator's model-error floor.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from numba import njit
 
 from .. import thermal
 from ..errors import InputError
+from ..experiments.measurement import resistance_variance
 from ..material import kernels as K
 from ..systems import coupled as W
 from ..systems.coupled import INPUT_WIRE
@@ -200,13 +201,7 @@ class FilterModel:
     def channel_variance(self, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
         """Var(R_sma) from the divider channels' noise (first order); the estimators add
         their model-error floor."""
-        # V_r is floored so that an absurd sample yields a huge (finite or inf) variance,
-        # never a division error; the filter then treats the sample as uninformative.
-        v_r = np.maximum(np.abs(v_r), 1e-12)
-        with np.errstate(over="ignore"):
-            a = self.r0 / v_r * self.v_total_noise
-            b = self.r0 * v_t / v_r**2 * self.v_r0_noise
-            return a * a + b * b
+        return resistance_variance(self.r0, v_t, v_r, self.v_total_noise, self.v_r0_noise)
 
     def calibrated(self, r_rest: np.ndarray) -> FilterModel:
         """The model with its resistance scaled to the run's resistance at rest.

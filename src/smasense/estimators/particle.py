@@ -39,6 +39,7 @@ from numba import njit
 from ..material import kernels as K
 from ..systems import coupled as W
 from .base import Estimator, StepEstimate
+from .gaussian import LOG_2PI
 from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
 from .model import FilterModel, measured_resistance, reconstruct, step_state
 from .resampling import get_resampler
@@ -97,7 +98,6 @@ def cooling_walk(c, regime, prior, z, u_switch, u_start):
     if u_switch < prior[1]:
         return math.exp(_reflect(prior[2] * z, prior[4], prior[5])), 0, 0.0
     return math.exp(_reflect(math.log(c) + prior[3] * z, prior[6], prior[7])), 1, 0.0
-LOG_2PI = math.log(2.0 * math.pi)
 LOGLIK_FLOOR = -1e6  # the log-likelihood increment recorded for a sample no particle explains
 
 
@@ -110,7 +110,7 @@ def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt,
     tmp = np.empty(W.NW)
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
-    log_var = math.log(var_r) + 1.8378770664093453  # + log(2π)
+    log_var = math.log(var_r) + LOG_2PI
     failed = 0
     for i in range(n):
         c_h = math.nan

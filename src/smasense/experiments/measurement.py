@@ -103,13 +103,20 @@ def measure_manipulator(rig: Rig, rng: np.random.Generator, v_total: np.ndarray,
     return cols
 
 
-def resistance_noise_std(rig: Rig, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
-    """Standard deviation of R_sma from the two channels' noise (first-order propagation).
+def resistance_variance(r0: float, v_t, v_r, sd_total: float, sd_r0: float):
+    """Var(R_sma) from the two channels' noise (first-order propagation of Eq. 3.51):
+    dR/dV_t = R0 / V_r, dR/dV_r = -R0 V_t / V_r², so the resistance is far noisier at low
+    current, which an estimator's measurement model must know. V_r is floored at 1e-12 V:
+    an absurd sample yields a huge (finite or inf) variance, never a division error, and a
+    filter then treats it as uninformative."""
+    v_r = np.maximum(np.abs(v_r), 1e-12)
+    with np.errstate(over="ignore"):
+        a = r0 / v_r * sd_total
+        b = r0 * v_t / v_r**2 * sd_r0
+        return a * a + b * b
 
-    dR/dV_t = R0 / V_r, dR/dV_r = -R0 V_t / V_r²: the resistance is far noisier at low
-    current, which an estimator's measurement model must know.
-    """
-    r0 = rig.series_resistor_ohm
-    a = r0 / v_r * rig.v_total_noise_V
-    b = r0 * v_t / v_r**2 * rig.v_r0_noise_V
-    return np.sqrt(a * a + b * b)
+
+def resistance_noise_std(rig: Rig, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
+    """Standard deviation of R_sma on a rig (:func:`resistance_variance`)."""
+    return np.sqrt(resistance_variance(rig.series_resistor_ohm, v_t, v_r, rig.v_total_noise_V,
+                                       rig.v_r0_noise_V))
