@@ -227,8 +227,8 @@ def _mutate(node: ast.AST, variant: int) -> ast.AST:
     return new
 
 
-def enumerate_mutants(rel: str) -> list[Mutant]:
-    source = (ROOT / SRC / rel).read_text()
+def enumerate_mutants(rel: str, root: Path = ROOT) -> list[Mutant]:
+    source = (root / SRC / rel).read_text()
     tree = ast.parse(source)
     out = []
     for i, node, kind, variant in _candidates(tree):
@@ -239,8 +239,8 @@ def enumerate_mutants(rel: str) -> list[Mutant]:
     return out
 
 
-def mutated_source(m: Mutant) -> str:
-    tree = ast.parse((ROOT / SRC / m.file).read_text())
+def mutated_source(m: Mutant, root: Path = ROOT) -> str:
+    tree = ast.parse((root / SRC / m.file).read_text())
     nodes = list(ast.walk(tree))
     target = nodes[m.index]
     parents = {c: p for p in nodes for c in ast.iter_child_nodes(p)}
@@ -340,7 +340,7 @@ def run_planted(jobs: int, base: Path) -> list[tuple[Planted, bool, str]]:
     def one(p: Planted):
         w = free.pop()
         try:
-            source = (ROOT / SRC / p.file).read_text()
+            source = (w.root / SRC / p.file).read_text()
             if p.old not in source:
                 return p, False, "the planted bug's context is not in the source any more"
             ok, seconds, tail = w.run_mutant(p.file, source.replace(p.old, p.new, 1),
@@ -361,9 +361,10 @@ def run_auto(groups, sample: int, seed: int, jobs: int, base: Path):
     rows = []
     for g in groups:
         spec = GROUPS[g]
-        mutants = [m for f in spec["files"] for m in enumerate_mutants(f)]
-        chosen = mutants if sample <= 0 or sample >= len(mutants) else rng.sample(mutants, sample)
         workers, baseline = _workers(jobs, base, spec["tests"])
+        # mutants of the workers' copy: the working tree may change while this runs
+        mutants = [m for f in spec["files"] for m in enumerate_mutants(f, workers[0].root)]
+        chosen = mutants if sample <= 0 or sample >= len(mutants) else rng.sample(mutants, sample)
         timeout = max(120.0, 6.0 * baseline) + 300.0  # a recompile, then the tests
         free = list(workers)
         print(f"{g}: {len(mutants)} mutants, {len(chosen)} sampled; tests {baseline:.0f} s "
@@ -372,7 +373,7 @@ def run_auto(groups, sample: int, seed: int, jobs: int, base: Path):
         def one(m: Mutant, free=free, tests=spec["tests"], timeout=timeout):
             w = free.pop()
             try:
-                ok, seconds, _ = w.run_mutant(m.file, mutated_source(m), tests, timeout)
+                ok, seconds, _ = w.run_mutant(m.file, mutated_source(m, w.root), tests, timeout)
                 return m, not ok, seconds
             finally:
                 free.append(w)
