@@ -21,7 +21,6 @@ import numpy as np
 
 from smasense.estimators import errors_against_truth
 from smasense.estimators.lstm import (
-    SYSTEM_OF_OPTION,
     LSTMEstimator,
     TrainingConfig,
     simulate_cases,
@@ -32,7 +31,7 @@ from smasense.estimators.lstm import (
 
 
 def bench(option: str, epochs: int | None, out: Path) -> dict:
-    system = SYSTEM_OF_OPTION[option]
+    system = option
     t0 = time.perf_counter()
     data = simulate_cases(training_cases(system), progress=False)
     t_sim = time.perf_counter() - t0
@@ -59,13 +58,13 @@ def bench(option: str, epochs: int | None, out: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--system", choices=["linear", "manipulator", "both"], default="both")
+    ap.add_argument("--system", choices=["v-wire", "manipulator", "both"], default="both")
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--out", type=Path, default=Path("lstm-models"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    options = ["linear", "manipulator"] if args.system == "both" else [args.system]
+    options = ["v-wire", "manipulator"] if args.system == "both" else [args.system]
     rows = [bench(o, args.epochs, args.out) for o in options]
     if args.json:
         print(json.dumps(rows))

@@ -252,10 +252,10 @@ def test_a_daq_loop_gets_the_batch_estimates(heating_run):
     est = make_estimator("pf-h", FilterModel.from_rig(heating_run.rig), particles=60, seed=3)
     n_rest = rest_samples(f.time_s.to_numpy(), f.v_total_V.to_numpy(), est.calibration_max_s)
     est.calibrate_resistance(f.r_sma_ohm.to_numpy()[:n_rest])
-    online = [est.current().delta_m]
+    online = [est.current().output]
     for k in range(1, len(f)):
         online.append(est.step(f.v_sma_V.iloc[k], f.r_sma_ohm.iloc[k], f.v_total_V.iloc[k],
-                               f.v_r0_V.iloc[k]).delta_m)
+                               f.v_r0_V.iloc[k]).output)
     assert np.array_equal(np.array(online), batch.delta_m.to_numpy())
 
 

@@ -72,8 +72,8 @@ def test_material_stress_and_temperature_paths(tmp_path, capsys):
     "args,fragment",
     [
         (["--preset", "nope"], "unknown preset"),
-        (["--model", "lagoudas"], "unknown model"),
-        (["--hardening", "cubic"], "unknown hardening"),
+        (["--model", "lagoudas"], "--model: lagoudas: unknown model"),  # the CLI's flag
+        (["--hardening", "cubic"], "--hardening: cubic: unknown hardening"),
         (["--strain-path", "0,abc"], "not a number"),
         (["--temperature", "-5"], "--temperature: must lie in [1, 2000] K, got -5"),
         (["--strain-path", "0,0.01", "--temperature-path", "295,-1"], "must be >= 1 K"),

@@ -152,7 +152,7 @@ def test_online_equals_batch_and_seed_determinism(natural_run):
     c = make_estimator("pf-h", model, particles=50, seed=5).run(natural_run).frame
     assert not np.array_equal(a.delta_m, c.delta_m)
     online = list(make_estimator("pf-h", model, particles=50, seed=4).filter(natural_run))
-    assert np.allclose([e.delta_m for e in online], a.delta_m, rtol=0, atol=0)
+    assert np.allclose([e.output for e in online], a.delta_m, rtol=0, atol=0)
 
 
 def test_online_memory_does_not_grow(natural_run):
@@ -170,7 +170,7 @@ def test_particle_filter_recovers_from_an_impossible_measurement(natural_run):
     pf = make_estimator("pf", model, particles=50, seed=1)
     # a resistance no particle can produce, with sane divider channels: every weight is 0
     est = pf.step(0.9, 1e170, v_t=1.0, v_r=0.1)
-    assert est.recovered and np.isfinite(est.delta_m) and np.isfinite(est.temperature_K)
+    assert est.recovered and np.isfinite(est.output) and np.isfinite(est.temperature_K)
     est = pf.step(0.9, float(natural_run.frame.r_sma_ohm[2]))
     assert not est.recovered and np.isfinite(est.loglik)
     assert pf.recoveries == 1
@@ -196,7 +196,7 @@ def test_estimate_cli_json(tmp_path, natural_run, capsys):
     code = main(["estimate", str(run), "--estimator", "ekf", "--out", str(out), "--json"])
     assert code == 0
     obj = json.loads(capsys.readouterr().out)
-    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "seconds"}
+    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "rms_mm", "max_mm", "seconds"}
     assert obj["rms_pct"] < 3.0 and obj["rms_m"] < 0.3e-3
     est = read_table(out, "estimate file")
     assert est.meta["format"] == "smasense-estimate/1"

@@ -23,7 +23,7 @@ from smasense.experiments import (
     write_run,
 )
 from smasense.experiments.cases import anchors
-from smasense.experiments.measurement import resistance_from_channels, resistance_noise_std
+from smasense.sensors import resistance_from_channels, resistance_noise_std
 
 RUN_COLUMNS = ("time_s", "v_total_V", "v_r0_V", "v_sma_V", "r_sma_ohm", "true_delta_m",
                "true_temperature_K", "true_stress_Pa", "true_xi", "true_h_W_m2K", "fan_level")

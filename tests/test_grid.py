@@ -146,7 +146,7 @@ def test_reproduce_all_writes_a_self_contained_report(tmp_path):
     chapters = ("ch3", "ch6") if with_ch6 else ("ch3",)
     lines = reproduce_all(tmp_path, workers=2, quick=True, chapters=chapters)
     if with_ch6:
-        assert (tmp_path / "ch6" / "lstm_linear.pt").is_file()
+        assert (tmp_path / "ch6" / "lstm_v-wire.pt").is_file()
         assert (tmp_path / "ch6" / "table6_test.md").is_file()
         assert len(list((tmp_path / "tasks").glob("*.parquet"))) == 4  # PF-h, quick
         assert not any("FAILED" in line for line in lines)

@@ -109,7 +109,7 @@ def test_saved_model_round_trips_and_online_equals_batch(tmp_path, data, trained
     a = LSTMEstimator(model).run(run).frame.delta_m.to_numpy()
     b = LSTMEstimator(loaded).run(run).frame.delta_m.to_numpy()
     np.testing.assert_array_equal(a, b)
-    online = np.array([e.delta_m for e in LSTMEstimator(loaded).filter(run)])
+    online = np.array([e.output for e in LSTMEstimator(loaded).filter(run)])
     np.testing.assert_allclose(online, a, atol=1e-9)
     assert loaded.info["training_cases"] == model.info["training_cases"]
     assert loaded.info["package_version"]
@@ -135,7 +135,7 @@ def test_estimate_cli_with_lstm(tmp_path, data, trained, capsys):
                "--out", str(out), "--json"])
     assert rc == 0
     obj = json.loads(capsys.readouterr().out)
-    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "seconds"}
+    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "rms_mm", "max_mm", "seconds"}
     assert out.exists()
     # no model: one-line error, exit 2, no output file
     out2 = tmp_path / "est2.csv"
@@ -152,7 +152,7 @@ def test_estimate_cli_with_lstm(tmp_path, data, trained, capsys):
 def test_train_lstm_cli_and_the_other_system_refused(tmp_path, capsys):
     """`smasense train-lstm` on the 24 Table 6.5 runs (a tiny network, one epoch)."""
     out = tmp_path / "lin.pt"
-    assert main(["train-lstm", "--system", "linear", "--out", str(out), "--epochs", "1",
+    assert main(["train-lstm", "--system", "v-wire", "--out", str(out), "--epochs", "1",
                  "--hidden", "4", "--layers", "1"]) == 0
     assert "trained on 20 runs, validated on 4" in capsys.readouterr().out
     model = LSTMModel.load(out)
@@ -167,7 +167,7 @@ def test_train_lstm_cli_and_the_other_system_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "trained for the v-wire" in err and "manipulator" in err and not est.exists()
     assert main(["train-lstm", "--system", "linear", "--out", str(tmp_path / "x.txt")]) == 2
-    assert main(["train-lstm", "--system", "rotary", "--out", str(out)]) == 2
+    assert main(["train-lstm", "--system", "tripod", "--out", str(out)]) == 2
 
 
 def test_reproduce_ch6_quick(tmp_path):
@@ -184,11 +184,11 @@ def test_reproduce_ch6_quick(tmp_path):
     assert_rms_within_bands(table[table.estimator == "pf-h"], {
         ("PH-L-II-high", "pf-h"): 0.546, ("PC-L-V-medium", "pf-h"): 0.611,
         ("PH-NL-II-high", "pf-h"): 1.793, ("PC-NL-V-medium", "pf-h"): 4.079})
-    assert set(table.system) == {"linear", "manipulator"}
+    assert set(table.system) == {"v-wire", "manipulator"}
     assert set(table.estimator) == {"lstm", "pf-h"}
     assert "error" not in table and table.notna().all().all() and len(table) == 8
     for name in ("fig6_4.png", "fig6_6.png", "fig6_10.png", "training_curves.png",
-                 "lstm_linear.pt", "lstm_manipulator.pt", "table6_test.md"):
+                 "lstm_v-wire.pt", "lstm_manipulator.pt", "table6_test.md"):
         assert (tmp_path / name).exists(), name
     # a second run reuses the saved networks
     again = reproduce_ch6(tmp_path / "again", quick=True, workers=1, model_dir=tmp_path,

@@ -30,7 +30,7 @@ def _kicked(m: Manipulator, v0: float = 0.3) -> np.ndarray:
     """The rest state with an angular velocity v0 (and the acceleration the damping gives)."""
     s0 = np.array(m.initial_state)
     s0[C.W_VEL] = v0
-    s0[C.W_ACC] = -m.q[C.Q_M_DAMP] * v0 / m.q[C.Q_M_INERTIA]
+    s0[C.W_ACC] = -m.q[C.Q_DYN_DAMPING] * v0 / m.q[C.Q_DYN_INERTIA]
     return s0
 
 
@@ -45,12 +45,12 @@ def test_initial_state_holds_the_link(manipulator):
     """At rest the spring is neutral, so the wire alone carries the weight (Eq. 5.10)."""
     q = manipulator.q
     s = manipulator.initial_state
-    sigma = q[C.Q_M_MGL] * math.cos(q[C.Q_M_THETA0]) / (q[C.Q_AREA] * q[C.Q_M_ARM])
+    sigma = q[C.Q_DYN_LOAD_COS] * math.cos(q[C.Q_DYN_X0]) / (q[C.Q_AREA] * q[C.Q_DYN_ARM])
     assert s[K.S_SIG] == pytest.approx(sigma, rel=1e-12)
     assert s[K.S_SIG] == pytest.approx(356.4e6, rel=1e-3)  # Table 5.3 at -37°
     assert s[K.S_XI] == 1.0 and s[C.W_THETA] == pytest.approx(math.radians(-37.0))
     # R = ρ_M L0 (1 + ε0) / A, Eq. (5.11)
-    r = q[C.Q_RM0] * q[C.Q_M_L0] * (1 + q[C.Q_M_EPS0]) / q[C.Q_AREA]
+    r = q[C.Q_RM0] * 0.728 * (1 + q[C.Q_DYN_EPS0]) / q[C.Q_AREA]  # L0 of Table 5.3
     assert s[C.W_R] == pytest.approx(r, rel=1e-12)
 
 
@@ -58,9 +58,9 @@ def test_kinematics_follow_eq_5_8(manipulator):
     """ε = ε0 - 2 R_p (θ - θ0) / L0: a rising link shortens the wire (the printed 5.9 has
     the sign reversed)."""
     q = manipulator.q
-    th = q[C.Q_M_THETA0] + 0.2
+    th = q[C.Q_DYN_X0] + 0.2
     eps, deps, _, _ = C.kinematics(q, th, 0.0, 0.0, 0.0, 0.0)
-    assert eps == pytest.approx(q[C.Q_M_EPS0] - 2 * 0.0125 * 0.2 / 0.728, rel=1e-12)
+    assert eps == pytest.approx(q[C.Q_DYN_EPS0] - 2 * 0.0125 * 0.2 / 0.728, rel=1e-12)
     assert deps < 0
 
 
@@ -81,7 +81,7 @@ def test_static_equilibrium_at_rest(manipulator):
     end = st[-1]
     assert abs(end[C.W_VEL]) < 1e-6
     assert end[K.S_SIG] == pytest.approx(manipulator.static_stress(end[C.W_THETA]), abs=5.0)
-    assert abs(math.degrees(end[C.W_THETA] - manipulator.q[C.Q_M_THETA0])) < 0.1
+    assert abs(math.degrees(end[C.W_THETA] - manipulator.q[C.Q_DYN_X0])) < 0.1
     assert end[K.S_XI] == 1.0
 
 
@@ -95,11 +95,11 @@ def test_mechanical_energy_is_conserved_without_damping():
     for dt in (0.004, 0.002):
         st = _free_motion(m, dt, 2.0)
         th, w, sig = st[:, C.W_THETA], st[:, C.W_VEL], st[:, K.S_SIG]
-        ae = q[C.Q_AREA] * q[C.Q_M_ARM]
+        ae = q[C.Q_AREA] * q[C.Q_DYN_ARM]
         wire = -ae * np.concatenate([[0.0], np.cumsum(0.5 * (sig[1:] + sig[:-1]) * np.diff(th))])
-        energy = (0.5 * q[C.Q_M_INERTIA] * w**2 + 0.5 * q[C.Q_M_KTHETA]
-                  * (th - q[C.Q_M_THETA0]) ** 2 + q[C.Q_M_MGL] * np.sin(th) + wire)
-        kinetic = 0.5 * q[C.Q_M_INERTIA] * w.max() ** 2
+        energy = (0.5 * q[C.Q_DYN_INERTIA] * w**2 + 0.5 * q[C.Q_DYN_STIFFNESS]
+                  * (th - q[C.Q_DYN_X0]) ** 2 + q[C.Q_DYN_LOAD_COS] * np.sin(th) + wire)
+        kinetic = 0.5 * q[C.Q_DYN_INERTIA] * w.max() ** 2
         drifts.append((energy.max() - energy.min()) / kinetic)
         assert math.degrees(th.max() - th.min()) > 1.0  # it does oscillate
     assert drifts[0] < 1e-5
@@ -123,9 +123,9 @@ def test_non_proportional_stress_peak_at_the_predicted_angle():
         s = simulate_truth(replace(sc, truth_overrides=(), voltage_points=pts,
                                    voltage_protocol=None), act).states
         th, vel, acc = s[1:, C.W_THETA], s[1:, C.W_VEL], s[1:, C.W_ACC]
-        torque = (q[C.Q_M_INERTIA] * acc + q[C.Q_M_DAMP] * vel
-                  + q[C.Q_M_KTHETA] * (th - q[C.Q_M_THETA0]) + q[C.Q_M_MGL] * np.cos(th))
-        residual = torque / (q[C.Q_AREA] * q[C.Q_M_ARM]) - s[1:, K.S_SIG]
+        torque = (q[C.Q_DYN_INERTIA] * acc + q[C.Q_DYN_DAMPING] * vel
+                  + q[C.Q_DYN_STIFFNESS] * (th - q[C.Q_DYN_X0]) + q[C.Q_DYN_LOAD_COS] * np.cos(th))
+        residual = torque / (q[C.Q_AREA] * q[C.Q_DYN_ARM]) - s[1:, K.S_SIG]
         assert np.max(np.abs(residual)) < 2.0  # Pa: the equation of motion holds
         k = int(np.argmax(s[:, K.S_SIG]))
         assert s[:, C.W_THETA].max() > act.peak_stress_angle  # the link passes θ*
@@ -192,7 +192,7 @@ def test_estimate_cli_on_a_manipulator_run(tmp_path, forced_run, capsys):
     out = tmp_path / "est.csv"
     assert main(["estimate", str(run), "--estimator", "ukf", "--out", str(out), "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)
-    assert set(obj) == {"rms_pct", "max_pct", "rms_deg", "max_deg", "seconds"}
+    assert set(obj) == {"rms_pct", "max_pct", "rms_rad", "max_rad", "rms_deg", "max_deg", "seconds"}
     est = read_run(run)  # the run is unchanged
     assert "true_theta_rad" in est.frame
     from smasense.experiments import read_table

@@ -102,7 +102,7 @@ def test_option_combinations():
     assert resolve_options(p, "boyd-lagoudas") == ("boyd-lagoudas", "polynomial", "constant")
     assert resolve_options(p, "modified") == ("modified", "smooth", "exponential")
     assert resolve_options(p, "branco", "cosine") == ("branco", "cosine", "branco")
-    with pytest.raises(ParameterError, match="--model"):
+    with pytest.raises(ParameterError, match="^model: lagoudas"):  # the library's parameter
         resolve_options(p, "lagoudas")
     with pytest.raises(ParameterError, match="constant threshold"):
         resolve_options(p, "boyd-lagoudas", yield_function="linear")

@@ -54,7 +54,7 @@ def main() -> None:
     errors = []
     for k in range(1, len(v)):
         est = pf.step(v[k], r[k], vt[k], vr[k])
-        errors.append(est.delta_m - truth[k])
+        errors.append(est.output - truth[k])
         if k % args.every or not lo <= t[k] <= hi:
             continue
         w = pf._weights()
@@ -62,7 +62,7 @@ def main() -> None:
                            for i in range(pf.n_particles)])
         resid = r[max(0, k - 5):k + 5].mean() - w @ r_part
         print(f"{t[k]:6.1f}  {resid:+10.3f}   {truth[k] * scale:6.2f} / "
-              f"{est.delta_m * scale:5.2f}      {f.true_temperature_K.iloc[k]:6.1f} / "
+              f"{est.output * scale:5.2f}      {f.true_temperature_K.iloc[k]:6.1f} / "
               f"{est.temperature_K:6.1f}   {f.true_h_W_m2K.iloc[k]:4.0f} / {est.h_W_m2K:4.0f}"
               f"      {w @ (pf.regimes == 1):5.2f}    {est.ess:5.0f}")
     span = truth.max() - truth.min() if angle else np.abs(truth).max()

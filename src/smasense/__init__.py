@@ -2,9 +2,20 @@
 
 The package follows the chapters of the reference study (Mohan, IIT Guwahati):
 
-- :mod:`smasense.parameters`  named, citable parameter presets (units in the keys)
-- :mod:`smasense.material`    the 1-D constitutive models of Ch. 2 and Appendices A-C
-- :mod:`smasense.reproduce`   the study's tables and figures, regenerated
+- :mod:`smasense.parameters`   named, citable parameter presets (units in the keys)
+- :mod:`smasense.material`     the 1-D constitutive models of Ch. 2 and Appendices A-C
+- :mod:`smasense.thermal`      convection and resistivity of a thin wire (Chs 3-4)
+- :mod:`smasense.systems`      actuators (the V-wire, Chs 3-4; the manipulator, Ch. 5) on one
+  compiled time step, and the registry of systems
+- :mod:`smasense.sensors`      the rig's measurement chain that every system shares
+- :mod:`smasense.experiments`  the virtual rig: protocols, scenarios, the forced-cooling
+  matrix, run files and users' own data
+- :mod:`smasense.estimators`   EKF, UKF, particle filters, the LSTM (Chs 3-4, 6), and the
+  registry of estimators
+- :mod:`smasense.reproduce`    the study's tables and figures, regenerated
+- :mod:`smasense.schema`, :mod:`smasense.fileio`, :mod:`smasense.limits`  what every input
+  and output passes (docs/decisions.md D19-D24)
+- :mod:`smasense.cli`          the ``smasense`` command
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -261,20 +261,26 @@ def _scenario_from_arg(spec: str):
     return case_scenario(spec)
 
 
+SYSTEM_HELP = ("a system by name or alias: v-wire (L, linear), the spring-biased V-wire of "
+               "Ch. 4; manipulator (NL, rotary), the rotary link of Ch. 5")
+
+
 @cli.command()
-@click.option("--system", default="all", show_default=True,
-              type=click.Choice(["all", "L", "NL"]),
-              help="L: the V-wire actuator (Ch. 4), NL: the rotary manipulator (Ch. 5).")
+@click.option("--system", default="all", show_default=True, help=f"all, or {SYSTEM_HELP}.")
 @click.option("--show", default=None, metavar="CASE",
               help="Print one case's scenario as TOML (a starting point for your own).")
 def cases(system, show) -> None:
     """List the named virtual experiments, one line each."""
-    from .experiments.cases import case_names, case_scenario, describe
+    from .experiments.cases import case_names, case_scenario, case_tags, describe
+    from .systems import system_spec
 
     if show is not None:
         click.echo(case_scenario(show).to_toml(), nl=False)
         return
-    for tag in (("L", "NL") if system == "all" else (system,)):
+    tags = case_tags() if system == "all" else (system_spec(system, "--system").case_tag,)
+    if None in tags:
+        raise InputError("--system", system, "the study has no case matrix for this system")
+    for tag in tags:
         for name in case_names(tag):
             click.echo(f"{name:<18} {describe(name)}")
 
@@ -288,6 +294,7 @@ def simulate(scenario, out, seed) -> None:
     """Run a named case or a scenario file on the virtual rig and write a run file."""
     from .experiments import run_scenario, write_run
     from .experiments.runfile import check_run_output, validate_run_frame
+    from .systems import system_spec
 
     check_run_output(out, [scenario if Path(scenario).is_file() else None])
     _at_least(("--seed", seed, 0))
@@ -298,12 +305,9 @@ def simulate(scenario, out, seed) -> None:
     validate_run_frame(run.frame, f"{sc.name} (simulated)")  # what we write can be read
     write_run(run, out)
     f = run.frame
+    coord = system_spec(sc.system).coordinate
     click.echo(f"{sc.name}: {len(f)} samples over {f.time_s.iloc[-1]:g} s -> {out} "
-               + (f"(theta {math.degrees(f.true_theta_rad.min()):.1f} to "
-                  f"{math.degrees(f.true_theta_rad.max()):.1f} deg"
-                  if "true_theta_rad" in f else
-                  f"(delta max {f.true_delta_m.max() * 1e3:.2f} mm")
-               + f", seed {run.meta['truth']['seed']})")
+               f"({coord.shown_span(f[coord.truth_column])}, seed {run.meta['truth']['seed']})")
 
 
 @cli.command()
@@ -353,7 +357,7 @@ def plot(run_file, out, estimates) -> None:
 @cli.command()
 @click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--estimator", "name", required=True,
-              help="ekf | ukf | pf | ekf-h | ukf-h | pf-h | lstm")
+              help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | lstm.")
 @click.option("--particles", type=int, default=20, show_default=True,
               help="Particles of pf and pf-h (the study used 20).")
 @click.option("--resampling", default="systematic", show_default=True,
@@ -368,48 +372,38 @@ def plot(run_file, out, estimates) -> None:
               help="Print the errors and compute time as one JSON object.")
 def estimate(run_file, name, particles, resampling, seed, model_file, out, as_json) -> None:
     """Estimate displacement or angle, stress, temperature (and h) from V_SMA and R_sma."""
-    from .estimators import ESTIMATORS, FilterModel, errors_against_truth, make_estimator
+    from .estimators import FilterModel, errors_against_truth, estimator_spec, make_estimator
     from .estimators.resampling import get_resampler
     from .experiments import RunData, read_run, write_run
     from .experiments.runfile import check_run_output
     from .limits import check_particles
+    from .systems import system_spec
 
     check_run_output(out, [run_file, model_file])
     _at_least(("--particles", particles, 2), ("--seed", seed, 0))
     check_particles(particles)
     get_resampler(resampling)
-    if name not in (*ESTIMATORS, "lstm"):
-        raise InputError("--estimator", name, "unknown estimator; valid: "
-                         f"{', '.join((*ESTIMATORS, 'lstm'))}")
-    if name == "lstm" and model_file is None:
-        raise InputError("--model", None, "--estimator lstm needs --model MODEL.pt "
+    spec = estimator_spec(name)
+    if spec.model_file and model_file is None:
+        raise InputError("--model", None, f"--estimator {name} needs --model MODEL "
                          "(smasense train-lstm)")
-    if name != "lstm" and model_file is not None:
-        raise InputError("--model", None, f"only --estimator lstm takes a model, not {name}")
     run = read_run(run_file)
-    if name == "lstm":
-        from .estimators.lstm import LSTMEstimator, LSTMModel
-
-        lstm = LSTMModel.load(model_file, system=run.system)
-        est = LSTMEstimator(lstm)
-        result = est.run(run, source=str(run_file))
-        system = lstm.system
-    else:
-        model = FilterModel.from_rig(run.rig, str(run_file))
-        est = make_estimator(name, model, particles=particles, resampling=resampling,
-                             seed=seed)
-        result = est.run(run)
-        system = model.system
+    model = FilterModel.from_rig(run.rig, str(run_file))
+    est = make_estimator(name, model, particles=particles, resampling=resampling, seed=seed,
+                         model_file=model_file)
+    result = est.run(run)
+    system = model.system
     metrics = errors_against_truth(result, run)
     meta = {"format": "smasense-estimate/1", "run": str(run_file), "estimator": result.meta,
             "metrics": metrics}
     write_run(RunData(result.frame, meta), out)
+    coord = system_spec(system).coordinate
     if as_json:
-        keys = (("rms_pct", "max_pct", "rms_deg", "max_deg") if system == "manipulator"
-                else ("rms_pct", "max_pct", "rms_m", "max_m"))
+        keys = ("rms_pct", "max_pct", f"rms_{coord.unit}", f"max_{coord.unit}",
+                f"rms_{coord.display_unit}", f"max_{coord.display_unit}")
         obj = {k: (metrics[k] if metrics else None) for k in keys}
         if not metrics:
-            obj["metrics"] = "no reference in the run (no truth, laser or encoder column)"
+            obj["metrics"] = "no reference in the run (no truth or sensor of the coordinate)"
         elif metrics.get("pct_note"):
             obj["metrics"] = metrics["pct_note"]
         obj["seconds"] = result.seconds
@@ -417,26 +411,22 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
         return
     click.echo(f"{name} on {run_file}: {len(result.frame)} samples -> {out} "
                f"({result.seconds:.2f} s)")
+    if not metrics:
+        click.echo("  no reference in the run (no truth or sensor of the coordinate): no errors")
+        return
+
     def pct(key):
         return "no % figure" if metrics[key] is None else f"{metrics[key]:.2f} %"
 
-    if metrics and system == "manipulator":
-        click.echo(f"  theta error ({metrics['reference']}): RMS {metrics['rms_deg']:.3f} deg "
-                   f"({pct('rms_pct')} of theta_span = "
-                   f"{math.degrees(metrics['theta_span_rad']):.2f} deg), max "
-                   f"{metrics['max_deg']:.3f} deg ({pct('max_pct')})")
-    elif metrics:
-        click.echo(f"  delta error ({metrics['reference']}): RMS {metrics['rms_m'] * 1e3:.3f} mm "
-                   f"({pct('rms_pct')} of delta_max = "
-                   f"{metrics['delta_max_m'] * 1e3:.2f} mm), max {metrics['max_m'] * 1e3:.3f} mm "
-                   f"({pct('max_pct')})")
-    else:
-        click.echo("  no reference in the run (no truth, laser or encoder column): no errors")
+    d = coord.display_unit
+    span = metrics[f"{coord.span_label}_{coord.unit}"]
+    click.echo(f"  {coord.symbol} error ({metrics['reference']}): RMS {metrics[f'rms_{d}']:.3f} "
+               f"{d} ({pct('rms_pct')} of {coord.span_label} = {coord.shown(span)}), max "
+               f"{metrics[f'max_{d}']:.3f} {d} ({pct('max_pct')})")
 
 
 @cli.command("train-lstm")
-@click.option("--system", required=True, type=click.Choice(["linear", "manipulator"]),
-              help="linear: the V-wire actuator (Ch. 4); manipulator: the rotary link (Ch. 5).")
+@click.option("--system", required=True, help=f"The network's system: {SYSTEM_HELP}.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="The model file (.pt).")
 @click.option("--epochs", type=int, default=300, show_default=True,
@@ -447,7 +437,6 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
 def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
     """Train the Chapter 6 LSTM on the Table 6.5 runs (fan 1 s and 5 s) of one system."""
     from .estimators.lstm import (
-        SYSTEM_OF_OPTION,
         TrainingConfig,
         require_torch,
         simulate_cases,
@@ -455,6 +444,7 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
         training_cases,
     )
     from .limits import lstm_bytes, require_memory
+    from .systems import system_spec
 
     _at_least(("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
               ("--layers", layers, 1))
@@ -466,17 +456,20 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
                    f"{layers} layers of {hidden} units")
     check_output(out, "--out", suffixes=(".pt",))
     require_torch()
-    sys_name = SYSTEM_OF_OPTION[system]
+    spec = system_spec(system, "--system")
+    if not spec.case_tag:
+        raise InputError("--system", system, "the study's training runs (Table 6.5) exist "
+                         "for the systems with a case matrix only")
+    sys_name = spec.name
     data = simulate_cases(training_cases(sys_name))
     config = TrainingConfig(hidden=hidden, layers=layers, epochs=epochs, seed=seed)
     model, history = train_lstm(data, sys_name, config)
     model.save(out)
     info = model.info
-    unit = ("deg", 57.29577951308232) if sys_name == "manipulator" else ("mm", 1e3)
     click.echo(f"trained on {len(info['training_cases'])} runs, validated on "
                f"{len(info['validation_cases'])} ({', '.join(info['validation_cases'])}); "
                f"best epoch {info['best_epoch']} of {info['epochs_run']}, validation RMS "
-               f"{info['best_validation_rms'] * unit[1]:.3f} {unit[0]}, "
+               f"{spec.coordinate.shown(info['best_validation_rms'], 3)}, "
                f"{info['training_seconds']:.0f} s -> {out}")
 
 
@@ -499,7 +492,7 @@ def reproduce_ch2(out, steps_per_segment) -> None:
                    None, f"paths of {steps_per_segment} steps per segment")
     _check_grid(out, None, None)
 
-    for line in run(out, steps_per_segment=steps_per_segment):
+    for line in run(out, steps_per_segment=steps_per_segment).lines():
         click.echo(line)
 
 
@@ -512,7 +505,7 @@ def reproduce_ch3(out, seed) -> None:
 
     _at_least(("--seed", seed, 0))
     _check_grid(out, None, None)
-    for line in run(out, seed=seed):
+    for line in run(out, seed=seed).lines():
         click.echo(line)
 
 
@@ -524,7 +517,7 @@ def reproduce_ch4(out, quick, workers, particles) -> None:
     from .reproduce.ch4 import reproduce_ch4 as run
 
     _check_grid(out, workers, particles, tasks=len(jobs(quick, particles)))
-    for line in run(out, quick=quick, workers=workers, particles=particles):
+    for line in run(out, quick=quick, workers=workers, particles=particles).lines():
         click.echo(line)
 
 
@@ -536,7 +529,7 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
     from .reproduce.ch5 import reproduce_ch5 as run
 
     _check_grid(out, workers, particles, tasks=len(jobs(quick, particles)))
-    for line in run(out, quick=quick, workers=workers, particles=particles):
+    for line in run(out, quick=quick, workers=workers, particles=particles).lines():
         click.echo(line)
 
 
@@ -549,7 +542,7 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
 @click.option("--epochs", type=int, default=None, help="Largest number of training epochs.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Training seed.")
 @click.option("--model-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Reuse lstm_linear.pt and lstm_manipulator.pt from this folder.")
+              help="Reuse lstm_v-wire.pt and lstm_manipulator.pt from this folder.")
 def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> None:
     """Figs 6.4-6.13: the LSTM networks against PF-h on the Table 6.5 test runs."""
     from .reproduce.ch6 import pf_jobs
@@ -560,7 +553,7 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
     if model_dir is not None and not model_dir.is_dir():
         raise InputError("--model-dir", str(model_dir), "no such folder")
     for line in run(out, quick=quick, workers=workers, particles=particles, epochs=epochs,
-                    seed=seed, model_dir=model_dir):
+                    seed=seed, model_dir=model_dir).lines():
         click.echo(line)
 
 
@@ -595,7 +588,7 @@ def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters)
                        + ([f"--chapters {chapters}"] if chapters else []))
     for line in run(out, scheduler=scheduler, workers=workers, quick=quick,
                     particles=particles, data_dir=data_dir, chapters=names,
-                    command=command.strip()):
+                    command=command.strip()).lines():
         click.echo(line)
 
 
@@ -610,7 +603,7 @@ def reproduce_flexinol(data_dir, preset, out) -> None:
     from .reproduce.flexinol import reproduce_flexinol as run
 
     _check_grid(out, None, None, [data_dir, preset if Path(preset).is_file() else None])
-    for line in run(data_dir, out, preset=preset):
+    for line in run(data_dir, out, preset=preset).lines():
         click.echo(line)
 
 
@@ -637,6 +630,25 @@ def _quiet_third_parties() -> None:
 
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
+
+
+# The library names its parameters in errors (``particles``); the command line says the
+# flag that sets each one (``--particles``).
+OPTION_OF_PARAMETER = {
+    "particles": "--particles", "resampling": "--resampling", "seed": "--seed",
+    "estimator": "--estimator", "model_file": "--model", "out": "--out",
+    "workers": "--workers", "scheduler": "--scheduler", "model_dir": "--model-dir",
+    "epochs": "--epochs", "hidden": "--hidden", "layers": "--layers", "model": "--model",
+    "hardening": "--hardening", "yield_function": "--yield", "temperature": "--temperature-path",
+    "strain_points": "--strain-path", "stress_points": "--stress-path",
+    "steps_per_segment": "--steps-per-segment", "set": "--set", "system": "--system",
+    "chapters": "--chapters",
+}
+
+
+def _as_cli(exc: InputError) -> str:
+    source = OPTION_OF_PARAMETER.get(exc.source, exc.source)
+    return _one_line(": ".join(str(x) for x in (source, exc.field, exc.problem) if x))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -669,7 +681,7 @@ def main(argv: list[str] | None = None) -> int:
             click.echo(f"smasense: error: {_one_line(exc.format_message())}", err=True)
             return EXIT_USAGE
         except InputError as exc:
-            click.echo(f"smasense: error: {_one_line(exc)}", err=True)
+            click.echo(f"smasense: error: {_as_cli(exc)}", err=True)
             return EXIT_USAGE
         except SmasenseError as exc:  # a model failure, not the user's input
             click.echo(f"smasense: failed: {_one_line(exc)}", err=True)

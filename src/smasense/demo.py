@@ -26,7 +26,7 @@ DEMO_PARTICLES = 1000
 def run_demo(out_dir: str | Path) -> list[str]:
     out = Path(out_dir)
     lines = [f"smasense demo -> {out}/", "Chapter 2: minor loops of the three models"]
-    lines += reproduce_ch2(out / "ch2", steps_per_segment=400)
+    lines += reproduce_ch2(out / "ch2", steps_per_segment=400).lines()
     sc = case_scenario(DEMO_CASE)
     run = run_scenario(sc, command="smasense demo")
     run_path = write_run(run, out / f"{DEMO_CASE}.parquet")

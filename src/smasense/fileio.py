@@ -72,7 +72,7 @@ def _writable_dir(folder: Path) -> str | None:
     return None
 
 
-def check_output(path: str | os.PathLike, option: str = "--out",
+def check_output(path: str | os.PathLike, option: str = "out",
                  inputs: Iterable[str | os.PathLike | None] = (), folder: bool = False,
                  suffixes: Iterable[str] = ()) -> Path:
     """Check an output before the work: its suffix, that it is none of ``inputs``, that it

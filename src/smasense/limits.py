@@ -57,7 +57,7 @@ def require_memory(needed: float, source: str, field: str | None, what: str) -> 
                          f"{format_bytes(limit)}, half of this machine's memory)")
 
 
-def check_particles(n: int, source: str = "--particles", field: str | None = None) -> None:
+def check_particles(n: int, source: str = "particles", field: str | None = None) -> None:
     require_memory(float(n) * BYTES_PER_PARTICLE, source, field, f"{n} particles")
 
 
@@ -65,7 +65,7 @@ def check_samples(n: float, source: str, field: str | None, what: str = "samples
     require_memory(float(n) * BYTES_PER_SAMPLE, source, field, f"{n:.4g} {what}")
 
 
-def check_workers(n: int, source: str = "--workers") -> None:
+def check_workers(n: int, source: str = "workers") -> None:
     require_memory(float(n) * BYTES_PER_WORKER, source, None, f"{n} worker processes")
 
 

@@ -33,8 +33,11 @@ __all__ = [
     "available_presets",
     "load_preset",
     "parse_override",
+    "param",
     "preset_from_values",
+    "register_parameters",
     "shipped_preset_names",
+    "unregister_parameters",
 ]
 
 HARDENING_KINDS = ("polynomial", "cosine", "smooth")
@@ -206,9 +209,50 @@ _SPECS: list[ParamSpec] = [
 ]
 
 MAX_EXTENDS = 32  # presets a chain of ``extends`` may pass through
-SCHEMA: Mapping[str, ParamSpec] = MappingProxyType({s.key: s for s in _SPECS})
-GROUPS = ("material", "model", "thermal", "electrical", "v_wire", "manipulator")
-SYSTEM_GROUPS = ("v_wire", "manipulator")
+_SCHEMA: dict[str, ParamSpec] = {s.key: s for s in _SPECS}
+SCHEMA: Mapping[str, ParamSpec] = MappingProxyType(_SCHEMA)  # a live view: groups register
+GROUPS: list[str] = ["material", "model", "thermal", "electrical", "v_wire", "manipulator"]
+SYSTEM_GROUPS: list[str] = ["v_wire", "manipulator"]  # one system's geometry each
+
+
+def register_parameters(group: str, specs, shared: tuple[str, ...] = ()) -> None:
+    """Add a system's preset table: ``group`` (``[dead_weight]``) with its keys (new ones,
+    unit in the name) and the keys it ``shared`` with other systems (a wire's diameter, its
+    initial temperature), which may then be written in that table too."""
+    if group in GROUPS:
+        raise ValueError(f"preset table [{group}] exists")
+    for spec in specs:
+        if spec.key in _SCHEMA:
+            raise ValueError(f"preset key {spec.key} exists")
+    for key in shared:
+        old = _SCHEMA[key]
+        _SCHEMA[key] = ParamSpec(old.key, old.group, old.unit, old.description, old.kind,
+                                 old.required, old.check, old.choices, (*old.also_in, group))
+    for spec in specs:
+        _SCHEMA[spec.key] = ParamSpec(spec.key, group, spec.unit, spec.description, spec.kind,
+                                      spec.required, spec.check, spec.choices, spec.also_in)
+    GROUPS.append(group)
+    SYSTEM_GROUPS.append(group)
+
+
+def unregister_parameters(group: str) -> None:
+    """Remove a table added by :func:`register_parameters` (for tests that add one)."""
+    for key in [k for k, spec in _SCHEMA.items() if spec.group == group]:
+        del _SCHEMA[key]
+    for key, spec in list(_SCHEMA.items()):
+        if group in spec.also_in:
+            _SCHEMA[key] = ParamSpec(spec.key, spec.group, spec.unit, spec.description,
+                                     spec.kind, spec.required, spec.check, spec.choices,
+                                     tuple(g for g in spec.also_in if g != group))
+    GROUPS.remove(group)
+    SYSTEM_GROUPS.remove(group)
+
+
+def param(key: str, unit: str, description: str, lo: float, hi: float, lo_open=False,
+          required=False) -> ParamSpec:
+    """A numeric preset key with its SI unit and plausible range (for a system's table)."""
+    return _spec(key, "", unit, description, required=required,
+                 check=_range(lo, hi, lo_open=lo_open))
 
 
 def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
@@ -488,7 +532,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     key, sep, value = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise ParameterError("--set", text, "expected KEY=VALUE")
+        raise ParameterError("set", text, "expected KEY=VALUE")
     if key not in SCHEMA:
-        raise ParameterError("--set", key, f"unknown key{S.close_match(key, SCHEMA)}")
+        raise ParameterError("set", key, f"unknown key{S.close_match(key, SCHEMA)}")
     return key, value.strip()

@@ -1,5 +1,5 @@
-"""Self-sensing estimators (Chs 3-4): EKF, UKF, particle filter, each also with the
-heat-transfer coefficient h as an extra state.
+"""Self-sensing estimators (Chs 3-4, 6): EKF, UKF, particle filter, each also with the
+heat-transfer coefficient h as an extra state, and the LSTM network; one registry of them.
 
 >>> from smasense.experiments import case_scenario, run_scenario
 >>> from smasense.estimators import FilterModel, make_estimator
@@ -10,29 +10,72 @@ heat-transfer coefficient h as an extra state.
 
 from __future__ import annotations
 
-from ..errors import InputError
 from .base import EstimateResult, Estimator, StepEstimate, errors_against_truth
 from .kalman import EKF, UKF
 from .model import FilterModel
 from .particle import ParticleFilter
-from .resampling import RESAMPLERS
+from .registry import (
+    EstimatorSpec,
+    estimator_names,
+    estimator_spec,
+    make_estimator,
+    register_estimator,
+    unregister_estimator,
+)
+from .resampling import RESAMPLERS, get_resampler
 
+# the model-based filters (the LSTM, registered too, needs a trained network)
 ESTIMATORS = ("ekf", "ukf", "pf", "ekf-h", "ukf-h", "pf-h")
 
 
-def make_estimator(name: str, model: FilterModel, particles: int = 20,
-                   resampling: str = "systematic", seed: int = 0, **options) -> Estimator:
-    """An estimator by name (the CLI's ``--estimator``)."""
-    if name not in ESTIMATORS:
-        raise InputError("--estimator", name, f"unknown estimator; valid: {', '.join(ESTIMATORS)}")
-    with_h = name.endswith("-h")
-    base = name.removesuffix("-h")
-    if base == "ekf":
-        return EKF(model, estimate_h=with_h, **options)
-    if base == "ukf":
-        return UKF(model, estimate_h=with_h, **options)
-    return ParticleFilter(model, particles, estimate_h=with_h, resampling=resampling, seed=seed,
-                          **options)
+def _gaussian(cls, estimate_h):
+    def build(model, particles=20, resampling="systematic", seed=0, **options):
+        return cls(model, estimate_h=estimate_h, **options)
+    return build
+
+
+def _particle(estimate_h):
+    def build(model, particles=20, resampling="systematic", seed=0, **options):
+        get_resampler(resampling)
+        return ParticleFilter(model, particles, estimate_h=estimate_h, resampling=resampling,
+                              seed=seed, **options)
+    return build
+
+
+def _lstm(model, particles=20, resampling="systematic", seed=0, model_file=None,
+          network=None, **options):
+    from .lstm import LSTMEstimator, LSTMModel
+
+    network = network if network is not None else LSTMModel.load(model_file,
+                                                                  system=model.system)
+    return LSTMEstimator(network, model, **options)
+
+
+for _spec in (
+    EstimatorSpec("ekf", _gaussian(EKF, False), "extended Kalman filter on [T, σ] (Sec. 3.6)",
+                  "EKF", "tab:blue"),
+    EstimatorSpec("ukf", _gaussian(UKF, False), "unscented Kalman filter on [T, σ]", "UKF",
+                  "tab:cyan"),
+    EstimatorSpec("pf", _particle(False), "bootstrap particle filter (Sec. 4.3, Algorithm 1)",
+                  "PF", "tab:green", samples=True),
+    EstimatorSpec("ekf-h", _gaussian(EKF, True), "EKF with the heat-transfer factor "
+                  "(Sec. 4.9.1)", "EKF-h", "tab:orange"),
+    EstimatorSpec("ukf-h", _gaussian(UKF, True), "UKF with the heat-transfer factor", "UKF-h",
+                  "tab:purple"),
+    EstimatorSpec("pf-h", _particle(True), "particle filter with the heat-transfer factor "
+                  "(Eq. 4.20)", "PF-h", "tab:red", samples=True),
+    EstimatorSpec("lstm", _lstm, "LSTM network from the electrical signals (Ch. 6)", "LSTM",
+                  "tab:brown", model_file=True),
+):
+    register_estimator(_spec)
+
+
+def estimator_label(name: str) -> str:
+    return estimator_spec(name).label
+
+
+def estimator_color(name: str) -> str:
+    return estimator_spec(name).color
 
 
 __all__ = [
@@ -42,9 +85,16 @@ __all__ = [
     "UKF",
     "EstimateResult",
     "Estimator",
+    "EstimatorSpec",
     "FilterModel",
     "ParticleFilter",
     "StepEstimate",
     "errors_against_truth",
+    "estimator_color",
+    "estimator_label",
+    "estimator_names",
+    "estimator_spec",
     "make_estimator",
+    "register_estimator",
+    "unregister_estimator",
 ]

@@ -26,12 +26,13 @@ from .model import FilterModel, check_inputs
 
 @dataclass
 class StepEstimate:
-    """One sample's estimate. ``delta_m``/``delta_std`` hold the system's output coordinate:
-    δ in metres for the V-wire, θ in radians for the manipulator (named so in the tables)."""
+    """One sample's estimate. ``output`` is the system's coordinate (its registry spec says
+    which: δ in metres for the V-wire, θ in radians for the manipulator); the estimate
+    tables name it by the coordinate (``delta_m``, ``theta_rad``)."""
 
     time_s: float
-    delta_m: float
-    delta_std: float
+    output: float
+    output_std: float
     temperature_K: float
     temperature_std: float
     stress_Pa: float
@@ -42,7 +43,7 @@ class StepEstimate:
     ess: float = float("nan")
     resampled: bool = False
     recovered: bool = False
-    delta_prior_m: float = float("nan")  # the a-priori δ of the time update (Gaussian filters)
+    output_prior: float = float("nan")  # the a-priori output of the time update (Gaussian)
 
 
 @dataclass
@@ -71,7 +72,12 @@ def rest_samples(time_s: np.ndarray, v_total: np.ndarray, max_s: float) -> int:
 
 
 class Estimator(ABC):
-    """Base class: subclasses implement ``reset`` and ``_step``."""
+    """Base class: subclasses implement ``reset``, ``_current`` and ``_step``.
+
+    A subclass sets its own attributes in its ``__init__`` before or after calling this
+    one, as it likes: nothing is reset until the estimator is first used (``current``,
+    ``step``, ``update``, ``filter``, ``run``), so the set-up never depends on that order.
+    """
 
     name = "estimator"
     estimates_h = False
@@ -88,13 +94,19 @@ class Estimator(ABC):
         self.nominal_model = model
         self.calibrate = calibrate
         self.time = 0.0
-        self.reset()
+        self._ready = False
+
+    def _ensure_ready(self) -> None:
+        if not self._ready:
+            self.reset()
+            self._ready = True
 
     def calibrate_resistance(self, r_rest: np.ndarray) -> None:
         """Scale the model's resistance to the run's measured R at rest (the known initial
         state); then back to that initial state."""
         self.model = self.nominal_model.calibrated(np.asarray(r_rest, float))
         self.reset()
+        self._ready = True
 
     @abstractmethod
     def reset(self) -> None:
@@ -105,23 +117,39 @@ class Estimator(ABC):
         """Advance one sample period with input V_SMA and measurement R_sma."""
 
     @abstractmethod
+    def _current(self) -> StepEstimate:
+        """The estimate at the current time."""
+
     def current(self) -> StepEstimate:
         """The estimate at the current time (before any step: the initial state)."""
+        self._ensure_ready()
+        return self._current()
+
+    def measurement_variance(self, v_sma: float, r_sma: float, v_t: float | None = None,
+                             v_r: float | None = None) -> float:
+        """Var(R_sma) of a sample: the divider channels' noise at V_t and V_r (without them,
+        at V_t = V_SMA (1 + R0/R)) plus this estimator's model-error floor."""
+        if v_t is None or v_r is None:
+            i = v_sma / r_sma
+            v_r = i * self.model.r0
+            v_t = v_sma + v_r
+        return float(self.model.channel_variance(np.float64(v_t), np.float64(v_r))
+                     + self.model_noise_ohm**2)
+
+    def update(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
+        """Advance one sample period with a measurement of known variance (what ``step``
+        does after :meth:`measurement_variance`; a companion filter is driven by it)."""
+        self._ensure_ready()
+        self.time += self.model.dt
+        est = self._step(float(v_sma), float(r_sma), float(var_r))
+        est.time_s = self.time
+        return est
 
     def step(self, v_sma: float, r_sma: float, v_t: float | None = None,
              v_r: float | None = None) -> StepEstimate:
         """One online step. With the divider channels V_t and V_r the measurement noise is
         that of the rig at this sample; without them, that of V_t = V_SMA (1 + R0/R)."""
-        if v_t is None or v_r is None:
-            i = v_sma / r_sma
-            v_r = i * self.model.r0
-            v_t = v_sma + v_r
-        var_r = float(self.model.channel_variance(np.float64(v_t), np.float64(v_r))
-                      + self.model_noise_ohm**2)
-        self.time += self.model.dt
-        est = self._step(float(v_sma), float(r_sma), var_r)
-        est.time_s = self.time
-        return est
+        return self.update(v_sma, r_sma, self.measurement_variance(v_sma, r_sma, v_t, v_r))
 
     def filter(self, run: RunData) -> Iterator[StepEstimate]:
         """Online over a run: yields the estimate at every sample (memory does not grow)."""
@@ -135,12 +163,13 @@ class Estimator(ABC):
             n = rest_samples(f.time_s.to_numpy(float), v_t, self.calibration_max_s)
             self.calibrate_resistance(r_sma[:n])
         self.reset()
+        self._ready = True
         t0 = float(f.time_s.iloc[0])
         self.time = t0
         first = self.current()
         first.time_s = t0
         if self.reports_prior:  # at the start the prior is the known initial state
-            first.delta_prior_m = first.delta_m
+            first.output_prior = first.output
         yield first
         for k in range(1, len(f)):
             yield self.step(v_sma[k], r_sma[k], v_t[k], v_r[k])
@@ -154,7 +183,7 @@ class Estimator(ABC):
         name, prior = self.model.output_column, self.model.prior_column
         out = pd.DataFrame({
             "time_s": frame.time_s,
-            name: frame.delta_m, f"{name}_std": frame.delta_std,
+            name: frame.output, f"{name}_std": frame.output_std,
             "temperature_K": frame.temperature_K, "temperature_K_std": frame.temperature_std,
             "stress_Pa": frame.stress_Pa, "stress_Pa_std": frame.stress_std,
         })
@@ -162,7 +191,7 @@ class Estimator(ABC):
             out["h_W_m2K"] = frame.h_W_m2K
             out["h_W_m2K_std"] = frame.h_std
         if self.reports_prior:
-            out[prior] = frame.delta_prior_m
+            out[prior] = frame.output_prior
         out["loglik"] = frame.loglik
         if not frame.ess.isna().all():
             out["ess"] = frame.ess
@@ -177,21 +206,20 @@ class Estimator(ABC):
                 "model_noise_ohm": self.model_noise_ohm}
 
 
-STILL_DISPLACEMENT_M = 1e-6  # a reference that moves less has no stroke to compare with
-STILL_ANGLE_RAD = 1e-5
-
-
 def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
-    """RMS and maximum error of the output (true root mean square, D1) against the
-    run's reference (truth, else the laser or encoder).
+    """RMS and maximum error of the output (true root mean square, D1) against the run's
+    reference (truth, else the rig's sensor of the coordinate: laser, encoder).
 
-    V-wire: in metres and in % of δ_max, the largest displacement of the reference. The
-    manipulator: in radians, degrees and % of θ_span, the reference's range of angles.
+    In the coordinate's unit (``rms_m``, ``rms_rad``), its display unit (``rms_mm``,
+    ``rms_deg``) and in % of its span (``rms_pct``): δ_max, the largest displacement of the
+    reference, for the V-wire; θ_span, its range of angles, for the manipulator
+    (the system's :class:`~smasense.systems.registry.Coordinate` says which).
     """
+    from ..systems import system_spec
+
+    coord = system_spec(run.system).coordinate
     f = run.frame
-    angle = "theta_rad" in result.frame
-    for ref_col in (("true_theta_rad", "measured_theta_rad") if angle
-                    else ("true_delta_m", "measured_delta_m")):
+    for ref_col in (coord.truth_column, coord.sensor_column):
         if ref_col in f:
             break
     else:
@@ -203,21 +231,18 @@ def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
         row = int(np.argmax(~np.isfinite(ref)))
         raise InputError("run", ref_col, f"NaN or non-numeric value at row {row}: the errors "
                          "against it cannot be computed")
-    err = result.frame["theta_rad" if angle else "delta_m"].to_numpy(float) - ref
+    err = result.frame[coord.column].to_numpy(float) - ref
     rms = float(np.sqrt(np.mean(err**2)))
     mx = float(np.max(np.abs(err)))
-    if angle:
-        span = float(np.max(ref) - np.min(ref))
-        out = {"rms_rad": rms, "max_rad": mx, "rms_deg": float(np.degrees(rms)),
-               "max_deg": float(np.degrees(mx)), "theta_span_rad": span}
-        scale, still = span, span < STILL_ANGLE_RAD
-    else:
-        delta_max = float(np.max(np.abs(ref)))
-        out = {"rms_m": rms, "max_m": mx, "delta_max_m": delta_max}
-        scale, still = delta_max, delta_max < STILL_DISPLACEMENT_M
-    # an actuator that never moves has no stroke to relate the error to: no % figure
-    out["rms_pct"] = None if still else 100 * rms / scale
-    out["max_pct"] = None if still else 100 * mx / scale
+    span = coord.span_of(ref)
+    still = span < coord.still_below
+    out = {f"rms_{coord.unit}": rms, f"max_{coord.unit}": mx,
+           f"rms_{coord.display_unit}": rms * coord.display_scale,
+           f"max_{coord.display_unit}": mx * coord.display_scale,
+           f"{coord.span_label}_{coord.unit}": span,
+           # an actuator that never moves has no stroke to relate the error to: no % figure
+           "rms_pct": None if still else 100 * rms / span,
+           "max_pct": None if still else 100 * mx / span}
     if still:
         out["pct_note"] = f"{ref_col} does not move: no % figure"
     out.update(seconds=result.seconds, reference=ref_col)

@@ -112,23 +112,49 @@ def sigma_points(m: np.ndarray, P: np.ndarray, alpha: float = 1.0, beta: float =
     return X, wm, wc
 
 
-def unscented_update(Y, Z, wm, wc, Q, R, y):
-    """Predicted sigma points Y (2n+1, n) and their measurements Z (2n+1, p) -> posterior.
+def unscented_correct(m_pred, P_pred, X, Z, wm, wc, R, y):
+    """The unscented measurement update: sigma points X (2n+1, n) of the prediction
+    (m_pred, P_pred), their measurements Z (2n+1, p), noise R (p, p), the measurement y.
 
-    Returns (mean, covariance, innovation, innovation covariance).
+    Returns (mean, covariance, innovation, innovation covariance). One measurement (p = 1)
+    is done in scalars, without a linear solve; the actuator UKF uses this function too.
     """
-    m_pred = wm @ Y
-    dY = Y - m_pred
-    P_pred = (wc[:, None] * dY).T @ dY + Q
+    Z = np.asarray(Z, float).reshape(len(X), -1)
+    dX = X - m_pred
+    if Z.shape[1] == 1:
+        z0 = wm @ Z[:, 0]
+        dz = Z[:, 0] - z0
+        s = float(wc @ (dz * dz)) + float(np.asarray(R).ravel()[0])
+        gain = (wc[:, None] * dX).T @ dz / s
+        innov = float(np.asarray(y).ravel()[0]) - z0
+        m = m_pred + gain * innov
+        P = P_pred - np.outer(gain, gain) * s
+        return m, 0.5 * (P + P.T), np.array([innov]), np.array([[s]])
     z = wm @ Z
     dZ = Z - z
     S = (wc[:, None] * dZ).T @ dZ + R
-    C = (wc[:, None] * dY).T @ dZ
+    C = (wc[:, None] * dX).T @ dZ
     K = np.linalg.solve(S.T, C.T).T
     innov = y - z
     m = m_pred + K @ innov
     P = P_pred - K @ S @ K.T
     return m, 0.5 * (P + P.T), innov, S
+
+
+def unscented_predict(Y, wm, wc, Q):
+    """Propagated sigma points Y -> the predicted mean and covariance (additive noise Q)."""
+    m_pred = wm @ Y
+    dY = Y - m_pred
+    return m_pred, (wc[:, None] * dY).T @ dY + Q
+
+
+def unscented_update(Y, Z, wm, wc, Q, R, y):
+    """Predicted sigma points Y (2n+1, n) and their measurements Z (2n+1, p) -> posterior.
+
+    Returns (mean, covariance, innovation, innovation covariance).
+    """
+    m_pred, P_pred = unscented_predict(Y, wm, wc, Q)
+    return unscented_correct(m_pred, P_pred, Y, Z, wm, wc, R, y)
 
 
 def ukf_filter(f, h, Q, R, m0, P0, ys, us=None, alpha=1.0, beta=2.0, kappa=None,
@@ -150,12 +176,10 @@ def ukf_filter(f, h, Q, R, m0, P0, ys, us=None, alpha=1.0, beta=2.0, kappa=None,
         X, wm, wc = sigma_points(m, P, alpha, beta, kappa)
         Y = np.array([np.atleast_1d(f(x, u)) for x in X])
         if redraw:
-            m_pred = wm @ Y
-            dY = Y - m_pred
-            P_pred = (wc[:, None] * dY).T @ dY + Q
+            m_pred, P_pred = unscented_predict(Y, wm, wc, Q)
             X2, wm, wc = sigma_points(m_pred, P_pred, alpha, beta, kappa)
             Z = np.array([np.atleast_1d(h(x)) for x in X2])
-            m, P, innov, S = unscented_update(X2, Z, wm, wc, np.zeros_like(Q), R, y)
+            m, P, innov, S = unscented_correct(m_pred, P_pred, X2, Z, wm, wc, R, y)
         else:
             Z = np.array([np.atleast_1d(h(x)) for x in Y])
             m, P, innov, S = unscented_update(Y, Z, wm, wc, Q, R, y)

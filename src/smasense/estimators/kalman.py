@@ -21,7 +21,7 @@ from ..errors import SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as W
 from .base import Estimator, StepEstimate
-from .gaussian import LOG_2PI, joseph_update, sigma_points
+from .gaussian import LOG_2PI, joseph_update, sigma_points, unscented_correct, unscented_predict
 from .model import PRECISE_TOLERANCES, FilterModel, measured_resistance, reconstruct, step_state
 
 # The factor c of h = c (h0 + h1 T²) stays in [C_MIN, C_MAX]: a draught or a fan only adds
@@ -117,7 +117,7 @@ class _GaussianEstimator(Estimator):
         d_sig = W.kinematics(q, s[W.W_X], s[W.W_XP], s[W.W_VP], s[W.W_AP], s[W.W_DT])[3]
         sd_sig = math.sqrt(max(P[IS, IS], 0.0))
         est = StepEstimate(
-            time_s=self.time, delta_m=s[W.W_DELTA], delta_std=sd_sig / d_sig,
+            time_s=self.time, output=s[W.W_X], output_std=sd_sig / d_sig,
             temperature_K=s[K.S_T], temperature_std=math.sqrt(max(P[IT, IT], 0.0)),
             stress_Pa=s[K.S_SIG], stress_std=sd_sig, loglik=loglik)
         if self.estimates_h:
@@ -126,7 +126,7 @@ class _GaussianEstimator(Estimator):
             est.h_std = math.sqrt(max(P[self.ic, self.ic], 0.0)) * h_nat
         return est
 
-    def current(self) -> StepEstimate:
+    def _current(self) -> StepEstimate:
         return self._estimate()
 
 
@@ -189,7 +189,7 @@ class EKF(_GaussianEstimator):
         s_var = float(S[0, 0])
         loglik = -0.5 * (innov[0] ** 2 / s_var + math.log(s_var) + LOG_2PI)
         est = self._finish(x_new, P_new, s_pred, loglik)
-        est.delta_prior_m = float(s_pred[W.W_DELTA])
+        est.output_prior = float(s_pred[W.W_X])
         return est
 
 
@@ -220,27 +220,18 @@ class UKF(_GaussianEstimator):
         Y = self._propagate_parameters(X)
         Y[:, IT] = out[:, K.S_T]
         Y[:, IS] = out[:, K.S_SIG]
-        x_pred = wm @ Y
-        dY = Y - x_pred
-        P_pred = (wc[:, None] * dY).T @ dY + np.diag(self.q_diag)
+        x_pred, P_pred = unscented_predict(Y, wm, wc, np.diag(self.q_diag))
         # the mean's history: the propagated central point
         s_ref = out[0]
         X2, wm, wc = self._sigma(x_pred, P_pred)
         r = np.empty(X2.shape[0])
         tmp = np.empty((X2.shape[0], W.NW))
         resistance_points(m.p, m.q, s_ref, X2, self.ik, r, tmp)
-        z = wm @ r
-        dZ = r - z
-        S = float(wc @ (dZ * dZ)) + var_r
-        C = (wc[:, None] * (X2 - x_pred)).T @ dZ
-        gain = C / S
-        innov = r_sma - z
-        x_new = x_pred + gain * innov
-        P_new = P_pred - np.outer(gain, gain) * S
-        P_new = 0.5 * (P_new + P_new.T)
+        x_new, P_new, innov, S = unscented_correct(x_pred, P_pred, X2, r, wm, wc, var_r, r_sma)
+        innov, S = float(innov[0]), float(S[0, 0])
         loglik = -0.5 * (innov**2 / S + math.log(S) + LOG_2PI)
         est = self._finish(x_new, P_new, s_ref, loglik)
         tmp_s = np.empty(W.NW)
         reconstruct(m.p, m.q, s_ref, x_pred[IT], x_pred[IS], tmp_s, 0.0)
-        est.delta_prior_m = float(tmp_s[W.W_DELTA])
+        est.output_prior = float(tmp_s[W.W_X])
         return est

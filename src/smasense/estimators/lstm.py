@@ -36,14 +36,12 @@ from .. import __version__
 from .. import schema as S
 from ..errors import InputError
 from ..experiments.runfile import RunData
-from .base import EstimateResult, StepEstimate
+from ..systems import check_system, system_spec
+from .base import EstimateResult, Estimator, StepEstimate
+from .model import FilterModel
 
 FEATURES = ("v_sma_V", "dv_sma_dt_V_per_s", "r_sma_ohm", "dr_sma_dt_ohm_per_s", "power_W")
 MODEL_FORMAT = "smasense-lstm/1"
-SYSTEM_OF_OPTION = {"linear": "v-wire", "manipulator": "manipulator"}
-TARGETS = {"v-wire": ("delta_m", "measured_delta_m", "true_delta_m"),
-           "manipulator": ("theta_rad", "measured_theta_rad", "true_theta_rad")}
-CASE_TAG = {"v-wire": "L", "manipulator": "NL"}
 TRAIN_ROMANS = ("I", "III", "IV", "VI")   # fan 1 s and 5 s (Table 6.5)
 TEST_ROMANS = ("II", "V")                 # fan 3 s
 LEVELS = ("low", "medium", "high")
@@ -54,15 +52,15 @@ def require_torch():
     try:
         import torch
     except ImportError as exc:
-        raise InputError("--estimator lstm", None,
+        raise InputError("estimator", "lstm",
                          "needs PyTorch: pip install 'smasense[learn]' (torch==2.13.0, CPU)"
                          ) from exc
     return torch
 
 
 def table_cases(system: str, romans: Sequence[str]) -> list[str]:
-    """Case names of Table 6.5 for ``system`` ('v-wire' or 'manipulator')."""
-    tag = CASE_TAG[system]
+    """Case names of Table 6.5 for a system with a case matrix ('v-wire', 'manipulator')."""
+    tag = system_spec(system).case_tag
     return [f"{proto}-{tag}-{r}-{level}" for proto in ("PH", "PC") for r in romans
             for level in LEVELS]
 
@@ -102,8 +100,9 @@ def run_features(run: RunData, source: str = "run") -> np.ndarray:
 
 def run_target(run: RunData, system: str, source: str = "run") -> np.ndarray:
     """The training label: the rig's sensor (laser or encoder), else the truth."""
-    _, measured, true = TARGETS[system]
-    for col in (measured, true):
+    coord = system_spec(system).coordinate
+    measured = coord.sensor_column
+    for col in (measured, coord.truth_column):
         if col in run.frame:
             return run.frame[col].to_numpy(float)
     raise InputError(source, measured, "missing column (the label the network learns)")
@@ -118,7 +117,7 @@ def _features_check(value) -> str | None:
 
 MODEL_SPEC = S.Table({
     "format": S.string((MODEL_FORMAT,), required=True),
-    "system": S.string(tuple(TARGETS), required=True),
+    "system": S.Field("string", required=True, check=check_system),
     "features": S.Field("any", required=True, check=_features_check),
     "output": S.string(),
     "hidden": S.integer(1, 100_000, required=True),
@@ -207,7 +206,7 @@ class LSTMModel:
 
     @property
     def output_column(self) -> str:
-        return TARGETS[self.system][0]
+        return system_spec(self.system).coordinate.column
 
     def normalise(self, x: np.ndarray) -> np.ndarray:
         return (x - self.feature_mean) / self.feature_std
@@ -279,7 +278,8 @@ class LSTMModel:
         if not isinstance(blob, dict) or blob.get("format") != MODEL_FORMAT:
             raise InputError(src, "format", f"not a {MODEL_FORMAT} model file")
         head = MODEL_SPEC.read(blob, src)
-        if system is not None and head["system"] != system:
+        head["system"] = system_spec(head["system"]).name
+        if system is not None and head["system"] != system_spec(system).name:
             raise InputError(src, "system",
                              f"model was trained for the {head['system']}, the run is a "
                              f"{system} run")
@@ -297,60 +297,90 @@ class LSTMModel:
 
 
 # -- the estimator ----------------------------------------------------------------------------
-class LSTMEstimator:
+class LSTMEstimator(Estimator):
     """The network behind the estimators' interface: ``step`` per sample, ``filter``, ``run``.
 
-    It estimates the output (δ or θ) only: no temperature, stress or uncertainty.
+    It estimates the output (δ or θ) only: no temperature, stress or uncertainty. The
+    filter model (optional) is the run's: its system and sample period must be the
+    network's.
     """
 
     name = "lstm"
     estimates_h = False
 
-    def __init__(self, model: LSTMModel):
+    def __init__(self, network: LSTMModel, model: FilterModel | None = None):
+        if model is not None:
+            if model.system != network.system:
+                raise InputError("model", None, f"the network was trained for the "
+                                 f"{network.system}, the run is a {model.system} run")
+            if abs(model.dt - network.sample_period_s) > 0.01 * network.sample_period_s:
+                raise InputError("model", None, f"sample period {model.dt:g} s, the network "
+                                 f"was trained at {network.sample_period_s:g} s")
+        self.network = network
         self.model = model
-        self.reset()
+        self.time = 0.0
+        self._ready = False
 
     def reset(self) -> None:
         self._state = None
         self._prev = None  # (t, v, r) of the previous sample
+        self._last = math.nan
         self.time = 0.0
 
-    def _nan_estimate(self, t: float, y: float) -> StepEstimate:
+    def _estimate(self, t: float, y: float) -> StepEstimate:
         nan = float("nan")
         return StepEstimate(t, y, nan, nan, nan, nan, nan)
 
-    def step(self, v_sma: float, r_sma: float, time_s: float | None = None) -> StepEstimate:
-        """One online step; the network's hidden state carries the history."""
+    def _current(self) -> StepEstimate:
+        return self._estimate(self.time, self._last)
+
+    def _step(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
+        return self.feed(v_sma, r_sma)
+
+    def update(self, v_sma: float, r_sma: float, var_r: float = 0.0) -> StepEstimate:
+        self._ensure_ready()
+        return self.feed(v_sma, r_sma)
+
+    def step(self, v_sma: float, r_sma: float, v_t: float | None = None,
+             v_r: float | None = None, time_s: float | None = None) -> StepEstimate:
+        """One online step (the divider channels are not needed: the network reads V_SMA
+        and R_sma); the network's hidden state carries the history."""
+        self._ensure_ready()
+        return self.feed(v_sma, r_sma, time_s)
+
+    def feed(self, v_sma: float, r_sma: float, time_s: float | None = None) -> StepEstimate:
         torch = require_torch()
-        t = self.time + self.model.sample_period_s if time_s is None else float(time_s)
+        net = self.network
+        t = self.time + net.sample_period_s if time_s is None else float(time_s)
         # the batch features of this sample after the previous one: one definition of inputs
         past = [] if self._prev is None else [self._prev]
         t_, v_, r_ = (np.array(col, float) for col in zip(*past, (t, v_sma, r_sma),
                                                               strict=True))
-        x = self.model.normalise(lstm_features(t_, v_, r_)[-1])
+        x = net.normalise(lstm_features(t_, v_, r_)[-1])
         # the first sample is fed settle + 1 times, as the batch estimator pads the run
-        x = np.repeat(x[None], 1 + (self.model.settle if self._prev is None else 0), axis=0)
-        self.model.network.eval()
+        x = np.repeat(x[None], 1 + (net.settle if self._prev is None else 0), axis=0)
+        net.network.eval()
         with torch.no_grad():
-            y, self._state = self.model.network(
-                torch.as_tensor(x[None], dtype=torch.float32), self._state)
+            y, self._state = net.network(torch.as_tensor(x[None], dtype=torch.float32),
+                                         self._state)
         self._prev = (t, float(v_sma), float(r_sma))
         self.time = t
-        out = float(y[0, -1]) * self.model.target_std + self.model.target_mean
-        return self._nan_estimate(t, out)
+        self._last = float(y[0, -1]) * net.target_std + net.target_mean
+        return self._estimate(t, self._last)
 
     def _check_run(self, run: RunData, source: str) -> None:
-        if run.system != self.model.system:
+        net = self.network
+        if run.system != net.system:
             raise InputError(source, "rig.system",
-                             f"the model was trained for the {self.model.system}, the run is "
+                             f"the model was trained for the {net.system}, the run is "
                              f"a {run.system} run")
         t = run.frame.time_s.to_numpy(float)
         if len(t) > 1:
             dt = float(np.median(np.diff(t)))
-            if abs(dt - self.model.sample_period_s) > 0.01 * self.model.sample_period_s:
+            if abs(dt - net.sample_period_s) > 0.01 * net.sample_period_s:
                 raise InputError(source, "time_s",
                                  f"sample period {dt:g} s, the model was trained at "
-                                 f"{self.model.sample_period_s:g} s")
+                                 f"{net.sample_period_s:g} s")
 
     def filter(self, run: RunData, source: str = "run") -> Iterator[StepEstimate]:
         run = run.without_truth()  # the network sees what the filters see
@@ -358,9 +388,10 @@ class LSTMEstimator:
         run_features(run, source)  # validates the inputs
         f = run.frame
         self.reset()
+        self._ready = True
         for t, v, r in zip(f.time_s.to_numpy(float), f.v_sma_V.to_numpy(float),
                            f.r_sma_ohm.to_numpy(float), strict=True):
-            yield self.step(v, r, t)
+            yield self.feed(v, r, t)
 
     def run(self, run: RunData, source: str = "run") -> EstimateResult:
         """Batch: one pass of the network over the whole run (what ``filter`` gives too)."""
@@ -368,18 +399,17 @@ class LSTMEstimator:
         self._check_run(run, source)
         x = run_features(run, source)
         t0 = time.perf_counter()
-        y = self.model.predict(x)
+        y = self.network.predict(x)
         seconds = time.perf_counter() - t0
         frame = pd.DataFrame({"time_s": run.frame.time_s.to_numpy(float),
-                              self.model.output_column: y})
+                              self.network.output_column: y})
         return EstimateResult(frame, self.name, seconds, self.describe())
 
     def describe(self) -> dict:
-        info = self.model.info
-        return {"estimator": self.name, "system": self.model.system,
-                "hidden": self.model.hidden, "layers": self.model.layers,
-                "training_cases": info.get("training_cases"),
-                "package_version_trained": info.get("package_version")}
+        net = self.network
+        return {"estimator": self.name, "system": net.system, "hidden": net.hidden,
+                "layers": net.layers, "training_cases": net.info.get("training_cases"),
+                "package_version_trained": net.info.get("package_version")}
 
 
 # -- training -----------------------------------------------------------------------------------
@@ -450,7 +480,7 @@ def train_lstm(data: TrainingData, system: str, config: TrainingConfig = Trainin
     """
     torch = require_torch()
     if config.epochs < 1:
-        raise InputError("--epochs", None, f"must be >= 1, got {config.epochs}")
+        raise InputError("epochs", None, f"must be >= 1, got {config.epochs}")
     torch.manual_seed(config.seed)
     torch.use_deterministic_algorithms(True)
     rng = np.random.default_rng(config.seed)

@@ -37,14 +37,11 @@ from numba import njit
 
 from .. import thermal
 from ..errors import InputError
-from ..experiments.measurement import resistance_variance
 from ..material import kernels as K
+from ..sensors import resistance_variance
+from ..systems import Actuator, SystemSpec, spec_of, system_spec
 from ..systems import coupled as W
 from ..systems.coupled import INPUT_WIRE
-from ..systems.manipulator import Manipulator
-from ..systems.vwire import VWireActuator
-
-SYSTEMS = {"v-wire": VWireActuator, "manipulator": Manipulator}
 
 PURE_SNAP = 0.02
 # The estimators' process model needs far less precision than the simulated truth: its
@@ -98,7 +95,7 @@ def reconstruct(p, q, s_ref, temp, sigma, out, snap=PURE_SNAP):
     out[K.S_EPS] = eps
     out[K.S_T] = temp
     out[W.W_X] = x
-    if q[W.Q_KIND] == W.KIND_MANIPULATOR and step_dt > 0.0:
+    if q[W.Q_KIND] == W.KIND_DYNAMIC and step_dt > 0.0:
         out[W.W_VEL], out[W.W_ACC] = W.newmark(x, xp, vp, ap, step_dt)[:2]
     out[W.W_R] = W.resistance(q, xi, temp, eps)[0]
     return out
@@ -154,10 +151,10 @@ def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
 
 @dataclass(frozen=True)
 class FilterModel:
-    """What every estimator is built from (never from truth columns): the actuator (V-wire
-    or manipulator) with its nominal preset, the sample period and the divider."""
+    """What every estimator is built from (never from truth columns): the actuator of a
+    registered system with its nominal preset, the sample period and the divider."""
 
-    actuator: VWireActuator | Manipulator
+    actuator: Actuator
     dt: float
     r0: float
     v_total_noise: float
@@ -178,17 +175,22 @@ class FilterModel:
         return self.actuator.initial_state
 
     @property
+    def spec(self) -> SystemSpec:
+        """The registered system of the actuator."""
+        return spec_of(self.actuator)
+
+    @property
     def system(self) -> str:
-        return "manipulator" if isinstance(self.actuator, Manipulator) else "v-wire"
+        return self.spec.name
 
     @property
     def output_column(self) -> str:
-        """The estimate table's name for the output: δ [m] or the link angle θ [rad]."""
-        return "theta_rad" if self.system == "manipulator" else "delta_m"
+        """The estimate table's name for the output: ``delta_m``, ``theta_rad``, ..."""
+        return self.spec.coordinate.column
 
     @property
     def prior_column(self) -> str:
-        return "theta_prior_rad" if self.system == "manipulator" else "delta_prior_m"
+        return self.spec.coordinate.prior_column
 
     @property
     def h_nominal(self) -> float:
@@ -262,7 +264,7 @@ class FilterModel:
         if rate is None:
             raise InputError(source, "rig.sample_rate_Hz", "missing value")
         r0 = rig.get("series_resistor_ohm", 5.0)
-        act = SYSTEMS[system].from_preset(
+        act = system_spec(system).actuator.from_preset(
             preset, ambient_temperature=rig.get("ambient_temperature_K"), series_resistor=r0,
             model=rig.get("model") or "modified", hardening=rig.get("hardening"),
             yield_function=rig.get("yield"), tolerances=FILTER_TOLERANCES)

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..errors import InputError, SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as W
 from .base import Estimator, StepEstimate
@@ -43,6 +44,22 @@ from .gaussian import LOG_2PI
 from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
 from .model import FilterModel, measured_resistance, reconstruct, step_state
 from .resampling import get_resampler
+
+# layout of the packed cooling prior (CoolingPrior.packed), read by the compiled walk
+CP_START = 0  # probability that a fan is proposed to start in a sample (the proposal's)
+CP_STOP = 1  # probability that a running fan stops in a sample
+CP_WALK_OFF = 2  # std of log c per sample, fan off
+CP_WALK_ON = 3  # ... fan on
+CP_OFF_LO = 4  # log bounds of c with the fan off
+CP_OFF_HI = 5
+CP_ON_LO = 6  # ... with a fan
+CP_ON_HI = 7
+CP_START_LO = 8  # log bounds of the c a starting fan draws (log-uniform)
+CP_START_HI = 9
+CP_REVERSION = 10  # per-sample factor of log c's return to 0 with the fan off
+CP_LOG_W_START = 11  # log prior/proposal of a proposed start
+CP_LOG_W_STAY = 12  # ... of staying off
+NCP = 13
 
 
 @dataclass(frozen=True)
@@ -63,16 +80,21 @@ class CoolingPrior:
     proposal_on_rate_per_s: float = 1.0
 
     def packed(self, dt: float) -> np.ndarray:
+        """The prior for a sample period ``dt`` in the layout ``CP_*``."""
         p_on = -math.expm1(-self.on_rate_per_s * dt)
         q_on = max(-math.expm1(-self.proposal_on_rate_per_s * dt), p_on)
-        return np.array([
-            q_on, -math.expm1(-self.off_rate_per_s * dt),
-            self.off_walk, self.on_walk, math.log(self.off_bounds[0]),
-            math.log(self.off_bounds[1]), math.log(self.on_bounds[0]),
-            math.log(self.on_bounds[1]), math.log(self.on_start[0]), math.log(self.on_start[1]),
-            math.exp(-dt / self.reversion_s) if self.reversion_s > 0 else 1.0,
-            math.log(p_on / q_on), math.log1p(-p_on) - math.log1p(-q_on),
-        ])
+        out = np.empty(NCP)
+        out[CP_START] = q_on
+        out[CP_STOP] = -math.expm1(-self.off_rate_per_s * dt)
+        out[CP_WALK_OFF], out[CP_WALK_ON] = self.off_walk, self.on_walk
+        out[CP_OFF_LO], out[CP_OFF_HI] = math.log(self.off_bounds[0]), math.log(self.off_bounds[1])
+        out[CP_ON_LO], out[CP_ON_HI] = math.log(self.on_bounds[0]), math.log(self.on_bounds[1])
+        out[CP_START_LO], out[CP_START_HI] = (math.log(self.on_start[0]),
+                                              math.log(self.on_start[1]))
+        out[CP_REVERSION] = math.exp(-dt / self.reversion_s) if self.reversion_s > 0 else 1.0
+        out[CP_LOG_W_START] = math.log(p_on / q_on)
+        out[CP_LOG_W_STAY] = math.log1p(-p_on) - math.log1p(-q_on)
+        return out
 
 
 @njit(cache=True, inline="always")
@@ -91,35 +113,63 @@ def _reflect(u, lo, hi):
 def cooling_walk(c, regime, prior, z, u_switch, u_start):
     """One step of the switching walk: returns (c, regime, log prior/proposal)."""
     if regime == 0:
-        if u_switch < prior[0]:
-            return math.exp(prior[8] + u_start * (prior[9] - prior[8])), 1, prior[11]
-        u = _reflect(prior[10] * math.log(c) + prior[2] * z, prior[4], prior[5])
-        return math.exp(u), 0, prior[12]
-    if u_switch < prior[1]:
-        return math.exp(_reflect(prior[2] * z, prior[4], prior[5])), 0, 0.0
-    return math.exp(_reflect(math.log(c) + prior[3] * z, prior[6], prior[7])), 1, 0.0
+        if u_switch < prior[CP_START]:
+            log_c = prior[CP_START_LO] + u_start * (prior[CP_START_HI] - prior[CP_START_LO])
+            return math.exp(log_c), 1, prior[CP_LOG_W_START]
+        u = _reflect(prior[CP_REVERSION] * math.log(c) + prior[CP_WALK_OFF] * z,
+                     prior[CP_OFF_LO], prior[CP_OFF_HI])
+        return math.exp(u), 0, prior[CP_LOG_W_STAY]
+    if u_switch < prior[CP_STOP]:
+        return math.exp(_reflect(prior[CP_WALK_OFF] * z, prior[CP_OFF_LO], prior[CP_OFF_HI])), \
+            0, 0.0
+    return math.exp(_reflect(math.log(c) + prior[CP_WALK_ON] * z, prior[CP_ON_LO],
+                             prior[CP_ON_HI])), 1, 0.0
+
+
 LOGLIK_FLOOR = -1e6  # the log-likelihood increment recorded for a sample no particle explains
+# layout of a particle's parameters (the columns of ``pars``): c of h = c (h0 + h1 T²), the
+# cooling regime (0 no fan, 1 a fan), k_A of the austenite resistivity
+PP_C = 0
+PP_REGIME = 1
+PP_KA = 2
+NPP = 3
+# layout of one sample's scalars (``sample``)
+SM_V_SMA = 0  # input: the wire's voltage [V]
+SM_DT = 1  # the step [s]
+SM_R = 2  # the measured R_sma [ohm]
+SM_VAR_R = 3  # its variance [ohm^2]
+SM_WALK_H = 4  # 1: c walks (PF-h), 0: c stays
+NSM = 5
 
 
 @njit(cache=True)
-def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt, noise,
-                        uniforms, q_std, r_meas, var_r, out_states, out_hs, out_regimes,
-                        loglik):
-    """Step every particle, add process noise, rebuild its state and weigh it by R_sma."""
+def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
+                        out_pars, loglik):
+    """Step every particle, add process noise, rebuild its state and weigh it by R_sma.
+
+    ``states`` (N, NW) and ``pars`` (N, NPP) in, ``out_states``/``out_pars`` out; ``noise``
+    (N, 4) standard normals (T, σ, c, k_A), ``uniforms`` (N, 2) (a fan switch, its c);
+    ``q_std``: the process noise of T, σ, (unused), k_A. Returns the number of particles
+    whose step failed (their log-likelihood is -inf)."""
     n = states.shape[0]
     tmp = np.empty(W.NW)
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
+    v_sma, dt, r_meas, var_r = sample[SM_V_SMA], sample[SM_DT], sample[SM_R], sample[SM_VAR_R]
+    walk_h = sample[SM_WALK_H] != 0.0
     log_var = math.log(var_r) + LOG_2PI
     failed = 0
     for i in range(n):
         c_h = math.nan
         correction = 0.0
-        if use_h:
-            c_h, reg, correction = cooling_walk(hs[i], regimes[i], prior, noise[i, 2],
-                                                uniforms[i, 0], uniforms[i, 1])
-            out_hs[i] = c_h
-            out_regimes[i] = reg
+        out_pars[i, PP_C] = pars[i, PP_C]
+        out_pars[i, PP_REGIME] = pars[i, PP_REGIME]
+        out_pars[i, PP_KA] = pars[i, PP_KA]
+        if walk_h:
+            c_h, reg, correction = cooling_walk(pars[i, PP_C], int(pars[i, PP_REGIME]), prior,
+                                                noise[i, 2], uniforms[i, 0], uniforms[i, 1])
+            out_pars[i, PP_C] = c_h
+            out_pars[i, PP_REGIME] = reg
         st = step_state(p, q, states[i], v_sma, c_h, dt, tmp, mat, tan)
         if st < 0:
             for j in range(W.NW):
@@ -131,8 +181,9 @@ def propagate_particles(p, q, states, hs, regimes, kas, use_h, prior, v_sma, dt,
         s_new = tmp[K.S_SIG] + q_std[1] * noise[i, 1]
         reconstruct(p, q, tmp, t_new, s_new, out_states[i])
         if q_std[3] > 0.0:
-            kas[i] = _reflect(kas[i] + q_std[3] * noise[i, 3], KA_BOUNDS[0], KA_BOUNDS[1])
-        r_i = measured_resistance(q, out_states[i], kas[i])
+            out_pars[i, PP_KA] = _reflect(pars[i, PP_KA] + q_std[3] * noise[i, 3], KA_BOUNDS[0],
+                                          KA_BOUNDS[1])
+        r_i = measured_resistance(q, out_states[i], out_pars[i, PP_KA])
         resid = r_meas - r_i
         loglik[i] = correction - 0.5 * (log_var + resid * resid / var_r)
     return failed
@@ -222,10 +273,6 @@ class BootstrapFilter:
         return {"mean": mean, "std": std, "loglik": inc, "ess": ess, "recovered": recovered}
 
 
-# Process noise on T per sample, per system. The manipulator's stroke ends mid-transformation,
-# where 1 K moves the link by about 1.6 deg: a few percent of error in h there is a kelvin or
-# two that the particles must be free to follow from R (tuned on PH-NL and PC-NL natural).
-PROCESS_NOISE_TEMPERATURE_K = {"v-wire": 0.01, "manipulator": 0.2}
 
 
 class ParticleFilter(Estimator):
@@ -239,9 +286,7 @@ class ParticleFilter(Estimator):
                  q_ka: float = 1e-4, estimate_austenite_scale: bool = True,
                  calibrate: bool = True, model_noise_ohm: float | None = 0.2):
         if n_particles < 2:
-            from ..errors import InputError
-
-            raise InputError("--particles", None, f"must be >= 2, got {n_particles}")
+            raise InputError("particles", None, f"must be >= 2, got {n_particles}")
         self.name = "pf-h" if estimate_h else "pf"
         self.estimates_h = estimate_h
         self.n_particles = int(n_particles)
@@ -252,7 +297,8 @@ class ParticleFilter(Estimator):
         with_ka = bool(estimate_austenite_scale)
         self.estimates_ka = with_ka
         if q_temperature is None:
-            q_temperature = PROCESS_NOISE_TEMPERATURE_K[model.system]
+            # per system: the manipulator's stroke needs more (its registry spec says why)
+            q_temperature = model.spec.process_noise_temperature_K
         self.p0_ka = p0_ka if with_ka else 0.0
         self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0])
         self.p0_h = p0_h  # std of the initial factor c
@@ -274,25 +320,44 @@ class ParticleFilter(Estimator):
         for i in range(n):
             reconstruct(m.p, m.q, s0, s0[K.S_T] + sd[0] * z[i, 0], s0[K.S_SIG] + sd[1] * z[i, 1],
                         self.states[i])
-        self.hs = np.ones(n)  # the factors c of h = c (h0 + h1 T²)
+        self.pars = np.zeros((n, NPP))  # c, the regime (no fan), k_A of each particle
+        self.pars[:, PP_C] = 1.0
         if self.estimates_h:
-            self.hs = np.clip(1.0 + self.p0_h * self.rng.standard_normal(n), C_MIN, C_MAX)
-        self.regimes = np.zeros(n, dtype=np.int64)  # 0: no fan, 1: a fan
-        self.kas = np.clip(1.0 + self.p0_ka * self.rng.standard_normal(n), *KA_BOUNDS)
-        self._out_regimes = self.regimes.copy()
+            self.pars[:, PP_C] = np.clip(1.0 + self.p0_h * self.rng.standard_normal(n), C_MIN,
+                                         C_MAX)
+        self.pars[:, PP_KA] = np.clip(1.0 + self.p0_ka * self.rng.standard_normal(n),
+                                      *KA_BOUNDS)
         self.logw = np.zeros(n)
+        # the buffers every step reuses: the spare particle set, draws, the likelihoods
         self._out_states = np.empty_like(self.states)
-        self._out_hs = self.hs.copy()
+        self._out_pars = np.empty_like(self.pars)
+        self._noise = np.empty((n, 4))
+        self._uniforms = np.empty((n, 2))
+        self._sample = np.zeros(NSM)
+        self._sample[SM_DT] = m.dt
+        self._sample[SM_WALK_H] = 1.0 if self.estimates_h else 0.0
         self._loglik = np.empty(n)
         self.recoveries = 0
         self.resamplings = 0
         self.injections = 0
+        self.companion_failures = 0
+        self.companion_failure = ""
         self.time = 0.0
         self._companion = None
         if self.injection_rate > 0:
             from .kalman import EKF
 
             self._companion = EKF(m, estimate_h=False, calibrate=False)
+
+    @property
+    def hs(self) -> np.ndarray:
+        """The factors c of h = c (h0 + h1 T²) of the particles."""
+        return self.pars[:, PP_C]
+
+    @property
+    def kas(self) -> np.ndarray:
+        """The austenite-resistivity scales k_A of the particles."""
+        return self.pars[:, PP_KA]
 
     def _weights(self) -> np.ndarray:
         return normalised(self.logw)
@@ -306,7 +371,7 @@ class ParticleFilter(Estimator):
             mu = float(w @ col)
             return mu, math.sqrt(max(float(w @ (col - mu) ** 2), 0.0))
 
-        d, d_sd = mean_std(s[:, W.W_DELTA])
+        d, d_sd = mean_std(s[:, W.W_X])
         t, t_sd = mean_std(s[:, K.S_T])
         sg, sg_sd = mean_std(s[:, K.S_SIG])
         est = StepEstimate(self.time, d, d_sd, t, t_sd, sg, sg_sd, loglik=loglik,
@@ -316,7 +381,7 @@ class ParticleFilter(Estimator):
             est.h_W_m2K, est.h_std = mean_std(s[:, W.W_H])
         return est
 
-    def current(self) -> StepEstimate:
+    def _current(self) -> StepEstimate:
         return self._estimate()
 
     def _inject(self, w: np.ndarray) -> None:
@@ -337,10 +402,10 @@ class ParticleFilter(Estimator):
         mean_logw = _logsumexp(self.logw) - math.log(n)
         # the parameter k_A is shared by every hypothesis: take it from the posterior
         donors = self.rng.choice(n, size=k, p=w)
-        self.kas[idx] = self.kas[donors]
+        self.pars[idx, PP_KA] = self.pars[donors, PP_KA]
         rebuild_particles(m.p, m.q, ekf.s, draws, idx, self.states)
-        self.hs[idx] = 1.0
-        self.regimes[idx] = 0
+        self.pars[idx, PP_C] = 1.0
+        self.pars[idx, PP_REGIME] = 0.0
         self.logw[idx] = mean_logw
         self.injections += k
 
@@ -349,19 +414,22 @@ class ParticleFilter(Estimator):
         n = self.n_particles
         if self._companion is not None:
             try:
-                self._companion._step(v_sma, r_sma, var_r)
-            except Exception:  # the companion is a helper: without it the PF goes on
+                self._companion.update(v_sma, r_sma, var_r)
+            except SmasenseError as exc:
+                # the companion's model failed: the PF goes on without injections, and
+                # describe() says when and why
+                self.companion_failures += 1
+                self.companion_failure = f"t = {self.time:.4g} s: {exc}"
                 self._companion = None
-        noise = self.rng.standard_normal((n, 4))
-        uniforms = self.rng.random((n, 2))
-        propagate_particles(m.p, m.q, self.states, self.hs, self.regimes, self.kas,
-                            self.estimates_h, self._prior, v_sma, m.dt, noise, uniforms,
-                            self.q_std, r_sma, var_r, self._out_states, self._out_hs,
-                            self._out_regimes, self._loglik)
+        self.rng.standard_normal(out=self._noise)
+        self.rng.random(out=self._uniforms)
+        sample = self._sample
+        sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
+        propagate_particles(m.p, m.q, self.states, self.pars, self._prior, sample, self._noise,
+                            self._uniforms, self.q_std, self._out_states, self._out_pars,
+                            self._loglik)
         self.states, self._out_states = self._out_states, self.states
-        if self.estimates_h:
-            self.hs, self._out_hs = self._out_hs, self.hs
-            self.regimes, self._out_regimes = self._out_regimes, self.regimes
+        self.pars, self._out_pars = self._out_pars, self.pars
         self.logw, inc, ess, recovered = reweight(self.logw, self._loglik)
         if recovered:
             self.recoveries += 1
@@ -369,12 +437,11 @@ class ParticleFilter(Estimator):
         resampled = False
         if ess < self.ess_threshold * n:
             idx = self._resample(w, self.rng)
-            # gather into the spare buffer: no new (N, state) array per resampling
+            # gather into the spare buffers: no new (N, state) array per resampling
             np.take(self.states, idx, axis=0, out=self._out_states)
+            np.take(self.pars, idx, axis=0, out=self._out_pars)
             self.states, self._out_states = self._out_states, self.states
-            self.hs = self.hs[idx]
-            self.regimes = self.regimes[idx]
-            self.kas = self.kas[idx]
+            self.pars, self._out_pars = self._out_pars, self.pars
             self.logw = np.zeros(n)
             resampled = True
             self.resamplings += 1
@@ -393,6 +460,8 @@ class ParticleFilter(Estimator):
                    ess_threshold=self.ess_threshold, seed=self.seed,
                    recoveries=self.recoveries, resamplings=self.resamplings,
                    injection_rate=self.injection_rate, injections=self.injections,
+                   companion_failures=self.companion_failures,
+                   companion_failure=self.companion_failure,
                    process_noise_temperature_K=float(self.q_std[0]),
                    estimates_austenite_scale=self.estimates_ka)
         return out

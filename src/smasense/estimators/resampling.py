@@ -60,5 +60,5 @@ def get_resampler(name: str):
     try:
         return RESAMPLERS[name]
     except KeyError:
-        raise InputError("--resampling", name,
+        raise InputError("resampling", name,
                          f"unknown scheme; valid: {', '.join(RESAMPLERS)}") from None

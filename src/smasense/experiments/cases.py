@@ -37,20 +37,13 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import InputError
+from ..systems import all_systems, system_spec
 from . import protocols
 from .scenario import FAN_LEVELS, FanEvent, Scenario
 
 ROMAN = ("I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX")
 GROUPS = {"peak": ROMAN[0:3], "transient": ROMAN[3:6], "boundary": ROMAN[6:9]}
 DURATIONS_S = (1.0, 3.0, 5.0)
-SYSTEM_TAG = {"L": "v-wire", "NL": "manipulator"}
-PROTOCOLS_OF_SYSTEM = {
-    "L": {"PH": "partial-heating", "PC": "partial-cooling"},
-    "NL": {"PH": "triangular-partial-heating", "PC": "triangular-partial-cooling"},
-}
-PROTOCOL_OF = PROTOCOLS_OF_SYSTEM["L"]
-ROMAN_OF_SYSTEM = {"L": ROMAN, "NL": ROMAN[:6]}
-PRESET_OF_SYSTEM = {"L": "wire-table4.3", "NL": "manipulator-table5.3"}
 NP_CASE = "NP-natural"
 NP_PRESET = "manipulator-np"
 # The virtual wire is not the nominal one: natural convection a few percent off, and a
@@ -62,6 +55,22 @@ TRUTH_OVERRIDES = (
     ("rho_A0_ohm_m", 1.03),
     ("rho_M0_ohm_m", 1.025),
 )
+
+
+def _matrix_systems() -> dict:
+    """The registered systems with a case matrix, by their tag (``L``, ``NL``)."""
+    return {spec.case_tag: spec for spec in all_systems() if spec.case_tag}
+
+
+def case_tags() -> tuple[str, ...]:
+    return tuple(_matrix_systems())
+
+
+def _spec_of_tag(tag: str):
+    specs = _matrix_systems()
+    if tag not in specs:
+        raise InputError("case", tag, f"no case matrix for {tag!r}; valid: {', '.join(specs)}")
+    return specs[tag]
 
 
 def _seed(name: str) -> int:
@@ -77,10 +86,11 @@ def natural_scenario(proto: str, system: str = "L") -> Scenario:
             voltage_protocol="non-proportional",
             voltage_points=tuple(protocols.protocol_points("non-proportional")),
             seed=_seed(NP_CASE), truth_overrides=TRUTH_OVERRIDES)
-    protocol = PROTOCOLS_OF_SYSTEM[system][proto]
+    spec = _spec_of_tag(system)
+    protocol = spec.case_protocols[proto]
     name = f"{proto}-{system}-natural"
     return Scenario(
-        name=name, system=SYSTEM_TAG[system], preset=PRESET_OF_SYSTEM[system],
+        name=name, system=spec.name, preset=spec.default_preset,
         description=f"{protocol} protocol, natural cooling (no fan)",
         voltage_protocol=protocol, voltage_points=tuple(protocols.protocol_points(protocol)),
         seed=_seed(name), truth_overrides=TRUTH_OVERRIDES,
@@ -110,10 +120,14 @@ def anchors(proto: str, system: str = "L") -> dict[str, float]:
 
 
 def case_names(system: str = "L") -> list[str]:
+    """The named cases of a system's matrix (by its tag, name or alias)."""
+    tag = system if system in _matrix_systems() else system_spec(system).case_tag
+    spec = _spec_of_tag(tag)
+    system = tag
     names = []
-    for proto in PROTOCOLS_OF_SYSTEM[system]:
+    for proto in spec.case_protocols:
         names.append(f"{proto}-{system}-natural")
-        for roman in ROMAN_OF_SYSTEM[system]:
+        for roman in spec.case_romans:
             for level in FAN_LEVELS:
                 names.append(f"{proto}-{system}-{roman}-{level}")
     if system == "NL":
@@ -125,7 +139,7 @@ def describe(name: str) -> str:
     if name == NP_CASE:
         return "manipulator at -5.8 deg, non-proportional loading (stress peaks mid-stroke)"
     proto, system, kind, *rest = name.split("-")
-    protocol = PROTOCOLS_OF_SYSTEM[system][proto]
+    protocol = _spec_of_tag(system).case_protocols[proto]
     if kind == "natural":
         return f"{protocol}, natural cooling"
     group = next(g for g, members in GROUPS.items() if kind in members)
@@ -147,8 +161,9 @@ def case_scenario(name: str) -> Scenario:
              "see `smasense cases`")
     if name == NP_CASE:
         return natural_scenario("NP", "NL")
-    if (len(parts) not in (3, 4) or parts[1] not in SYSTEM_TAG
-            or parts[0] not in PROTOCOLS_OF_SYSTEM[parts[1]]):
+    specs = _matrix_systems()
+    if (len(parts) not in (3, 4) or parts[1] not in specs
+            or parts[0] not in specs[parts[1]].case_protocols):
         raise InputError("case", name, f"unknown case; {valid}")
     proto, system = parts[0], parts[1]
     base = natural_scenario(proto, system)
@@ -157,7 +172,7 @@ def case_scenario(name: str) -> Scenario:
             raise InputError("case", name, f"unknown case; {valid}")
         return base
     roman, level = parts[2], parts[3]
-    if roman not in ROMAN_OF_SYSTEM[system] or level not in FAN_LEVELS:
+    if roman not in specs[system].case_romans or level not in FAN_LEVELS:
         raise InputError("case", name, f"unknown case; {valid}")
     group = next(g for g, members in GROUPS.items() if roman in members)
     duration = DURATIONS_S[GROUPS[group].index(roman)]

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..plotting import plt, save_figure
+from ..systems import system_spec
 from .runfile import RunData
 
 LEVEL_NAMES = {1: "low", 2: "medium", 3: "high", 4: "custom"}
@@ -57,9 +58,10 @@ def plot_run(run: RunData, path: str | Path, title: str | None = None,
         ax.plot(t, f.true_r_sma_ohm, color="k", lw=0.8, ls="--", label="true")
     ax.set_ylabel("resistance [Ω]")
     ax = axes[2]
-    angle = "true_theta_rad" in f or "measured_theta_rad" in f
-    col, scale, sensor, label = (("theta_rad", 180.0 / np.pi, "encoder", "link angle θ [°]")
-                                 if angle else ("delta_m", 1e3, "laser", "displacement δ [mm]"))
+    spec = system_spec(run.system)
+    coord = spec.coordinate
+    col, scale, sensor = coord.column, coord.display_scale, spec.sensor_name
+    label = f"{coord.description} [{coord.display_unit}]"
     if f"measured_{col}" in f:
         ax.plot(t, f[f"measured_{col}"] * scale, color="0.5", lw=0.8, label=sensor)
     if f"true_{col}" in f:

@@ -40,6 +40,7 @@ from ..errors import InputError
 from ..fileio import atomic_path, check_finite_frame, check_output, dumps_json
 from ..material.constants import MODELS
 from ..parameters import HARDENING_KINDS, YIELD_KINDS
+from ..systems import all_systems, check_system, system_spec
 
 FORMAT = "smasense-run/1"
 CSV_PREFIX = "# smasense-run: "
@@ -73,12 +74,11 @@ class RunData:
         return RunData(self.frame[keep].copy(), meta)
 
 
-SYSTEMS = ("v-wire", "manipulator")
 MIN_RATE_HZ, MAX_RATE_HZ = 1e-3, 1e6  # a DAQ's sample rate
 # The metadata an estimator may use (docs/decisions.md, D21): validated before use; keys a
 # later version adds are ignored.
 RIG_META_SPEC = S.Table({
-    "system": S.string(SYSTEMS, default="v-wire"),
+    "system": S.Field("string", default="v-wire", check=check_system),
     "preset": S.string(),
     "preset_values": S.Field("any", check=lambda v: None if isinstance(v, dict)
                              else "must be a table of preset key = value"),
@@ -130,14 +130,14 @@ def check_preset_values(rig: dict[str, Any], source: str):
                               f"{source}: rig.preset_values")
 
 
-def _check_suffix(path: Path, option: str = "--out") -> str:
+def _check_suffix(path: Path, option: str = "out") -> str:
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise InputError(option, str(path), "must end in .csv or .parquet")
     return suffix
 
 
-def check_run_output(path: str | Path, inputs=(), option: str = "--out") -> Path:
+def check_run_output(path: str | Path, inputs=(), option: str = "out") -> Path:
     """A run or estimate file to write: its suffix, not an input, writable (before work)."""
     return check_output(path, option, inputs, suffixes=SUFFIXES)
 
@@ -360,19 +360,26 @@ UNITS = {
     "angle": {"rad": 1.0, "deg": math.pi / 180.0},
     "force": {"N": 1.0, "mN": 1e-3},
 }
-MAPPED = {
-    # run column: (mapping key, quantity, required)
+BASE_MAPPED = {
+    # run column: (mapping key, quantity, required); every system's rig has these
     "time_s": ("time", "time", True),
     "v_total_V": ("v_total", "voltage", True),
     "v_r0_V": ("v_r0", "voltage", True),
-    "measured_delta_m": ("displacement", "length", False),
     "measured_temperature_K": ("temperature", "temperature", False),
-    "measured_theta_rad": ("angle", "angle", False),  # the manipulator's encoder, absolute
-    "measured_force_N": ("force", "force", False),
 }
 DEFAULT_UNIT = {"time": "s", "voltage": "V", "length": "m", "temperature": "K", "angle": "rad",
                 "force": "N"}
 FORMATS = ("csv", "parquet", "tdms")
+
+
+def mapped_columns(system: str | None = None) -> dict[str, tuple[str, str, bool]]:
+    """The run columns a column mapping may fill, with their roles: the rig's channels and
+    the sensors of ``system`` (of every registered system if None)."""
+    out = dict(BASE_MAPPED)
+    for spec in ([system_spec(system)] if system else all_systems()):
+        for role, (column, quantity) in spec.sensor_roles.items():
+            out[column] = (role, quantity, False)
+    return out
 
 
 def _column_spec(quantity: str, required: bool) -> S.Field:
@@ -382,24 +389,29 @@ def _column_spec(quantity: str, required: bool) -> S.Field:
                    required=required)
 
 
-MAPPING_SPEC = S.Table({
-    "source": S.table(S.Table({"format": S.string(FORMATS), "group": S.string()}), default={}),
-    "columns": S.table(S.Table({role: _column_spec(quantity, required)
-                                for role, quantity, required in MAPPED.values()}),
-                       required=True),
-    "rig": S.table(S.Table({
-        "system": S.string(SYSTEMS, default="v-wire"),
-        "preset": S.string(),
-        "model": S.string(MODELS),
-        "hardening": S.string(HARDENING_KINDS),
-        "yield": S.string(YIELD_KINDS),
-        "series_resistor_ohm": S.number(1e-3, 1e6, default=5.0),
-        "ambient_temperature_K": S.number(200.0, 450.0),
-        "v_total_noise_V": S.number(0.0, 10.0),
-        "v_r0_noise_V": S.number(0.0, 10.0),
-    }), default={}),
-})
-MAPPING_TABLES = MAPPING_SPEC.keys_
+def mapping_spec() -> S.Table:
+    """The schema of a column mapping (its column roles come from the registered systems)."""
+    return S.Table({
+        "source": S.table(S.Table({"format": S.string(FORMATS), "group": S.string()}),
+                          default={}),
+        "columns": S.table(S.Table({role: _column_spec(quantity, required)
+                                    for role, quantity, required in mapped_columns().values()}),
+                           required=True),
+        "rig": S.table(S.Table({
+            "system": S.Field("string", default="v-wire", check=check_system),
+            "preset": S.string(),
+            "model": S.string(MODELS),
+            "hardening": S.string(HARDENING_KINDS),
+            "yield": S.string(YIELD_KINDS),
+            "series_resistor_ohm": S.number(1e-3, 1e6, default=5.0),
+            "ambient_temperature_K": S.number(200.0, 450.0),
+            "v_total_noise_V": S.number(0.0, 10.0),
+            "v_r0_noise_V": S.number(0.0, 10.0),
+        }), default={}),
+    })
+
+
+MAPPING_TABLES = ("source", "columns", "rig")
 
 
 def _to_si(values: np.ndarray, quantity: str, unit: str) -> np.ndarray:
@@ -417,8 +429,15 @@ def load_mapping(path: str | Path) -> dict[str, Any]:
     shipped name, or a path relative to the mapping's folder)."""
     path = Path(path)
     src = str(path)
-    data = MAPPING_SPEC.read(S.read_toml(path, "mapping file"), src)
+    data = mapping_spec().read(S.read_toml(path, "mapping file"), src)
     rig = data["rig"]
+    rig["system"] = system_spec(rig["system"]).name
+    mapped = mapped_columns(rig["system"])
+    roles = {role for role, _, _ in mapped.values()}
+    for role in data["columns"]:
+        if role not in roles:
+            raise InputError(src, f"columns.{role}", f"the {rig['system']} rig has no such "
+                             f"channel; valid: {', '.join(sorted(roles))}")
     if "preset" in rig:
         from ..parameters import load_preset, shipped_preset_names
 
@@ -513,7 +532,10 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
     columns = _read_columns(path, fmt, mapping.get("source", {}).get("group"))
     out: dict[str, np.ndarray] = {}
     spec = mapping["columns"]
-    for run_col, (role, quantity, _) in MAPPED.items():
+    rig = mapping.get("rig", {})
+    system = system_spec(rig.get("system", "v-wire"), f"{msrc}: rig.system")
+    mapped = mapped_columns(system.name)
+    for run_col, (role, quantity, _) in mapped.items():
         if role not in spec:
             continue
         name = spec[role]["name"]
@@ -528,21 +550,20 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
     lengths = {len(v) for v in out.values()}
     if len(lengths) != 1:
         raise InputError(str(path), None, "mapped columns differ in length")
-    rig = mapping.get("rig", {})
     r0 = float(rig.get("series_resistor_ohm", 5.0))
     frame = pd.DataFrame(out)
     frame["v_sma_V"] = frame["v_total_V"] - frame["v_r0_V"]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         frame["r_sma_ohm"] = r0 * frame["v_sma_V"] / frame["v_r0_V"]
     order = [c for c in ("time_s", "v_total_V", "v_r0_V", "v_sma_V", "r_sma_ohm",
-                         "measured_delta_m", "measured_theta_rad", "measured_force_N",
-                         "measured_temperature_K") if c in frame]
+                         *[c for c in mapped if c not in BASE_MAPPED], "measured_temperature_K")
+             if c in frame]
     frame = frame[order]
     try:
         validate_run_frame(frame, str(path))
     except InputError as exc:
-        if exc.field in MAPPED:  # name the user's column as well as the run's
-            field = f"{spec[MAPPED[exc.field][0]]['name']} ({exc.field})"
+        if exc.field in mapped:  # name the user's column as well as the run's
+            field = f"{spec[mapped[exc.field][0]]['name']} ({exc.field})"
             raise InputError(str(path), field, exc.problem) from None
         raise
     dt = np.diff(frame["time_s"].to_numpy())
@@ -551,17 +572,15 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
         raise InputError(str(path), f"{spec['time']['name']} (time_s)",
                          f"{rate:.3g} samples per second is not a DAQ's rate (expected "
                          f"{MIN_RATE_HZ:g}-{MAX_RATE_HZ:g} Hz; is the unit right?)")
-    system = rig.get("system", "v-wire")
-    default_preset = "manipulator-table5.3" if system == "manipulator" else "wire-table4.3"
     if "preset_values" not in rig:
         from ..parameters import load_preset
 
-        preset = load_preset(rig.get("preset", default_preset))
+        preset = load_preset(rig.get("preset", system.default_preset))
         preset_name, preset_values = preset.name, dict(preset.values)
     else:
         preset_name, preset_values = rig["preset"], rig["preset_values"]
     rig_meta = {
-        "system": system,
+        "system": system.name,
         "preset": preset_name,
         "preset_values": preset_values,
         "model": rig.get("model", "modified"),

@@ -3,7 +3,7 @@
 ```toml
 [scenario]
 name = "my-run"
-system = "v-wire"               # the spring-biased V-wire (Chs 3-4) or "manipulator" (Ch. 5)
+system = "v-wire"               # a registered system: "v-wire" (Chs 3-4), "manipulator" (Ch. 5)
 preset = "wire-table4.3"        # shipped name or path (default: manipulator-table5.3 for it)
 duration_s = 200.0              # default: the end of the voltage profile
 time_step_s = 0.01              # simulation step of the truth
@@ -44,10 +44,9 @@ from .. import schema as S
 from ..errors import InputError
 from ..material.constants import MODELS
 from ..parameters import HARDENING_KINDS, SCHEMA, YIELD_KINDS
+from ..systems import check_system, system_spec
 from . import protocols
 
-SYSTEMS = ("v-wire", "manipulator")
-DEFAULT_PRESETS = {"v-wire": "wire-table4.3", "manipulator": "manipulator-table5.3"}
 FAN_LEVELS = ("low", "medium", "high")
 FAN_LEVEL_CODE = {"off": 0, "low": 1, "medium": 2, "high": 3, "custom": 4}
 # fan speeds at 4, 8 and 12 V (Sec. 4.7); the air speed at the wire scales with rpm
@@ -178,7 +177,7 @@ MAX_FAN_EVENTS = 10_000
 SCENARIO_SPEC = S.Table({
     "name": S.string(),
     "description": S.string(),
-    "system": S.string(SYSTEMS, default="v-wire"),
+    "system": S.Field("string", default="v-wire", check=check_system),
     "preset": S.string(),
     "model": S.string(MODELS, default="modified"),
     "hardening": S.string(HARDENING_KINDS),
@@ -347,7 +346,8 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
     if "scenario" not in data:
         raise InputError(source, "[scenario]", "missing table")
     head = SCENARIO_SPEC.read(data["scenario"], source, "scenario")
-    system = head["system"]
+    spec = system_spec(head["system"])
+    system = spec.name
     time_step, rate = head["time_step_s"], head["sample_rate_Hz"]
     ratio = 1.0 / (rate * time_step)
     if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
@@ -364,7 +364,7 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
     fm = FAN_MODEL_SPEC.read(data.get("fan_model", {}), source, "fan_model")
     return Scenario(
         name=head.get("name", Path(source).stem), description=head.get("description", ""),
-        system=system, preset=head.get("preset", DEFAULT_PRESETS[system]), model=head["model"],
+        system=system, preset=head.get("preset", spec.default_preset), model=head["model"],
         hardening=head.get("hardening"), yield_function=head.get("yield"),
         voltage_protocol=protocol, voltage_points=tuple(points), duration_s=duration,
         time_step_s=time_step, sample_rate_Hz=rate,

@@ -11,11 +11,10 @@ from .. import __version__
 from ..errors import InputError
 from ..material import kernels as K
 from ..parameters import load_preset
+from ..sensors import first_order_lag
+from ..systems import Actuator, system_spec
 from ..systems import coupled as W
-from ..systems.manipulator import Manipulator
-from ..systems.vwire import VWireActuator
 from . import protocols
-from .measurement import first_order_lag, measure, measure_manipulator
 from .runfile import FORMAT, RunData
 from .scenario import FAN_LEVEL_CODE, Scenario
 
@@ -49,12 +48,9 @@ def truth_preset(scenario: Scenario):
     return base.with_overrides(changed, where=f"truth_overrides of {scenario.name}")
 
 
-SYSTEM_CLASSES = {"v-wire": VWireActuator, "manipulator": Manipulator}
-
-
-def build_actuator(scenario: Scenario, truth: bool) -> VWireActuator | Manipulator:
+def build_actuator(scenario: Scenario, truth: bool) -> Actuator:
     preset = truth_preset(scenario) if truth else load_preset(scenario.preset)
-    return SYSTEM_CLASSES[scenario.system].from_preset(
+    return system_spec(scenario.system).actuator.from_preset(
         preset, ambient_temperature=scenario.ambient_temperature_K,
         series_resistor=scenario.rig.series_resistor_ohm, model=scenario.model,
         hardening=scenario.hardening, yield_function=scenario.yield_function)
@@ -80,8 +76,7 @@ def fan_schedule(scenario: Scenario, times: np.ndarray) -> tuple[np.ndarray, np.
     return speed, level
 
 
-def simulate_truth(scenario: Scenario,
-                   actuator: VWireActuator | Manipulator | None = None) -> Truth:
+def simulate_truth(scenario: Scenario, actuator: Actuator | None = None) -> Truth:
     actuator = actuator or build_actuator(scenario, truth=True)
     dt = scenario.time_step_s
     n = int(round(scenario.end_s / dt))
@@ -106,19 +101,17 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
                                   scenario.rig.thermocouple_time_constant_s)
     rng = np.random.default_rng(scenario.seed)
     nominal_q = build_actuator(scenario, truth=False).q
-    if scenario.system == "manipulator":
-        force = s[idx, K.S_SIG] * actuator.q[W.Q_AREA]
-        cols = measure_manipulator(scenario.rig, rng, truth.v_total[idx], s[idx, W.W_R],
-                                   s[idx, W.W_X], float(s[0, W.W_X]), force,
-                                   scenario.sample_rate_Hz)
-        frame = pd.DataFrame({"time_s": truth.time_s[idx], **cols})
-        frame["true_theta_rad"] = s[idx, W.W_X]
-        frame["true_force_N"] = force
-    else:
-        cols = measure(scenario.rig, rng, truth.v_total[idx], s[idx, W.W_R], s[idx, W.W_X],
-                       temp_lagged[idx], scenario.sample_rate_Hz)
-        frame = pd.DataFrame({"time_s": truth.time_s[idx], **cols})
-        frame["true_delta_m"] = s[idx, W.W_X]
+    spec = system_spec(scenario.system)
+    sampled = {"v_total": truth.v_total[idx], "r": s[idx, W.W_R], "x": s[idx, W.W_X],
+               "x0": float(s[0, W.W_X]), "temperature_lagged": temp_lagged[idx],
+               "stress": s[idx, K.S_SIG], "area": float(actuator.q[W.Q_AREA]),
+               "sample_rate_Hz": scenario.sample_rate_Hz}
+    frame = pd.DataFrame({"time_s": truth.time_s[idx],
+                          **spec.measure(scenario.rig, rng, sampled)})
+    frame[spec.coordinate.truth_column] = s[idx, W.W_X]
+    if spec.extra_truth is not None:
+        for col, values in spec.extra_truth(s[idx], actuator).items():
+            frame[col] = values
     bad = ~np.isfinite(frame["r_sma_ohm"].to_numpy())
     if bad.any():
         # the supply is so low that V_r drowns in the channel's noise (D20)
@@ -136,7 +129,6 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
     frame["true_power_W"] = s[idx, W.W_POWER]
     frame["true_air_speed_m_per_s"] = truth.air_speed[idx]
     frame["fan_level"] = truth.fan_level[idx]
-    actuator_q = nominal_q
     rig = {
         "system": scenario.system,
         "preset": nominal.name,
@@ -145,7 +137,7 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
         "hardening": scenario.hardening,
         "yield": scenario.yield_function,
         "series_resistor_ohm": scenario.rig.series_resistor_ohm,
-        "ambient_temperature_K": float(actuator_q[W.Q_TA]),
+        "ambient_temperature_K": float(nominal_q[W.Q_TA]),
         "sample_rate_Hz": scenario.sample_rate_Hz,
         "v_total_noise_V": scenario.rig.v_total_noise_V,
         "v_r0_noise_V": scenario.rig.v_r0_noise_V,

@@ -240,35 +240,37 @@ def resolve_options(
 ) -> tuple[str, str, str]:
     """Check and complete the (model, hardening, yield) choice; errors name the option."""
     if model not in MODELS:
-        raise ParameterError("--model", model, f"unknown model; valid: {', '.join(MODELS)}")
+        raise ParameterError("model", model, f"unknown model; valid: {', '.join(MODELS)}")
     if hardening is not None and hardening not in HARDENING_KINDS:
         raise ParameterError(
-            "--hardening", hardening, f"unknown hardening; valid: {', '.join(HARDENING_KINDS)}"
+            "hardening", hardening, f"unknown hardening; valid: {', '.join(HARDENING_KINDS)}"
         )
     if yield_function is not None and yield_function not in YIELD_KINDS:
         raise ParameterError(
-            "--yield", yield_function, f"unknown yield threshold; valid: {', '.join(YIELD_KINDS)}"
+            "yield_function", yield_function,
+            f"unknown yield threshold; valid: {', '.join(YIELD_KINDS)}"
         )
     if model == "boyd-lagoudas":
         if yield_function not in (None, "constant"):
             raise ParameterError(
-                "--yield", yield_function,
-                "the original Boyd-Lagoudas model has a constant threshold; use --model "
-                "modified for linear or exponential",
+                "yield_function", yield_function,
+                "the original Boyd-Lagoudas model has a constant threshold; the modified "
+                "model has the linear and exponential ones",
             )
         return model, hardening or "polynomial", "constant"
     if model == "branco":
         if yield_function is not None:
             raise ParameterError(
-                "--yield", yield_function,
-                "the Branco et al. reconstruction has its own threshold; --yield applies to "
-                "--model modified",
+                "yield_function", yield_function,
+                "the Branco et al. reconstruction has its own threshold; a yield function "
+                "applies to the modified model",
             )
         return model, hardening or preset.get("hardening", "cosine"), "branco"
     yf = yield_function or preset.get("yield_function", "exponential")
     if yf == "constant":
         raise ParameterError(
-            "--yield", yf, "a constant threshold is the original model: use --model boyd-lagoudas"
+            "yield_function", yf,
+            "a constant threshold is the original model: the model boyd-lagoudas"
         )
     return model, hardening or preset.get("hardening", "cosine"), yf
 

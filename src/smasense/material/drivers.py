@@ -37,23 +37,23 @@ def _align(drive: Sequence[float], temps: Sequence[float], steps: int, drive_nam
     drive = [float(x) for x in drive]
     temps = [float(x) for x in temps]
     if not drive:
-        raise InputError(f"--{drive_name}-path", None, "needs at least one value")
+        raise InputError(f"{drive_name}_points", None, "needs at least one value")
     if not temps:
-        raise InputError("--temperature-path", None, "needs at least one value")
+        raise InputError("temperature", None, "needs at least one value")
     if steps < 1:
-        raise InputError("--steps-per-segment", None, f"must be >= 1, got {steps}")
+        raise InputError("steps_per_segment", None, f"must be >= 1, got {steps}")
     if any(t <= 0 or not np.isfinite(t) for t in temps):
-        raise InputError("--temperature-path", None, "temperatures must be finite and > 0 K")
+        raise InputError("temperature", None, "temperatures must be finite and > 0 K")
     if any(not np.isfinite(x) for x in drive):
-        raise InputError(f"--{drive_name}-path", None, "values must be finite")
+        raise InputError(f"{drive_name}_points", None, "values must be finite")
     if len(drive) > 1 and len(temps) > 1 and len(drive) != len(temps):
         raise InputError(
-            "--temperature-path", None,
+            "temperature", None,
             f"has {len(temps)} points but the {drive_name} path has {len(drive)}; give the "
             "same number of turning points, or a single value to hold",
         )
     if len(drive) == 1 and len(temps) == 1:
-        raise InputError(f"--{drive_name}-path", None, "a path needs at least two points")
+        raise InputError(f"{drive_name}_points", None, "a path needs at least two points")
     n_seg = max(len(drive), len(temps)) - 1
     drive_pts = drive if len(drive) > 1 else drive * (n_seg + 1)
     temp_pts = temps if len(temps) > 1 else temps * (n_seg + 1)

@@ -29,6 +29,7 @@ from ..errors import InputError
 from ..fileio import atomic_path, write_text_atomic
 from ..progress import track
 from . import ch2, ch3, ch4, ch5, ch6, flexinol
+from .common import Reproduction
 from .grid import TaskStore, default_workers, grid_backend, run_grid
 
 CHAPTER_TITLES = {
@@ -66,7 +67,7 @@ def _client(scheduler: str | None, workers: int):
         try:
             return Client(scheduler, timeout="20s"), None
         except Exception as exc:
-            raise InputError("--scheduler", scheduler, f"cannot connect ({exc})") from None
+            raise InputError("scheduler", scheduler, f"cannot connect ({exc})") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            dashboard_address=":0")
     return Client(cluster), cluster
@@ -77,8 +78,7 @@ def _train_networks(client, out: Path, quick: bool, epochs: int | None, seed: in
     """Train the missing networks of Ch. 6 on the cluster; write each as it completes."""
     from dask.distributed import as_completed
 
-    todo = [(s, opt) for s, opt, _ in ch6.SYSTEMS
-            if not (out / "ch6" / f"lstm_{opt}.pt").is_file()]
+    todo = [(s, s) for s, _ in ch6.SYSTEMS if not (out / "ch6" / f"lstm_{s}.pt").is_file()]
     if not todo:
         return
     futures = {client.submit(ch6.train_network, s, quick, epochs, seed, key=f"train-{opt}",
@@ -97,7 +97,7 @@ def _train_networks(client, out: Path, quick: bool, epochs: int | None, seed: in
 def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                   workers: int | None = None, quick: bool = False,
                   particles: int | None = None, data_dir: str | Path | None = None,
-                  chapters: tuple[str, ...] | None = None, command: str = "") -> list[str]:
+                  chapters: tuple[str, ...] | None = None, command: str = "") -> Reproduction:
     """Every chapter (or those named in ``chapters``), then the report."""
     out = Path(out_dir)
     names = tuple(chapters or CHAPTER_TITLES)
@@ -146,7 +146,7 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                     outcome.skipped = f"no measurements at {data_dir} (--data)"
                 else:
                     try:
-                        outcome.lines = runners[name]()
+                        outcome.lines = list(runners[name]().lines())
                     except Exception as exc:  # reported; the other chapters still run
                         outcome.error = f"{type(exc).__name__}: {exc}"
                         outcome.lines = traceback.format_exc(limit=3).splitlines()
@@ -163,8 +163,7 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
     where = scheduler or f"a local cluster of {workers} worker processes"
     report_md, report_html = write_report(out, outcomes, failures, summary, command, where,
                                           seconds, quick)
-    lines = [f"wrote {report_md}", f"wrote {report_html}",
-             f"  tasks: {summary['computed']} computed, {summary['reused']} from earlier runs, "
+    lines = [f"  tasks: {summary['computed']} computed, {summary['reused']} from earlier runs, "
              f"{summary['failed']} failed ({seconds:.0f} s on {where})"]
     for key, err in failures:
         lines.append(f"  FAILED task {key}: {err}")
@@ -173,7 +172,7 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
             lines.append(f"  FAILED {o.name}: {o.error}")
         elif o.skipped:
             lines.append(f"  skipped {o.name}: {o.skipped}")
-    return lines
+    return Reproduction("all", out, [report_md, report_html], lines, {}, seconds)
 
 
 # -- the report --------------------------------------------------------------------------

@@ -14,6 +14,7 @@ and exponential Y_f). Fig. 2.5 uses the cosine hardening for all three, as the s
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -21,7 +22,7 @@ import pandas as pd
 from ..material import Material, run_strain_path
 from ..plotting import plt, save_figure
 from ..progress import track
-from .common import write_table
+from .common import Reproduction, write_table
 
 PRESET = "branco-table2.1"
 TEMPERATURE_K = 295.0
@@ -82,8 +83,9 @@ def _figure(models, case: str, steps: int, title: str, rows: list, figure: str):
     return fig
 
 
-def reproduce_ch2(out_dir: str | Path, steps_per_segment: int = 600) -> list[str]:
+def reproduce_ch2(out_dir: str | Path, steps_per_segment: int = 600) -> Reproduction:
     """Write Figs 2.3, 2.4 a/b, 2.5 a/b, gamma_effect.png and the start-stress table."""
+    t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -143,9 +145,10 @@ def reproduce_ch2(out_dir: str | Path, steps_per_segment: int = 600) -> list[str
     )
     written += write_table(table, out, "table_start_stress",
                            "Transformation start stress after each reversal", note=note)
-    lines = [f"wrote {p}" for p in written]
+    summary: list[str] = []
     minor = table[(table.loop == "minor") & (table.figure == "fig2_5a")]
     for r in minor.itertuples():
-        lines.append(f"  case a, {r.model:<36} minor-loop {r.branch} start at "
+        summary.append(f"  case a, {r.model:<36} minor-loop {r.branch} start at "
                      f"{r.start_stress_MPa:7.2f} MPa (phase diagram {r.phase_diagram_MPa:.2f})")
-    return lines
+    return Reproduction('ch2', out, written, summary, {"start_stress": table},
+                        time.perf_counter() - t_start)

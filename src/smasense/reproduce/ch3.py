@@ -30,7 +30,7 @@ from ..estimators.model import step_state
 from ..experiments import run_scenario
 from ..experiments.scenario import scenario_from_dict
 from ..plotting import plt, save_figure
-from .common import write_table
+from .common import Reproduction, write_table
 
 PRESET = "wire-table3.2"
 TRUTH_STEP_S = 0.01
@@ -76,7 +76,8 @@ def open_loop_delta(model: FilterModel, v_sma: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-def reproduce_ch3(out_dir: str | Path, seed: int = 3) -> list[str]:
+def reproduce_ch3(out_dir: str | Path, seed: int = 3) -> Reproduction:
+    t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = run_scenario(scenario(seed), command="smasense reproduce ch3")
@@ -142,8 +143,9 @@ def reproduce_ch3(out_dir: str | Path, seed: int = 3) -> list[str]:
     save_figure(fig, target)
     written.append(target)
 
-    lines = [f"wrote {p}" for p in written]
+    summary: list[str] = []
     for r in rows:
-        lines.append(f"  {r['estimator']:10s} {r['estimate']:18s} RMS {r['rms_pct']:.2f} % "
+        summary.append(f"  {r['estimator']:10s} {r['estimate']:18s} RMS {r['rms_pct']:.2f} % "
                      f"max {r['max_pct']:.2f} % of δ_max")
-    return lines
+    return Reproduction('ch3', out, written, summary, {"validation": table},
+                        time.perf_counter() - t_start)

@@ -11,24 +11,22 @@ root, docs/decisions.md D1) are shown beside ours where it gives them.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ..estimators import estimator_label
 from ..experiments import case_names, case_scenario, run_scenario
 from ..experiments.cases import DURATIONS_S, GROUPS, ROMAN
-from .common import plot_cases, write_case_tables, write_table
+from .common import Reproduction, plot_cases, write_case_tables, write_table
 from .grid import PF_PARTICLES, EstimationJob, run_grid
 from .study_values import study_value
 
 ESTIMATORS = ("ekf", "pf", "ekf-h", "pf-h", "ukf-h")
 QUICK_CASES = ("PH-L-natural", "PC-L-natural", "PH-L-II-medium", "PC-L-V-high")
 QUICK_PARTICLES = 1000
-LABEL = {"ekf": "EKF", "pf": "PF", "ekf-h": "EKF-h", "pf-h": "PF-h", "ukf-h": "UKF-h",
-         "ukf": "UKF"}
-COLOR = {"ekf": "tab:blue", "pf": "tab:green", "ekf-h": "tab:orange", "pf-h": "tab:red",
-         "ukf-h": "tab:purple", "ukf": "tab:cyan"}
 LEVELS = ("low", "medium", "high")
 
 
@@ -85,7 +83,8 @@ def jobs(quick: bool = False, particles: int | None = None) -> list[EstimationJo
 
 
 def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None = None,
-                  particles: int | None = None) -> list[str]:
+                  particles: int | None = None) -> Reproduction:
+    t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cases = list(QUICK_CASES) if quick else case_names()
@@ -139,19 +138,20 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     for case in cases:
         truths[case] = run_scenario(case_scenario(case)).frame
     for spec in figure_specs():
-        target = plot_cases(spec, results, truths, out, LABEL, COLOR)
+        target = plot_cases(spec, results, truths, out)
         if target is not None:
             written.append(target)
 
-    lines = [f"wrote {p}" for p in written]
+    summary: list[str] = []
     failures = table[table.error != ""]
     for r in failures.itertuples():
-        lines.append(f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}")
+        summary.append(f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}")
     forced = table[table.stage != "natural"]
     for est in (*ESTIMATORS, "ukf"):
         nat = table[(table.stage == "natural") & (table.estimator == est)]
         frc = forced[forced.estimator == est]
-        lines.append(f"  {LABEL[est]:6s} natural RMS {nat.rms_pct.max():.2f} % (worst); forced "
-                     f"RMS mean {frc.rms_pct.mean():.2f} %, worst {frc.rms_pct.max():.2f} %"
-                     if len(frc) else f"  {LABEL[est]:6s} natural RMS {nat.rms_pct.max():.2f} %")
-    return lines
+        head = f"  {estimator_label(est):6s} natural RMS {nat.rms_pct.max():.2f} %"
+        summary.append(f"{head} (worst); forced RMS mean {frc.rms_pct.mean():.2f} %, worst "
+                       f"{frc.rms_pct.max():.2f} %" if len(frc) else head)
+    return Reproduction('ch4', out, written, summary, {"all": table, "groups": groups},
+                        time.perf_counter() - t_start)

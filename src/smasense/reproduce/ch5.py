@@ -18,23 +18,21 @@ docs/decisions.md D1) is shown beside ours.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ..estimators import estimator_color, estimator_label
 from ..experiments import case_names, case_scenario, run_scenario
 from ..experiments.cases import NP_CASE
 from ..plotting import plt, save_figure
 from ..systems import coupled as C
 from ..systems.manipulator import Manipulator
-from .common import plot_cases, write_case_tables
+from .common import Reproduction, plot_cases, write_case_tables
 from .grid import PF_PARTICLES, EstimationJob, run_grid
 
-LABEL = {"ekf": "EKF", "ukf": "UKF", "pf": "PF", "pf-h": "PF-h", "ekf-h": "EKF-h",
-         "ukf-h": "UKF-h"}
-COLOR = {"ekf": "tab:blue", "ukf": "tab:cyan", "pf": "tab:green", "pf-h": "tab:red",
-         "ekf-h": "tab:orange", "ukf-h": "tab:purple"}
 LEVELS = ("low", "medium", "high")
 ROMAN = ("I", "II", "III", "IV", "V", "VI")
 NATURAL = ("PH-NL-natural", "PC-NL-natural")
@@ -127,9 +125,10 @@ def _np_figure(results, truth: pd.DataFrame, out: Path) -> tuple[Path, dict]:
         if r is None or r.frame is None:
             continue
         e = r.frame
-        axes[1].plot(e.time_s, np.degrees(e.theta_rad), color=COLOR[est], lw=1,
-                     label=f"{LABEL[est]} (RMS {r.metrics['rms_pct']:.2f} %)")
-        axes[2].plot(e.time_s, e.stress_Pa / 1e6, color=COLOR[est], lw=1, label=LABEL[est])
+        axes[1].plot(e.time_s, np.degrees(e.theta_rad), color=estimator_color(est), lw=1,
+                     label=f"{estimator_label(est)} (RMS {r.metrics['rms_pct']:.2f} %)")
+        axes[2].plot(e.time_s, e.stress_Pa / 1e6, color=estimator_color(est), lw=1,
+                     label=estimator_label(est))
         j = int(np.argmax(e.stress_Pa.to_numpy()))
         info[f"{est}_peak_deg"] = math.degrees(float(e.theta_rad.iloc[j]))
     axes[1].axhline(info["quasi_static_peak_deg"], color="0.5", ls=":", lw=1,
@@ -148,7 +147,8 @@ def _np_figure(results, truth: pd.DataFrame, out: Path) -> tuple[Path, dict]:
 
 
 def reproduce_ch5(out_dir: str | Path, quick: bool = False, workers: int | None = None,
-                  particles: int | None = None) -> list[str]:
+                  particles: int | None = None) -> Reproduction:
+    t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cases = list(QUICK_CASES) if quick else case_names("NL")
@@ -179,30 +179,34 @@ def reproduce_ch5(out_dir: str | Path, quick: bool = False, workers: int | None 
 
     truths = {case: run_scenario(case_scenario(case)).frame for case in cases}
     for spec in figure_specs():
-        target = plot_cases(spec, results, truths, out, LABEL, COLOR)
+        target = plot_cases(spec, results, truths, out)
         if target is not None:
             written.append(target)
-    lines = [f"wrote {p}" for p in written]
+    summary: list[str] = []
     if NP_CASE in truths:
         target, info = _np_figure(results, truths[NP_CASE], out)
-        lines.append(f"wrote {target}")
-        lines.append(f"  NP: wire stress peaks at theta = {info['true_peak_deg']:.1f} deg "
+        written.append(target)
+        summary.append(f"  NP: wire stress peaks at theta = {info['true_peak_deg']:.1f} deg "
                      f"(largest static stress at {info['quasi_static_peak_deg']:.1f} deg; "
                      "inertia and damping move the dynamic peak)")
     for r in table[table.error.fillna("") != ""].itertuples():
-        lines.append(f"  FAILED {r.case} {r.estimator}: {str(r.error).split('|')[0]}")
+        summary.append(f"  FAILED {r.case} {r.estimator}: {str(r.error).split('|')[0]}")
     nat = table[table.case.isin(NATURAL)]
     for est in NATURAL_ESTIMATORS:
         sub = nat[nat.estimator == est]
         if len(sub):
-            lines.append(f"  {LABEL[est]:5s} natural RMS worst {sub.rms_pct.max():.2f} %")
+            summary.append(f"  {estimator_label(est):5s} natural RMS worst "
+                           f"{sub.rms_pct.max():.2f} %")
     forced = table[~table.case.isin(NATURAL) & (table.case != NP_CASE)]
     for est in ("pf", "pf-h"):
         sub = forced[forced.estimator == est]
         if len(sub):
-            lines.append(f"  {LABEL[est]:5s} forced RMS mean {sub.rms_pct.mean():.2f} %, worst "
-                         f"{sub.rms_pct.max():.2f} % ({len(sub)} cases)")
+            summary.append(f"  {estimator_label(est):5s} forced RMS mean "
+                           f"{sub.rms_pct.mean():.2f} %, worst {sub.rms_pct.max():.2f} % "
+                           f"({len(sub)} cases)")
     npc = table[table.case == NP_CASE]
     for r in npc.itertuples():
-        lines.append(f"  {LABEL[r.estimator]:5s} non-proportional RMS {r.rms_pct:.2f} %")
-    return lines
+        summary.append(f"  {estimator_label(r.estimator):5s} non-proportional RMS "
+                       f"{r.rms_pct:.2f} %")
+    return Reproduction('ch5', out, written, summary, {"all": table},
+                        time.perf_counter() - t_start)

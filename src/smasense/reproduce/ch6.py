@@ -12,19 +12,20 @@ or θ_span (manipulator); the networks learn from the rig's laser or encoder cha
 - ``training_curves.png``: loss and validation RMS per epoch;
 - ``table6_test.md``: RMS and maximum error of the LSTM and PF-h on every test run.
 
-``--model-dir`` reuses networks saved by an earlier run (``lstm_linear.pt``,
+``--model-dir`` reuses networks saved by an earlier run (``lstm_v-wire.pt``,
 ``lstm_manipulator.pt``) instead of training them.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from ..errors import InputError
-from ..estimators import errors_against_truth
+from ..estimators import errors_against_truth, estimator_label
 from ..estimators.lstm import (
     LEVELS,
     LSTMEstimator,
@@ -37,12 +38,13 @@ from ..estimators.lstm import (
     training_cases,
 )
 from ..plotting import plt, save_figure
-from .common import plot_cases, write_study_values, write_table
+from ..systems import system_spec
+from .common import Reproduction, plot_cases, write_study_values, write_table
 from .grid import PF_PARTICLES, EstimationJob, EstimationResult, run_grid
 
-SYSTEMS = (("v-wire", "linear", "L"), ("manipulator", "manipulator", "NL"))
-LABEL = {"lstm": "LSTM", "pf-h": "PF-h"}
-COLOR = {"lstm": "tab:purple", "pf-h": "tab:red"}
+# the chapter's two systems (registry names), their case tags and figure numbers
+SYSTEMS = (("v-wire", "L"), ("manipulator", "NL"))
+FIGURES = {"v-wire": ("fig6_4", 6), "manipulator": ("fig6_5", 10)}
 # Sec. 6.7 and 6.8: the study's test errors (measured data), % of δ_max or θ_span
 STUDY = {"v-wire": {"rms_pct": 2.5, "max_pct": 8.0}, "manipulator": {"rms_pct": 3.0,
                                                                       "max_pct": 8.0}}
@@ -53,7 +55,7 @@ def run_names(system: str, quick: bool = False) -> tuple[list[str], list[str]]:
     """Training and test runs of Table 6.5 (quick, for CI: a few of each)."""
     train_names, test_names = training_cases(system), testing_cases(system)
     if quick:
-        tag = dict((s, t) for s, _, t in SYSTEMS)[system]
+        tag = dict(SYSTEMS)[system]
         train_names = [n for n in train_names if n.endswith("-high")][:3]
         test_names = [f"PH-{tag}-II-high", f"PC-{tag}-V-medium"]
     return train_names, test_names
@@ -62,7 +64,7 @@ def run_names(system: str, quick: bool = False) -> tuple[list[str], list[str]]:
 def pf_jobs(quick: bool = False, particles: int | None = None) -> list[EstimationJob]:
     """PF-h on the test runs of both systems: this chapter's estimation grid."""
     n_part = particles or (200 if quick else PF_PARTICLES)
-    return [EstimationJob(n, "pf-h", n_part) for system, _, _ in SYSTEMS
+    return [EstimationJob(n, "pf-h", n_part) for system, _ in SYSTEMS
             for n in run_names(system, quick)[1]]
 
 
@@ -116,14 +118,16 @@ def _training_figure(histories: dict, out: Path) -> Path:
 
 def reproduce_ch6(out_dir: str | Path, quick: bool = False, workers: int | None = None,
                   particles: int | None = None, epochs: int | None = None, seed: int = 0,
-                  model_dir: str | Path | None = None, progress: bool = True) -> list[str]:
+                  model_dir: str | Path | None = None, progress: bool = True) -> Reproduction:
+    t_start = time.perf_counter()
     require_torch()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n_part = particles or (200 if quick else PF_PARTICLES)
     config = training_config(quick, epochs, seed)
     lines, rows, histories, written = [], [], {}, []
-    for system, option, tag in SYSTEMS:
+    for system, tag in SYSTEMS:
+        option = system
         train_names, test_names = run_names(system, quick)
         saved = Path(model_dir) / f"lstm_{option}.pt" if model_dir else None
         if saved is not None and saved.is_file():
@@ -131,7 +135,7 @@ def reproduce_ch6(out_dir: str | Path, quick: bool = False, workers: int | None 
             lines.append(f"loaded {saved}")
         else:
             if saved is not None and not quick:
-                raise InputError("--model-dir", str(saved), "no such model file")
+                raise InputError("model_dir", str(saved), "no such model file")
             data = simulate_cases(train_names, progress=progress)
             model, _ = train_lstm(data, system, config, progress=progress)
             target = model.save(out / f"lstm_{option}.pt")
@@ -159,23 +163,23 @@ def reproduce_ch6(out_dir: str | Path, quick: bool = False, workers: int | None 
                              "rms_pct": m.get("rms_pct", np.nan),
                              "max_pct": m.get("max_pct", np.nan),
                              "rms": m.get("rms_deg", m.get("rms_m", np.nan) * 1e3),
-                             "unit": "deg" if system == "manipulator" else "mm",
+                             "unit": system_spec(system).coordinate.display_unit,
                              "study_rms_pct": STUDY[system]["rms_pct"] if est == "lstm"
                              else np.nan,
                              "error": r.error or ""})
         truths = {n: run.frame for n, run in zip(runs.names, runs.runs, strict=True)}
-        fig_val = "fig6_4" if system == "v-wire" else "fig6_5"
+        fig_val, first_test_figure = FIGURES[system]
         specs = [(fig_val, f"validation runs (held out from training), {option}", val_names,
                   ("lstm",), "delta")]
-        specs += _figure_specs(tag, 6 if system == "v-wire" else 10)
+        specs += _figure_specs(tag, first_test_figure)
         for spec in specs:
-            target = plot_cases(spec, results, truths, out, LABEL, COLOR)
+            target = plot_cases(spec, results, truths, out)
             if target is not None:
                 written.append(target)
     table = pd.DataFrame(rows)
     cmd = "`smasense reproduce ch6 --out DIR" + (" --quick" if quick else "") + "`"
     note = ("RMS: true root mean square of the output error against the simulated truth, "
-            "in % of δ_max (linear) or θ_span (manipulator); rms in mm or degrees. "
+            "in % of δ_max (v-wire) or θ_span (manipulator); rms in mm or degrees. "
             "study_rms_pct: the study's reported LSTM test RMS (measured data, Secs 6.7-6.8). "
             f"PF-h with {n_part} particles. Command: {cmd}.")
     written += write_table(table, out, "table6_test", "LSTM and PF-h on the test runs "
@@ -183,11 +187,12 @@ def reproduce_ch6(out_dir: str | Path, quick: bool = False, workers: int | None 
     written += write_study_values(table, out, keys=("system", "case", "estimator"))
     if histories:
         written.append(_training_figure(histories, out))
-    lines = [f"wrote {p}" for p in written] + lines
+    summary = lines
     for option in table.system.unique():
         for est in ("lstm", "pf-h"):
             sub = table[(table.system == option) & (table.estimator == est)]
-            lines.append(f"  {option:11s} {LABEL[est]:5s} test RMS mean {sub.rms_pct.mean():.2f} "
-                         f"%, worst {sub.rms_pct.max():.2f} %, max error worst "
-                         f"{sub.max_pct.max():.2f} % ({len(sub)} runs)")
-    return lines
+            summary.append(f"  {option:11s} {estimator_label(est):5s} test RMS mean "
+                           f"{sub.rms_pct.mean():.2f} %, worst {sub.rms_pct.max():.2f} %, max "
+                           f"error worst {sub.max_pct.max():.2f} % ({len(sub)} runs)")
+    return Reproduction("ch6", out, written, summary, {"test": table},
+                        time.perf_counter() - t_start)

@@ -3,13 +3,35 @@ estimates against the truth."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ..estimators import estimator_color, estimator_label
 from ..fileio import atomic_path, check_finite_frame, write_text_atomic
 from ..plotting import plt, save_figure
+from ..systems import all_systems
+
+
+@dataclass
+class Reproduction:
+    """What a reproduction made: the files it wrote, its tables, the findings in a line
+    each, and how long it took. ``lines()`` is what the command line prints."""
+
+    chapter: str
+    out_dir: Path
+    files: list[Path] = field(default_factory=list)
+    summary: list[str] = field(default_factory=list)
+    tables: dict[str, pd.DataFrame] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def lines(self) -> list[str]:
+        return [f"wrote {p}" for p in self.files] + self.summary
+
+    def __iter__(self):  # so that ``for line in reproduce_ch4(...)`` reads the lines
+        return iter(self.lines())
 
 
 def _is_study(col) -> bool:
@@ -100,7 +122,7 @@ def markdown_table(frame: pd.DataFrame, title: str = "", float_format: str = "{:
     return "\n".join(lines) + "\n"
 
 
-def plot_cases(spec, results, truths, out: Path, labels: dict, colors: dict) -> Path | None:
+def plot_cases(spec, results, truths, out: Path) -> Path | None:
     """One panel per case: the true output (δ in mm, or θ in degrees) or h / h_i, and
     each estimator's; the fan's intervals shaded. ``spec`` is (name, title, cases,
     estimators, quantity) with quantity "delta" (the output) or "h"."""
@@ -119,9 +141,9 @@ def plot_cases(spec, results, truths, out: Path, labels: dict, colors: dict) -> 
             for a, b in zip(edges[::2], edges[1::2], strict=True):
                 ax.axvspan(t[a], t[min(b, len(t) - 1)], color="tab:blue", alpha=0.15, lw=0)
         h_i = float(f.true_h_W_m2K.iloc[0])
-        angle = "true_theta_rad" in f
-        col, scale, unit = (("theta_rad", 180.0 / np.pi, "θ [°]") if angle
-                            else ("delta_m", 1e3, "δ [mm]"))
+        coord = next(s.coordinate for s in all_systems() if s.coordinate.truth_column in f)
+        col, scale = coord.column, coord.display_scale
+        unit = f"{coord.description.split()[-1]} [{coord.display_unit}]"
         if quantity == "delta":
             ax.plot(t, f[f"true_{col}"] * scale, "k-", lw=1.4, label="true")
             ax.set_ylabel(unit)
@@ -134,11 +156,11 @@ def plot_cases(spec, results, truths, out: Path, labels: dict, colors: dict) -> 
                 continue
             e = r.frame
             if quantity == "delta":
-                ax.plot(e.time_s, e[col] * scale, color=colors[est], lw=1.0,
-                        label=f"{labels[est]} (RMS {r.metrics['rms_pct']:.2f} %)")
+                ax.plot(e.time_s, e[col] * scale, color=estimator_color(est), lw=1.0,
+                        label=f"{estimator_label(est)} (RMS {r.metrics['rms_pct']:.2f} %)")
             elif "h_W_m2K" in e:
-                ax.plot(e.time_s, e.h_W_m2K / h_i, color=colors[est], lw=1.0,
-                        label=labels[est])
+                ax.plot(e.time_s, e.h_W_m2K / h_i, color=estimator_color(est), lw=1.0,
+                        label=estimator_label(est))
         ax.set_title(case, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")

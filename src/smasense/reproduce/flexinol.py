@@ -10,6 +10,7 @@ strain is offset the same way (minimum 0) before comparison.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from ..errors import InputError
 from ..material import Material
 from ..material import kernels as K
 from ..plotting import plt, save_figure
-from .common import write_table
+from .common import Reproduction, write_table
 
 STRESSES_MPA = (50, 100, 200)
 CELSIUS = 273.15
@@ -96,7 +97,8 @@ def compare(material: Material, cycles: list[IsobaricCycle]) -> pd.DataFrame:
 
 
 def reproduce_flexinol(data_dir: str | Path | None, out_dir: str | Path,
-                       preset: str = "flexinol-isobaric") -> list[str]:
+                       preset: str = "flexinol-isobaric") -> Reproduction:
+    t_start = time.perf_counter()
     out = Path(out_dir)
     cycles = load_isobaric(data_dir)
     material = Material.from_preset(preset, "modified")
@@ -124,10 +126,11 @@ def reproduce_flexinol(data_dir: str | Path | None, out_dir: str | Path,
             "the cycle. Command: `smasense reproduce flexinol --out DIR` (the shipped data).")
     written = [target, *write_table(table, out, "flexinol_rms", "Model against Flexinol "
                                     "isobaric cycles", float_format="{:.5f}", note=note)]
-    lines = [f"wrote {p}" for p in written]
+    summary: list[str] = []
     for r in table.itertuples():
-        lines.append(f"  {r.stress_MPa:5.0f} MPa: RMS strain error "
+        summary.append(f"  {r.stress_MPa:5.0f} MPa: RMS strain error "
                      f"{r.rms_strain_error * 100:.3f} % "
                      f"(max {r.max_strain_error * 100:.3f} %), recovery measured "
                      f"{r.measured_recovery * 100:.2f} %, model {r.model_recovery * 100:.2f} %")
-    return lines
+    return Reproduction('flexinol', out, written, summary, {"rms": table},
+                        time.perf_counter() - t_start)

@@ -4,13 +4,14 @@ A system adds its ``from_preset`` (geometry into ``q``) and what its coordinate 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from .. import thermal
-from ..errors import ReturnMappingError
+from ..errors import ParameterError, ReturnMappingError
 from ..material import Material
 from ..material import kernels as K
 from ..parameters import Preset
@@ -29,6 +30,7 @@ class Actuator:
 
     LABEL: ClassVar[str] = "actuator"     # in error messages
     COORDINATE: ClassVar[tuple[str, str]] = ("x", "")  # the generalised coordinate and unit
+    SYSTEM: ClassVar[str] = ""  # the registry's name, set by ``register_system``
 
     @property
     def p(self) -> np.ndarray:
@@ -57,6 +59,41 @@ class Actuator:
                 f"sigma = {states[k, K.S_SIG]:.6g} Pa, xi = {states[k, K.S_XI]:.6g}, "
                 f"{name} = {states[k, C.W_X]:.6g} {unit}")
         return states
+
+
+def pack_wire(q: np.ndarray, pre: Preset, mat: Material, installed_length: float,
+              unstretched_length: float, ambient_temperature: float, series_resistor: float,
+              tolerances) -> None:
+    """Fill the slots every system shares: the wire (its cross-section, the surface and
+    volume of the installed wire, the unstretched length of the resistance), convection
+    (3.11), heat capacities and latent heat times the density (D4), the ambient, the
+    resistivities (4.9), (4.10), the series resistor and the solver's tolerances."""
+    d = pre["wire_diameter_m"]
+    area = math.pi * d * d / 4.0
+    q[C.Q_AREA], q[C.Q_DIAM] = area, d
+    q[C.Q_ASURF] = math.pi * d * installed_length
+    q[C.Q_VOL] = area * installed_length
+    q[C.Q_LWIRE] = unstretched_length
+    q[C.Q_H0], q[C.Q_H1] = pre["h0_W_per_m2K"], pre["h1_W_per_m2K3"]
+    scale = pre.get("h_temperature_scale", "celsius")
+    q[C.Q_HOFF] = thermal.CELSIUS_OFFSET if scale == "celsius" else 0.0
+    q[C.Q_CVA], q[C.Q_CVM] = pre["cv_A_J_per_m3K"], pre["cv_M_J_per_m3K"]
+    q[C.Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]
+    q[C.Q_TA] = ambient_temperature
+    q[C.Q_RA0], q[C.Q_RA1] = pre["rho_A0_ohm_m"], pre.get("rho_A1_ohm_m_per_K", 0.0)
+    q[C.Q_RM0], q[C.Q_RM1] = pre["rho_M0_ohm_m"], pre.get("rho_M1_ohm_m_per_K", 0.0)
+    q[C.Q_AF] = mat.constants.A_f
+    q[C.Q_R0] = series_resistor
+    q[C.Q_TOL_T], q[C.Q_TOL_SIG], q[C.Q_TOL_D] = tolerances[1:]
+
+
+def ambient(pre: Preset, ambient_temperature: float | None) -> float:
+    """The ambient temperature: given, or the preset's initial temperature."""
+    t_a = pre["initial_temperature_K"] if ambient_temperature is None else float(
+        ambient_temperature)
+    if not t_a > 0:
+        raise ParameterError("ambient_temperature_K", None, f"must be > 0 K, got {t_a:g}")
+    return t_a
 
 
 def initial_state_vector(q: np.ndarray, s_mat: np.ndarray, x0: float,

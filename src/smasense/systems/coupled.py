@@ -61,27 +61,31 @@ Q_R0 = 18  # series resistor of the divider [ohm]
 Q_TOL_T = 19  # tolerance of the heat balance [K]
 Q_TOL_SIG = 20  # tolerance of the equilibrium [Pa]
 Q_TOL_D = 21  # a Newton correction of x below this ends the iteration [m or rad]
-Q_SYS = 22  # first of the system's own constants
-# V-wire (x = δ)
+Q_SYS = 22  # first of the mechanism's own constants
+# the V geometry (x = δ): a wire in two halves pulling a spring's end across the line of its
+# supports, static equilibrium (the spring-biased V-wire, Chs 3-4)
 Q_L0 = Q_SYS  # unstretched half length [m]
 Q_D1 = Q_SYS + 1  # [m]
 Q_D2 = Q_SYS + 2  # [m]
 Q_KS = Q_SYS + 3  # spring stiffness [N/m]
 Q_F0 = Q_SYS + 4  # spring preload [N]
-# manipulator (x = θ)
-Q_M_L0 = Q_SYS  # unstretched wire length [m]
-Q_M_RP = Q_SYS + 1  # pulley radius [m]
-Q_M_THETA0 = Q_SYS + 2  # initial angle, the torsional spring's neutral angle [rad]
-Q_M_EPS0 = Q_SYS + 3  # wire strain at θ0
-Q_M_INERTIA = Q_SYS + 4  # I_l [kg m^2]
-Q_M_KTHETA = Q_SYS + 5  # K_θ [N m/rad]
-Q_M_DAMP = Q_SYS + 6  # c [N m s/rad]
-Q_M_MGL = Q_SYS + 7  # (M_p + M_l/2) g L_l [N m]
-Q_M_ARM = Q_SYS + 8  # e, the wire's offset from the link's centre line [m]
+# a one-degree-of-freedom dynamic mechanism with a strain affine in x (a link over a pulley,
+# Ch. 5; a wire lifting a mass): ε = ε0 + k (x - x0) and the load held by the wire, through
+# its moment arm, I ẍ + c ẋ + K (x - x0) + F0 + F1 cos x = σ A e
+Q_DYN_EPS0 = Q_SYS  # wire strain at x0
+Q_DYN_SLOPE = Q_SYS + 1  # dε/dx, k [1/m or 1/rad]
+Q_DYN_X0 = Q_SYS + 2  # x0, where the bias spring is neutral [m or rad]
+Q_DYN_INERTIA = Q_SYS + 3  # I: mass or moment of inertia [kg or kg m^2]
+Q_DYN_STIFFNESS = Q_SYS + 4  # K [N/m or N m/rad]
+Q_DYN_DAMPING = Q_SYS + 5  # c [N s/m or N m s/rad]
+Q_DYN_LOAD = Q_SYS + 6  # F0, a constant load [N or N m]
+Q_DYN_LOAD_COS = Q_SYS + 7  # F1, a load varying as cos x (a link's weight) [N m]
+Q_DYN_ARM = Q_SYS + 8  # e, the wire's moment arm (1 for a straight pull) [m or -]
 NQ = Q_SYS + 9
 
-KIND_VWIRE = 0.0
-KIND_MANIPULATOR = 1.0
+# the compiled mechanism kinds (q[Q_KIND]); a system packs its geometry into one of them
+KIND_V_GEOMETRY = 0.0
+KIND_DYNAMIC = 1.0
 
 # -- layout of the system state: the material state, then the system's own variables ----
 W_X = K.NS  # generalised coordinate: δ [m] or θ [rad]
@@ -135,27 +139,28 @@ def newmark(x, xp, vp, ap, dt):
 
 
 @njit(cache=True, inline="always")
-def _manipulator_kinematics(q, theta, xp, vp, ap, dt):
-    """ε(θ) from (5.8), and σ_eq(θ) = [I θ̈ + c θ̇ + K_θ (θ - θ0) + m g L cos θ] / (A e)
-    from (5.10) with θ̇, θ̈ of Newmark's rule; static when dt = 0 (a state at rest)."""
-    two_rp_l0 = 2.0 * q[Q_M_RP] / q[Q_M_L0]
-    eps = q[Q_M_EPS0] - two_rp_l0 * (theta - q[Q_M_THETA0])
-    torque = q[Q_M_KTHETA] * (theta - q[Q_M_THETA0]) + q[Q_M_MGL] * math.cos(theta)
-    dtorque = q[Q_M_KTHETA] - q[Q_M_MGL] * math.sin(theta)
+def _dynamic_kinematics(q, x, xp, vp, ap, dt):
+    """ε(x) = ε0 + k (x - x0), and σ_eq(x) = [I ẍ + c ẋ + K (x - x0) + F0 + F1 cos x] / (A e)
+    with ẋ, ẍ of Newmark's rule (the manipulator's Eq. 5.10 with its kinematics 5.8); static
+    when dt = 0 (a state at rest)."""
+    slope = q[Q_DYN_SLOPE]
+    eps = q[Q_DYN_EPS0] + slope * (x - q[Q_DYN_X0])
+    load = q[Q_DYN_STIFFNESS] * (x - q[Q_DYN_X0]) + q[Q_DYN_LOAD] + q[Q_DYN_LOAD_COS] * math.cos(x)
+    dload = q[Q_DYN_STIFFNESS] - q[Q_DYN_LOAD_COS] * math.sin(x)
     if dt > 0.0:
-        vel, acc, dvel, dacc = newmark(theta, xp, vp, ap, dt)
-        torque += q[Q_M_INERTIA] * acc + q[Q_M_DAMP] * vel
-        dtorque += q[Q_M_INERTIA] * dacc + q[Q_M_DAMP] * dvel
-    ae = q[Q_AREA] * q[Q_M_ARM]
-    return eps, -two_rp_l0, torque / ae, dtorque / ae
+        vel, acc, dvel, dacc = newmark(x, xp, vp, ap, dt)
+        load += q[Q_DYN_INERTIA] * acc + q[Q_DYN_DAMPING] * vel
+        dload += q[Q_DYN_INERTIA] * dacc + q[Q_DYN_DAMPING] * dvel
+    ae = q[Q_AREA] * q[Q_DYN_ARM]
+    return eps, slope, load / ae, dload / ae
 
 
 @njit(cache=True)
 def kinematics(q, x, xp, vp, ap, dt):
     """(ε, dε/dx, σ_eq, dσ_eq/dx) of the system at coordinate x; (xp, vp, ap) are x and its
     rates at the previous step of length dt (used by the manipulator's dynamics)."""
-    if q[Q_KIND] == KIND_MANIPULATOR:
-        return _manipulator_kinematics(q, x, xp, vp, ap, dt)
+    if q[Q_KIND] == KIND_DYNAMIC:
+        return _dynamic_kinematics(q, x, xp, vp, ap, dt)
     return _vwire_kinematics(q, x)
 
 
@@ -176,7 +181,7 @@ def coordinate_from_stress(q, sigma, guess, xp, vp, ap, dt):
 def _finish_dynamics(q, s, out, dt):
     """Record the rates of x and the previous step (the history of the Newmark rule)."""
     out[W_XP], out[W_VP], out[W_AP], out[W_DT] = s[W_X], s[W_VEL], s[W_ACC], dt
-    if q[Q_KIND] == KIND_MANIPULATOR:
+    if q[Q_KIND] == KIND_DYNAMIC:
         vel, acc, _, _ = newmark(out[W_X], s[W_X], s[W_VEL], s[W_ACC], dt)
         out[W_VEL], out[W_ACC] = vel, acc
     else:
@@ -203,6 +208,23 @@ def resistance(q, xi, temp, eps):
     return rho * geo * length, drho_dxi * geo * length, drho_dt * geo * length, rho * geo
 
 
+@njit(cache=True, inline="always")
+def _heat_balance(q, v, mode, h_forced, h_scale, temp, xi, eps, t_n, xi_n, cv, dt):
+    """The heat balance's residual (3.9) at an iterate, in joules, and what its Jacobian
+    needs: (f1, R, ∂R/∂ξ, ∂R/∂T, ∂R/∂ε, P, dP/dR, h, dh/dT). h is c (h0 + h1 T²) for a
+    finite ``h_scale`` c, else natural convection mixed with the fan's ``h_forced``."""
+    r, r_xi, r_t, r_eps = resistance(q, xi, temp, eps)
+    power, dp_dr = _power(v, r, q[Q_R0], mode)
+    hn, dhn = thermal.h_natural(q[Q_H0], q[Q_H1], temp, q[Q_HOFF])
+    if math.isfinite(h_scale):
+        h, dh = h_scale * hn, h_scale * dhn
+    else:
+        h, dh = thermal.h_mixed(hn, dhn, h_forced)
+    f1 = q[Q_VOL] * (cv * (temp - t_n) - q[Q_LATENT] * (xi - xi_n)) - dt * (
+        power - h * q[Q_ASURF] * (temp - q[Q_TA]))
+    return f1, r, r_xi, r_t, r_eps, power, dp_dr, h, dh
+
+
 @njit(cache=True)
 def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta, out, mat,
                    tan):
@@ -215,7 +237,6 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
     a_s = q[Q_ASURF]
     t_a = q[Q_TA]
     lat = q[Q_LATENT]
-    scaled = math.isfinite(h_scale)
     t_scale = vol * cv  # J/K: F1 / t_scale is in kelvin
     s_scale = 1e7  # Pa: 10 MPa of equilibrium residual weigh like 1 K
     merit_old = math.inf
@@ -229,14 +250,8 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
             return st
         sig = mat[K.S_SIG]
         xi = mat[K.S_XI]
-        r, r_xi, r_t, r_eps = resistance(q, xi, temp, eps)
-        power, dp_dr = _power(v, r, q[Q_R0], mode)
-        hn, dhn = thermal.h_natural(q[Q_H0], q[Q_H1], temp, q[Q_HOFF])
-        if scaled:
-            h, dh = h_scale * hn, h_scale * dhn
-        else:
-            h, dh = thermal.h_mixed(hn, dhn, h_forced)
-        f1 = vol * (cv * (temp - t_n) - lat * (xi - xi_n)) - dt * (power - h * a_s * (temp - t_a))
+        f1, r, r_xi, r_t, r_eps, power, dp_dr, h, dh = _heat_balance(
+            q, v, mode, h_forced, h_scale, temp, xi, eps, t_n, xi_n, cv, dt)
         f2 = sig - sig_eq
         merit = (f1 / t_scale) ** 2 + (f2 / s_scale) ** 2
         if merit < best:
@@ -312,7 +327,6 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, temp, de
     lo, hi = (xi_n, 1.0) if forward else (0.0, xi_n)
     cv = q[Q_CVA] + xi_n * (q[Q_CVM] - q[Q_CVA])
     vol, a_s, t_a, lat = q[Q_VOL], q[Q_ASURF], q[Q_TA], q[Q_LATENT]
-    scaled = math.isfinite(h_scale)
     t_scale = vol * cv
     phi_tol = p[K.P_TOL] * p[K.P_PHI_SCALE]
     xi = xi_n
@@ -322,14 +336,8 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, temp, de
         dtt = temp - t0
         sig = (eps - (a_a + xi * da) * dtt - et_n - lam * (xi - xi_n)) / s_x
         f3, fs, ft, fx, dth = K._phi(p, forward, sig, temp, xi, lam, xi_r, amp)
-        r, r_xi, r_t, r_eps = resistance(q, xi, temp, eps)
-        power, dp_dr = _power(v, r, q[Q_R0], mode)
-        hn, dhn = thermal.h_natural(q[Q_H0], q[Q_H1], temp, q[Q_HOFF])
-        if scaled:
-            h, dh = h_scale * hn, h_scale * dhn
-        else:
-            h, dh = thermal.h_mixed(hn, dhn, h_forced)
-        f1 = vol * (cv * (temp - t_n) - lat * (xi - xi_n)) - dt * (power - h * a_s * (temp - t_a))
+        f1, r, r_xi, r_t, r_eps, power, dp_dr, h, dh = _heat_balance(
+            q, v, mode, h_forced, h_scale, temp, xi, eps, t_n, xi_n, cv, dt)
         f2 = sig - sig_eq
         if abs(f1 / t_scale) < q[Q_TOL_T] and abs(f2) < q[Q_TOL_SIG] and abs(f3) <= phi_tol:
             if xi == xi_n:

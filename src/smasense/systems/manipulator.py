@@ -33,13 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import thermal
+from .. import sensors
 from ..errors import ParameterError
 from ..material import Material
 from ..material import kernels as K
 from ..parameters import Preset, load_preset
 from . import coupled as C
-from .actuator import Actuator, initial_state_vector
+from .actuator import Actuator, ambient, initial_state_vector, pack_wire
+from .registry import ANGLE, SystemSpec, register_system
 
 DEFAULT_PRESET = "manipulator-table5.3"
 
@@ -71,7 +72,12 @@ class Manipulator(Actuator):
     ) -> Manipulator:
         """``tolerances``: return mapping (MPa of driving stress), heat balance (K),
         equation of motion (Pa of wire stress) and the θ correction that ends the
-        iteration (rad); the defaults are those of the simulated truth."""
+        iteration (rad); the defaults are those of the simulated truth.
+
+        The link is the dynamic mechanism of :mod:`~smasense.systems.coupled` with
+        ε = ε_0 - (2 R_p / L_0)(θ - θ_0) (5.8), the torsional spring neutral at θ_0 and the
+        weight's torque (M_p + M_l/2) g L_l cos θ, through the wire's offset e (5.10).
+        """
         pre = load_preset(preset, overrides)
         pre.require(cls.REQUIRED, "the rotary manipulator")
         mat = Material.from_preset(pre, model, hardening, yield_function,
@@ -90,38 +96,22 @@ class Manipulator(Actuator):
             raise ParameterError(pre.origin or pre.name, "initial_angle_rad",
                                  "the wire must carry the link's weight at rest (sigma_i > 0)")
         t_i = pre["initial_temperature_K"]
-        t_a = t_i if ambient_temperature is None else float(ambient_temperature)
-        if not t_a > 0:
-            raise ParameterError("ambient_temperature_K", None, f"must be > 0 K, got {t_a:g}")
+        t_a = ambient(pre, ambient_temperature)
         s_mat = mat.initial_state(t_i, xi=1.0, stress=sigma_i)
         l0 = pre["unstretched_wire_length_m"]
         installed = l0 * (1.0 + s_mat[K.S_EPS])
-        scale = pre.get("h_temperature_scale", "celsius")
         q = np.zeros(C.NQ)
-        q[C.Q_KIND] = C.KIND_MANIPULATOR
-        q[C.Q_AREA], q[C.Q_DIAM] = area, d
-        q[C.Q_ASURF] = math.pi * d * installed
-        q[C.Q_VOL] = area * installed
-        q[C.Q_LWIRE] = l0
-        q[C.Q_H0], q[C.Q_H1] = pre["h0_W_per_m2K"], pre["h1_W_per_m2K3"]
-        q[C.Q_HOFF] = thermal.CELSIUS_OFFSET if scale == "celsius" else 0.0
-        q[C.Q_CVA], q[C.Q_CVM] = pre["cv_A_J_per_m3K"], pre["cv_M_J_per_m3K"]
-        q[C.Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]
-        q[C.Q_TA] = t_a
-        q[C.Q_RA0], q[C.Q_RA1] = pre["rho_A0_ohm_m"], pre.get("rho_A1_ohm_m_per_K", 0.0)
-        q[C.Q_RM0], q[C.Q_RM1] = pre["rho_M0_ohm_m"], pre.get("rho_M1_ohm_m_per_K", 0.0)
-        q[C.Q_AF] = mat.constants.A_f
-        q[C.Q_R0] = series_resistor
-        q[C.Q_TOL_T], q[C.Q_TOL_SIG], q[C.Q_TOL_D] = tolerances[1:]
-        q[C.Q_M_L0] = l0
-        q[C.Q_M_RP] = pre["pulley_radius_m"]
-        q[C.Q_M_THETA0] = theta0
-        q[C.Q_M_EPS0] = s_mat[K.S_EPS]
-        q[C.Q_M_INERTIA] = pre["link_inertia_kg_m2"]
-        q[C.Q_M_KTHETA] = pre["torsional_stiffness_N_m_per_rad"]
-        q[C.Q_M_DAMP] = pre["damping_N_m_s_per_rad"]
-        q[C.Q_M_MGL] = mgl
-        q[C.Q_M_ARM] = arm
+        q[C.Q_KIND] = C.KIND_DYNAMIC
+        pack_wire(q, pre, mat, installed, l0, t_a, series_resistor, tolerances)
+        q[C.Q_DYN_EPS0] = s_mat[K.S_EPS]
+        q[C.Q_DYN_SLOPE] = -(2.0 * pre["pulley_radius_m"] / l0)
+        q[C.Q_DYN_X0] = theta0
+        q[C.Q_DYN_INERTIA] = pre["link_inertia_kg_m2"]
+        q[C.Q_DYN_STIFFNESS] = pre["torsional_stiffness_N_m_per_rad"]
+        q[C.Q_DYN_DAMPING] = pre["damping_N_m_s_per_rad"]
+        q[C.Q_DYN_LOAD] = 0.0
+        q[C.Q_DYN_LOAD_COS] = mgl
+        q[C.Q_DYN_ARM] = arm
         q.setflags(write=False)
         return cls(mat, pre, q, initial_state_vector(q, s_mat, theta0, t_i))
 
@@ -133,15 +123,56 @@ class Manipulator(Actuator):
         """σ that holds the link still at θ (spring and weight), Eq. (5.10) without rates."""
         q = self.q
         theta = np.asarray(theta, dtype=float)
-        torque = q[C.Q_M_KTHETA] * (theta - q[C.Q_M_THETA0]) + q[C.Q_M_MGL] * np.cos(theta)
-        return torque / (q[C.Q_AREA] * q[C.Q_M_ARM])
+        torque = (q[C.Q_DYN_STIFFNESS] * (theta - q[C.Q_DYN_X0])
+                  + q[C.Q_DYN_LOAD_COS] * np.cos(theta))
+        return torque / (q[C.Q_AREA] * q[C.Q_DYN_ARM])
 
     @property
     def peak_stress_angle(self) -> float:
         """θ where the quasi-static wire stress is largest: K_θ = m g L sin θ."""
-        ratio = self.q[C.Q_M_KTHETA] / self.q[C.Q_M_MGL]
+        ratio = self.q[C.Q_DYN_STIFFNESS] / self.q[C.Q_DYN_LOAD_COS]
         return math.asin(ratio) if ratio < 1.0 else math.pi / 2
 
     def force(self, states: np.ndarray) -> np.ndarray:
         """The force along the wire, σ A [N] (what the force sensor measures)."""
         return states[..., K.S_SIG] * self.q[C.Q_AREA]
+
+
+def measure_manipulator(rig, rng: np.random.Generator, truth: dict) -> dict:
+    """The manipulator rig's channels: the divider, the rotary encoder (0.5-4.5 V over
+    0-320°, θ = 80 (V_out - V_i) in degrees, Eq. 5.28, zeroed at rest so that the measured
+    angle is relative to θ_0, to which it is added back) and the force sensor (F_z of the
+    calibrated 6-axis sensor, with noise)."""
+    n = truth["v_total"].size
+    cols = sensors.measure_divider(rig, rng, truth["v_total"], truth["r"])
+    noise_e = rng.standard_normal(n) * rig.encoder_noise_V
+    noise_f = rng.standard_normal(n) * rig.force_noise_N
+    theta0 = truth["x0"]
+    encoder = sensors.quantize(rig.encoder_zero_V + np.degrees(truth["x"] - theta0)
+                               / rig.encoder_gain_deg_per_V + noise_e, 10.0, rig.adc_bits)
+    cols["v_encoder_V"] = encoder
+    cols["measured_theta_rad"] = theta0 + np.radians(
+        rig.encoder_gain_deg_per_V * sensors.zeroed(encoder, truth["sample_rate_Hz"]))
+    cols["measured_force_N"] = truth["stress"] * truth["area"] + noise_f
+    return cols
+
+
+def manipulator_truth(states: np.ndarray, actuator: Manipulator) -> dict:
+    """The truth beyond the shared columns: the force along the wire."""
+    return {"true_force_N": actuator.force(states)}
+
+
+MANIPULATOR = register_system(SystemSpec(
+    name="manipulator", aliases=("NL", "rotary"), actuator=Manipulator,
+    default_preset=DEFAULT_PRESET, preset_group="manipulator", coordinate=ANGLE,
+    measure=measure_manipulator,
+    sensor_roles={"angle": ("measured_theta_rad", "angle"), "force": ("measured_force_N",
+                                                                       "force")},
+    extra_truth=manipulator_truth, case_tag="NL",
+    case_protocols={"PH": "triangular-partial-heating", "PC": "triangular-partial-cooling"},
+    case_romans=("I", "II", "III", "IV", "V", "VI"),
+    # its stroke ends mid-transformation, where 1 K moves the link by about 1.6 deg: a few
+    # percent of error in h there is a kelvin or two that the particles must be free to
+    # follow from R (tuned on PH-NL and PC-NL natural)
+    process_noise_temperature_K=0.2, sensor_name="encoder", label="manipulator",
+    description="the SMA wire actuated 1-DOF rotary manipulator (Ch. 5)"))

@@ -22,48 +22,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import thermal
-from ..errors import ParameterError
+from .. import sensors
 from ..material import Material
 from ..material import kernels as K
 from ..parameters import Preset, load_preset
-from .actuator import Actuator, initial_state_vector
-from .coupled import (
-    INPUT_TOTAL,
-    INPUT_WIRE,
-    KIND_VWIRE,
-    NQ,
-    Q_AF,
-    Q_AREA,
-    Q_ASURF,
-    Q_CVA,
-    Q_CVM,
-    Q_D1,
-    Q_D2,
-    Q_DIAM,
-    Q_F0,
-    Q_H0,
-    Q_H1,
-    Q_HOFF,
-    Q_KIND,
-    Q_KS,
-    Q_L0,
-    Q_LATENT,
-    Q_LWIRE,
-    Q_R0,
-    Q_RA0,
-    Q_RA1,
-    Q_RM0,
-    Q_RM1,
-    Q_TA,
-    Q_TOL_D,
-    Q_TOL_SIG,
-    Q_TOL_T,
-    Q_VOL,
-    coordinate_from_stress,
-)
+from . import coupled as C
+from .actuator import Actuator, ambient, initial_state_vector, pack_wire
+from .coupled import INPUT_TOTAL, INPUT_WIRE, coordinate_from_stress
+from .registry import DISPLACEMENT, SystemSpec, register_system
 
-__all__ = ["INPUT_TOTAL", "INPUT_WIRE", "VWireActuator"]
+__all__ = ["INPUT_TOTAL", "INPUT_WIRE", "VWIRE", "VWireActuator"]
 
 
 @dataclass(frozen=True)
@@ -96,7 +64,6 @@ class VWireActuator(Actuator):
         pre.require(cls.REQUIRED, "the V-wire actuator")
         mat = Material.from_preset(pre, model, hardening, yield_function,
                                    tolerance=tolerances[0])
-        c = mat.constants
         d = pre["wire_diameter_m"]
         area = math.pi * d * d / 4.0
         length = pre["wire_length_m"]
@@ -105,38 +72,47 @@ class VWireActuator(Actuator):
         d2 = math.sqrt(l_i * l_i - d1 * d1)
         t_i = pre["initial_temperature_K"]
         sigma_i = pre["initial_stress_Pa"]
-        t_a = t_i if ambient_temperature is None else float(ambient_temperature)
-        if not t_a > 0:
-            raise ParameterError("ambient_temperature_K", None, f"must be > 0 K, got {t_a:g}")
         # fully detwinned martensite under the initial stress fixes the initial strain and
         # hence the unstretched half length L0 = L_i / (1 + ε_i)
         s_mat = mat.initial_state(t_i, xi=1.0, stress=sigma_i)
         l0 = l_i / (1.0 + s_mat[K.S_EPS])
-        scale = pre.get("h_temperature_scale", "celsius")
-        q = np.zeros(NQ)
-        q[Q_KIND] = KIND_VWIRE
-        q[Q_LWIRE] = 2.0 * l0
-        q[Q_L0], q[Q_D1], q[Q_D2] = l0, d1, d2
-        q[Q_AREA], q[Q_DIAM] = area, d
-        q[Q_ASURF] = math.pi * d * length
-        q[Q_VOL] = area * length
-        q[Q_KS] = pre["spring_stiffness_N_per_m"]
-        q[Q_F0] = 2.0 * sigma_i * area * d1 / l_i
-        q[Q_H0], q[Q_H1] = pre["h0_W_per_m2K"], pre["h1_W_per_m2K3"]
-        q[Q_HOFF] = thermal.CELSIUS_OFFSET if scale == "celsius" else 0.0
-        q[Q_CVA], q[Q_CVM] = pre["cv_A_J_per_m3K"], pre["cv_M_J_per_m3K"]
-        q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]
-        q[Q_TA] = t_a
-        q[Q_RA0], q[Q_RA1] = pre["rho_A0_ohm_m"], pre.get("rho_A1_ohm_m_per_K", 0.0)
-        q[Q_RM0], q[Q_RM1] = pre["rho_M0_ohm_m"], pre.get("rho_M1_ohm_m_per_K", 0.0)
-        q[Q_AF] = c.A_f
-        q[Q_R0] = series_resistor
-        q[Q_TOL_T] = tolerances[1]
-        q[Q_TOL_SIG] = tolerances[2]
-        q[Q_TOL_D] = tolerances[3]
+        q = np.zeros(C.NQ)
+        q[C.Q_KIND] = C.KIND_V_GEOMETRY
+        pack_wire(q, pre, mat, length, 2.0 * l0, ambient(pre, ambient_temperature),
+                  series_resistor, tolerances)
+        q[C.Q_L0], q[C.Q_D1], q[C.Q_D2] = l0, d1, d2
+        q[C.Q_KS] = pre["spring_stiffness_N_per_m"]
+        q[C.Q_F0] = 2.0 * sigma_i * area * d1 / l_i
         q.setflags(write=False)
         return cls(mat, pre, q, initial_state_vector(q, s_mat, 0.0, t_i))
 
     def delta_from_stress(self, sigma: float) -> float:
         """Invert the equilibrium (3.28) for δ (what an estimator derives from its σ)."""
         return float(coordinate_from_stress(self.q, sigma, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+def measure_vwire(rig, rng: np.random.Generator, truth: dict) -> dict:
+    """The V-wire rig's channels: the divider, the laser (δ = 25 mm/V (V_out - V_i), Eq.
+    3.50, zeroed at rest) and a thermocouple (a first-order lag and noise)."""
+    n = truth["v_total"].size
+    cols = sensors.measure_divider(rig, rng, truth["v_total"], truth["r"])
+    noise_l = rng.standard_normal(n) * rig.laser_noise_V
+    noise_tc = rng.standard_normal(n) * rig.thermocouple_noise_K
+    laser = sensors.quantize(rig.laser_zero_V + truth["x"] * 1e3 / rig.laser_gain_mm_per_V
+                             + noise_l, 10.0, rig.adc_bits)
+    cols["v_laser_V"] = laser
+    cols["measured_delta_m"] = (rig.laser_gain_mm_per_V
+                                * sensors.zeroed(laser, truth["sample_rate_Hz"]) * 1e-3)
+    cols["measured_temperature_K"] = truth["temperature_lagged"] + noise_tc
+    return cols
+
+
+VWIRE = register_system(SystemSpec(
+    name="v-wire", aliases=("L", "linear"), actuator=VWireActuator,
+    default_preset="wire-table4.3", preset_group="v_wire", coordinate=DISPLACEMENT,
+    measure=measure_vwire,
+    sensor_roles={"displacement": ("measured_delta_m", "length")},
+    case_tag="L", case_protocols={"PH": "partial-heating", "PC": "partial-cooling"},
+    case_romans=("I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX"),
+    process_noise_temperature_K=0.01, sensor_name="laser", label="V-wire",
+    description="the spring-biased V-shaped wire (Chs 3-4)"))

@@ -1,24 +1,21 @@
-"""The rig's measurement chain (Sec. 3.8, Figs 3.12-3.13).
+"""The rig's measurement chain (Sec. 3.8, Figs 3.12-3.13): what every system's rig shares.
 
 - the supply puts V_t across the wire in series with R0 = 5 Ω; the DAQ (NI 9219) samples
   V_t and the drop V_r across R0 on two channels, each with Gaussian noise and the ADC's
   quantisation (range / 2^bits);
 - the rig derives the wire's resistance and voltage the way the study does:
   R_sma = R0 (V_t - V_r) / V_r (3.51) and V_SMA = V_t - V_r;
-- the laser displacement sensor gives a voltage, δ = 25 mm/V · (V_out - V_i) (3.50), with
-  V_i the mean reading over the first 0.5 s at rest;
-- a fine thermocouple reads the wire temperature with a first-order lag and noise;
-- the manipulator's rotary encoder gives 0.5-4.5 V over 0-320°, θ = 80 (V_out - V_i) in
-  degrees (5.28), with V_i the mean reading over the first 0.5 s at rest (so the measured
-  angle is relative to θ_0, to which it is added back); its force sensor gives the force
-  along the wire (F_z of the calibrated 6-axis sensor) with noise.
+- a sensor read as a voltage is zeroed on its mean over the first 0.5 s at rest (the laser
+  of Eq. 3.50, the encoder of Eq. 5.28), a thermocouple lags the wire (first order).
+
+The sensors of one system (the V-wire's laser and thermocouple, the manipulator's encoder and
+force sensor) are in that system's module. ``rig`` is any object with the fields of
+:class:`smasense.experiments.scenario.Rig`.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from .scenario import Rig
 
 
 def quantize(values: np.ndarray, full_range: float, bits: int) -> np.ndarray:
@@ -50,7 +47,7 @@ def first_order_lag(signal: np.ndarray, dt: float, tau: float) -> np.ndarray:
     return out
 
 
-def measure_divider(rig: Rig, rng: np.random.Generator, v_total: np.ndarray,
+def measure_divider(rig, rng: np.random.Generator, v_total: np.ndarray,
                     r_true: np.ndarray) -> dict:
     """The two divider channels and what the rig derives from them (3.51)."""
     n = v_total.size
@@ -65,42 +62,10 @@ def measure_divider(rig: Rig, rng: np.random.Generator, v_total: np.ndarray,
     return {"v_total_V": v_t, "v_r0_V": v_r, "v_sma_V": v_t - v_r, "r_sma_ohm": r_sma}
 
 
-def _zeroed(volts: np.ndarray, sample_rate: float) -> np.ndarray:
+def zeroed(volts: np.ndarray, sample_rate: float) -> np.ndarray:
     """Reading minus its mean over the first 0.5 s at rest."""
     n0 = max(1, int(round(0.5 * sample_rate)))
     return volts - volts[:n0].mean()
-
-
-def measure(rig: Rig, rng: np.random.Generator, v_total: np.ndarray, r_true: np.ndarray,
-            delta_true: np.ndarray, temp_lagged: np.ndarray, sample_rate: float) -> dict:
-    """The V-wire rig: divider, laser (3.50) and thermocouple."""
-    n = v_total.size
-    cols = measure_divider(rig, rng, v_total, r_true)
-    noise_l = rng.standard_normal(n) * rig.laser_noise_V
-    noise_tc = rng.standard_normal(n) * rig.thermocouple_noise_K
-    laser = quantize(rig.laser_zero_V + delta_true * 1e3 / rig.laser_gain_mm_per_V + noise_l,
-                     10.0, rig.adc_bits)
-    cols["v_laser_V"] = laser
-    cols["measured_delta_m"] = rig.laser_gain_mm_per_V * _zeroed(laser, sample_rate) * 1e-3
-    cols["measured_temperature_K"] = temp_lagged + noise_tc
-    return cols
-
-
-def measure_manipulator(rig: Rig, rng: np.random.Generator, v_total: np.ndarray,
-                        r_true: np.ndarray, theta_true: np.ndarray, theta0: float,
-                        force_true: np.ndarray, sample_rate: float) -> dict:
-    """The manipulator rig: divider, rotary encoder (5.28) and force sensor."""
-    n = v_total.size
-    cols = measure_divider(rig, rng, v_total, r_true)
-    noise_e = rng.standard_normal(n) * rig.encoder_noise_V
-    noise_f = rng.standard_normal(n) * rig.force_noise_N
-    encoder = quantize(rig.encoder_zero_V + np.degrees(theta_true - theta0)
-                       / rig.encoder_gain_deg_per_V + noise_e, 10.0, rig.adc_bits)
-    cols["v_encoder_V"] = encoder
-    cols["measured_theta_rad"] = theta0 + np.radians(rig.encoder_gain_deg_per_V
-                                                     * _zeroed(encoder, sample_rate))
-    cols["measured_force_N"] = force_true + noise_f
-    return cols
 
 
 def resistance_variance(r0: float, v_t, v_r, sd_total: float, sd_r0: float):
@@ -116,7 +81,7 @@ def resistance_variance(r0: float, v_t, v_r, sd_total: float, sd_r0: float):
         return a * a + b * b
 
 
-def resistance_noise_std(rig: Rig, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
+def resistance_noise_std(rig, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
     """Standard deviation of R_sma on a rig (:func:`resistance_variance`)."""
     return np.sqrt(resistance_variance(rig.series_resistor_ohm, v_t, v_r, rig.v_total_noise_V,
                                        rig.v_r0_noise_V))

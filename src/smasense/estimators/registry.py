@@ -1,0 +1,81 @@
+"""The estimators, one spec each: ``make_estimator`` and the command line find them here.
+
+An estimator is a subclass of :class:`~smasense.estimators.base.Estimator` (``reset``,
+``_current``, ``_step``) and an :class:`EstimatorSpec` registered with
+:func:`register_estimator`; ``docs/estimators.md`` shows how to add one.
+
+>>> from smasense.estimators import estimator_names
+>>> "pf-h" in estimator_names()
+True
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from ..errors import InputError
+from ..schema import close_match
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """``build(model, particles=..., resampling=..., seed=..., **options)`` returns the
+    estimator for a :class:`~smasense.estimators.model.FilterModel`. Every estimator takes
+    ``particles``, ``resampling`` and ``seed`` (those that do not sample ignore them);
+    ``model_file`` marks one that needs a trained model (``--model``)."""
+
+    name: str
+    build: Callable
+    description: str
+    label: str = ""
+    color: str = "tab:gray"
+    model_file: bool = False
+    samples: bool = False  # whether particles, resampling and seed matter
+
+    def __post_init__(self):
+        if not self.label:
+            object.__setattr__(self, "label", self.name)
+
+
+_ESTIMATORS: dict[str, EstimatorSpec] = {}
+
+
+def register_estimator(spec: EstimatorSpec, replace: bool = False) -> EstimatorSpec:
+    if spec.name in _ESTIMATORS and not replace:
+        raise ValueError(f"estimator {spec.name!r} is registered")
+    _ESTIMATORS[spec.name] = spec
+    return spec
+
+
+def unregister_estimator(name: str) -> None:
+    _ESTIMATORS.pop(name)
+
+
+def estimator_names() -> tuple[str, ...]:
+    return tuple(_ESTIMATORS)
+
+
+def estimator_spec(name: str) -> EstimatorSpec:
+    try:
+        return _ESTIMATORS[name]
+    except (KeyError, TypeError):
+        raise InputError("estimator", str(name), f"unknown estimator"
+                         f"{close_match(name, _ESTIMATORS)}; valid: "
+                         f"{', '.join(_ESTIMATORS)}") from None
+
+
+def make_estimator(name: str, model, particles: int = 20, resampling: str = "systematic",
+                   seed: int = 0, **options):
+    """An estimator by name (the CLI's ``--estimator``) for a filter model."""
+    spec = estimator_spec(name)
+    model_file = options.pop("model_file", None)
+    if spec.model_file:
+        if model_file is None and options.get("network") is None:
+            raise InputError("model_file", None, f"estimator {name} needs a trained model")
+        options["model_file"] = model_file
+    elif model_file is not None:
+        takers = ", ".join(n for n, s in _ESTIMATORS.items() if s.model_file) or "none"
+        raise InputError("model_file", None, f"estimator {name} takes no model file (those "
+                         f"that do: {takers})")
+    return spec.build(model, particles=particles, resampling=resampling, seed=seed, **options)
