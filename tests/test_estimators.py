@@ -286,3 +286,21 @@ def test_reproduce_ch4_quick(tmp_path):
     for name in ("table4_4.md", "table_groups.md", "fig4_7.png"):
         assert (tmp_path / name).exists()
     assert any("PF-h" in line for line in lines)
+
+
+def test_errors_are_true_root_mean_square(natural_run):
+    """D1: the reported RMS is √(mean(err²)), not the study's mean square: an estimate off
+    by 0.3 mm on every other sample and 0.4 mm on the rest has an RMS of
+    √((0.09 + 0.16)/2) = 0.3536 mm, in % of δ_max = the truth's largest |δ|."""
+    from smasense.estimators import EstimateResult
+    from smasense.experiments import RunData
+
+    n = len(natural_run.frame) // 2 * 2
+    run = RunData(natural_run.frame.iloc[:n].copy(), natural_run.meta)
+    truth = run.frame.true_delta_m.to_numpy()
+    offset = np.where(np.arange(n) % 2 == 0, 0.3e-3, 0.4e-3)
+    frame = pd.DataFrame({"time_s": run.frame.time_s, "delta_m": truth + offset})
+    m = errors_against_truth(EstimateResult(frame, "offset", 0.0), run)
+    assert m["rms_m"] == pytest.approx(math.sqrt(0.125e-6), rel=1e-9)
+    assert m["max_m"] == pytest.approx(0.4e-3, rel=1e-9)
+    assert m["rms_pct"] == pytest.approx(100 * math.sqrt(0.125e-6) / np.abs(truth).max())

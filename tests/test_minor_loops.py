@@ -207,3 +207,17 @@ def test_nested_reversals_update_xi_r():
     # forward from full austenite has ξ_r = 0
     first_fwd = int(np.argmax(path.branch == K.FORWARD))
     assert xi_r[first_fwd] == 0.0
+
+
+def test_h_of_table_2_1_completes_the_forward_transformation_at_9_percent():
+    """D6: with H = 0.05 the 9 % strain of Fig. 2.3 completes the forward transformation at
+    295 K with margin (σ_Mf/E_M + H = 0.0854), and the 5 % and 4 % reversals of Fig. 2.3
+    lie inside it."""
+    m = Material.from_preset("branco-table2.1", "modified", "cosine", "exponential")
+    assert m.preset["H"] == 0.05
+    path = run_strain_path(m, [0.0, 0.09], 295.0, steps_per_segment=900)
+    full = np.flatnonzero(path.xi >= 1.0)
+    assert full.size and path.strain[full[0]] == pytest.approx(0.0854, abs=0.002)
+    for reversal in (0.05, 0.04):
+        k = int(np.argmin(np.abs(path.strain - reversal)))
+        assert 0.1 < path.xi[k] < 0.9
