@@ -18,9 +18,8 @@ from smasense.estimators import (
     unregister_estimator,
 )
 from smasense.experiments import run_scenario, scenario_from_dict
-from smasense.material import Material
 from smasense.material import kernels as K
-from smasense.parameters import load_preset, param, register_parameters, unregister_parameters
+from smasense.parameters import param, register_parameters, unregister_parameters
 from smasense.sensors import measure_divider
 from smasense.systems import (
     DISPLACEMENT,
@@ -30,7 +29,7 @@ from smasense.systems import (
     unregister_system,
 )
 from smasense.systems import coupled as C
-from smasense.systems.actuator import ambient, initial_state_vector, pack_wire
+from smasense.systems.actuator import initial_state_vector, pack_wire
 
 
 # -- the system: one module's worth --------------------------------------------------------
@@ -43,13 +42,10 @@ class DeadWeight(Actuator):
     LABEL = "dead weight"
     COORDINATE = ("delta", "m")
 
+    DEFAULT_PRESET = "dead-weight"
+
     @classmethod
-    def from_preset(cls, preset="dead-weight", ambient_temperature=None, series_resistor=5.0,
-                    model="modified", hardening=None, yield_function=None, overrides=None,
-                    tolerances=(1e-8, 1e-9, 1.0, 1e-13)):
-        pre = load_preset(preset, overrides)
-        mat = Material.from_preset(pre, model, hardening, yield_function,
-                                   tolerance=tolerances[0])
+    def _pack(cls, pre, mat, ambient_temperature, series_resistor, tolerances):
         d = pre["wire_diameter_m"]
         mass, g = pre["hanging_mass_kg"], 9.81
         sigma_i = mass * g / (math.pi * d * d / 4.0)
@@ -58,8 +54,8 @@ class DeadWeight(Actuator):
         l0 = pre["hanging_wire_length_m"]
         q = np.zeros(C.NQ)
         q[C.Q_KIND] = C.KIND_DYNAMIC
-        pack_wire(q, pre, mat, l0 * (1.0 + s_mat[K.S_EPS]), l0,
-                  ambient(pre, ambient_temperature), series_resistor, tolerances)
+        pack_wire(q, pre, mat, l0 * (1.0 + s_mat[K.S_EPS]), l0, ambient_temperature,
+                  series_resistor, tolerances)
         q[C.Q_DYN_EPS0] = s_mat[K.S_EPS]
         q[C.Q_DYN_SLOPE] = -1.0 / l0
         q[C.Q_DYN_INERTIA] = mass

@@ -14,13 +14,17 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
-
 from ..estimators import estimator_label
 from ..experiments import case_names, case_scenario, run_scenario
 from ..experiments.cases import DURATIONS_S, GROUPS, ROMAN
-from .common import Reproduction, plot_cases, write_case_tables, write_table
+from .common import (
+    Reproduction,
+    case_table,
+    grid_note,
+    plot_cases,
+    write_case_tables,
+    write_table,
+)
 from .grid import PF_PARTICLES, EstimationJob, run_grid
 from .study_values import study_value
 
@@ -91,24 +95,15 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     n_part = particles or (QUICK_PARTICLES if quick else PF_PARTICLES)
     results = {(r.job.case, r.job.estimator): r
                for r in run_grid(jobs(quick, particles), workers, "Ch. 4 runs")}
-    rows = []
-    for (case, est), r in results.items():
+    def describe(case):
         proto, group, level = _group(case)
-        row = {"case": case, "protocol": proto, "stage": group, "level": level,
-               "fan_s": _duration(case), "estimator": est}
-        row.update(r.row())
-        ref = study_value(case, est)
-        row["study_rms_pct"] = ref[0] if ref else np.nan
-        row["study_max_pct"] = ref[1] if ref else np.nan
-        rows.append(row)
-    table = pd.DataFrame(rows)
+        return {"protocol": proto, "stage": group, "level": level, "fan_s": _duration(case)}
+
+    table = case_table(results, study_value, describe)
     for col in ("rms_m", "max_m"):
         table[col.replace("_m", "_mm")] = table[col] * 1e3
-    cmd = ("`smasense reproduce ch4 --out DIR" + (" --quick" if quick else "") + "`"
-           f" ({n_part} particles for pf and pf-h)")
-    note = ("RMS is the true root mean square of δ_est - δ_true over the run; % of δ_max. "
-            "study_*: the study's printed values (measured data; its RMS lacks the square "
-            f"root, docs/decisions.md D1). Command: {cmd}.")
+    note = grid_note("ch4", quick, "δ_est - δ_true, in % of δ_max",
+                     f"{n_part} particles for pf and pf-h")
     cols = ["case", "estimator", "rms_mm", "rms_pct", "max_mm", "max_pct", "seconds",
             "study_rms_pct", "study_max_pct", "error"]
     written, subset = write_case_tables(table, cols, out, note)

@@ -30,7 +30,7 @@ from ..experiments.cases import NP_CASE
 from ..plotting import plt, save_figure
 from ..systems import coupled as C
 from ..systems.manipulator import Manipulator
-from .common import Reproduction, plot_cases, write_case_tables
+from .common import Reproduction, case_table, grid_note, plot_cases, write_case_tables
 from .grid import PF_PARTICLES, EstimationJob, run_grid
 
 LEVELS = ("low", "medium", "high")
@@ -155,19 +155,8 @@ def reproduce_ch5(out_dir: str | Path, quick: bool = False, workers: int | None 
     n_part = particles or PF_PARTICLES
     results = {(r.job.case, r.job.estimator): r
                for r in run_grid(jobs(quick, particles), workers, "Ch. 5 runs")}
-    rows = []
-    for (case, est), r in results.items():
-        row = {"case": case, "estimator": est, **r.row()}
-        ref = study_value(case, est)
-        row["study_rms_pct"] = ref[0] if ref else np.nan
-        row["study_max_pct"] = ref[1] if ref else np.nan
-        rows.append(row)
-    table = pd.DataFrame(rows)
-    cmd = ("`smasense reproduce ch5 --out DIR" + (" --quick" if quick else "") + "`"
-           f" ({n_part} particles)")
-    note = ("RMS is the true root mean square of θ_est - θ_true over the run; % of θ_span. "
-            "study_*: the study's printed values (measured data; its RMS lacks the square "
-            f"root, docs/decisions.md D1). Command: {cmd}.")
+    table = case_table(results, study_value)
+    note = grid_note("ch5", quick, "θ_est - θ_true, in % of θ_span", f"{n_part} particles")
     cols = ["case", "estimator", "rms_deg", "rms_pct", "max_deg", "max_pct", "seconds",
             "study_rms_pct", "study_max_pct", "error"]
     written, subset = write_case_tables(table, cols, out, note)

@@ -82,6 +82,28 @@ def write_study_values(table: pd.DataFrame, out_dir: Path, keys=("case", "estima
     return [path]
 
 
+def case_table(results: dict, study_value, describe=lambda case: {}) -> pd.DataFrame:
+    """One row per (case, estimator) of a grid's results: what ``describe(case)`` says of
+    the case, the metrics, and the study's printed (RMS %, max %) where it gives them."""
+    rows = []
+    for (case, est), r in results.items():
+        row = {"case": case, **describe(case), "estimator": est}
+        row.update(r.row())
+        ref = study_value(case, est)
+        row["study_rms_pct"] = ref[0] if ref else np.nan
+        row["study_max_pct"] = ref[1] if ref else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def grid_note(chapter: str, quick: bool, quantity: str, particles: str) -> str:
+    """The note under a grid's tables: what the errors are and the command that made them."""
+    cmd = f"`smasense reproduce {chapter} --out DIR" + (" --quick" if quick else "") + "`"
+    return (f"RMS is the true root mean square of {quantity} over the run. study_*: the "
+            "study's printed values (measured data; its RMS lacks the square root, "
+            f"docs/decisions.md D1). Command: {cmd} ({particles}).")
+
+
 def write_case_tables(table: pd.DataFrame, cols: list[str], out_dir: Path, note: str):
     """``table_all`` (every case and estimator), the study's values and the failed tasks,
     and a function that writes a subset of it, ``subset(cases, estimators, stem, title)``;

@@ -14,7 +14,7 @@ from .. import thermal
 from ..errors import ParameterError, ReturnMappingError
 from ..material import Material
 from ..material import kernels as K
-from ..parameters import Preset
+from ..parameters import Preset, load_preset
 from . import coupled as C
 
 
@@ -31,6 +31,35 @@ class Actuator:
     LABEL: ClassVar[str] = "actuator"     # in error messages
     COORDINATE: ClassVar[tuple[str, str]] = ("x", "")  # the generalised coordinate and unit
     SYSTEM: ClassVar[str] = ""  # the registry's name, set by ``register_system``
+    DEFAULT_PRESET: ClassVar[str] = "wire-table4.3"
+    REQUIRED: ClassVar[tuple[str, ...]] = ()  # preset keys the system needs
+
+    @classmethod
+    def from_preset(cls, preset: str | Preset | None = None,
+                    ambient_temperature: float | None = None, series_resistor: float = 5.0,
+                    model: str = "modified", hardening: str | None = None,
+                    yield_function: str | None = None, overrides: dict | None = None,
+                    tolerances: tuple[float, float, float, float] = (1e-8, 1e-9, 1.0, 1e-13)):
+        """The actuator of a preset (default: the system's own).
+
+        ``tolerances``: return mapping (MPa of driving stress), heat balance (K), the
+        mechanism's equilibrium or equation of motion (Pa of wire stress) and the
+        correction of the coordinate that ends the iteration (m or rad); the defaults are
+        those of the simulated truth. A system implements :meth:`_pack`.
+        """
+        pre = load_preset(cls.DEFAULT_PRESET if preset is None else preset, overrides)
+        pre.require(cls.REQUIRED, f"the {cls.LABEL}")
+        mat = Material.from_preset(pre, model, hardening, yield_function,
+                                   tolerance=tolerances[0])
+        return cls._pack(pre, mat, ambient(pre, ambient_temperature), series_resistor,
+                         tolerances)
+
+    @classmethod
+    def _pack(cls, pre: Preset, mat: Material, ambient_temperature: float,
+              series_resistor: float, tolerances) -> Actuator:
+        """Pack the system's geometry into ``q`` (one of the mechanism kinds of
+        :mod:`~smasense.systems.coupled`, and :func:`pack_wire`) and build the actuator."""
+        raise NotImplementedError
 
     @property
     def p(self) -> np.ndarray:

@@ -35,11 +35,9 @@ import numpy as np
 
 from .. import sensors
 from ..errors import ParameterError
-from ..material import Material
 from ..material import kernels as K
-from ..parameters import Preset, load_preset
 from . import coupled as C
-from .actuator import Actuator, ambient, initial_state_vector, pack_wire
+from .actuator import Actuator, initial_state_vector, pack_wire
 from .registry import ANGLE, SystemSpec, register_system
 
 DEFAULT_PRESET = "manipulator-table5.3"
@@ -58,30 +56,13 @@ class Manipulator(Actuator):
                 "h0_W_per_m2K", "h1_W_per_m2K3", "cv_A_J_per_m3K", "cv_M_J_per_m3K",
                 "rho_A0_ohm_m", "rho_M0_ohm_m", "density_kg_per_m3")
 
-    @classmethod
-    def from_preset(
-        cls,
-        preset: str | Preset = DEFAULT_PRESET,
-        ambient_temperature: float | None = None,
-        series_resistor: float = 5.0,
-        model: str = "modified",
-        hardening: str | None = None,
-        yield_function: str | None = None,
-        overrides: dict | None = None,
-        tolerances: tuple[float, float, float, float] = (1e-8, 1e-9, 1.0, 1e-13),
-    ) -> Manipulator:
-        """``tolerances``: return mapping (MPa of driving stress), heat balance (K),
-        equation of motion (Pa of wire stress) and the θ correction that ends the
-        iteration (rad); the defaults are those of the simulated truth.
+    DEFAULT_PRESET = DEFAULT_PRESET
 
-        The link is the dynamic mechanism of :mod:`~smasense.systems.coupled` with
+    @classmethod
+    def _pack(cls, pre, mat, ambient_temperature, series_resistor, tolerances):
+        """The link is the dynamic mechanism of :mod:`~smasense.systems.coupled` with
         ε = ε_0 - (2 R_p / L_0)(θ - θ_0) (5.8), the torsional spring neutral at θ_0 and the
-        weight's torque (M_p + M_l/2) g L_l cos θ, through the wire's offset e (5.10).
-        """
-        pre = load_preset(preset, overrides)
-        pre.require(cls.REQUIRED, "the rotary manipulator")
-        mat = Material.from_preset(pre, model, hardening, yield_function,
-                                   tolerance=tolerances[0])
+        weight's torque (M_p + M_l/2) g L_l cos θ, through the wire's offset e (5.10)."""
         d = pre["wire_diameter_m"]
         area = math.pi * d * d / 4.0
         theta0 = pre["initial_angle_rad"]
@@ -96,13 +77,12 @@ class Manipulator(Actuator):
             raise ParameterError(pre.origin or pre.name, "initial_angle_rad",
                                  "the wire must carry the link's weight at rest (sigma_i > 0)")
         t_i = pre["initial_temperature_K"]
-        t_a = ambient(pre, ambient_temperature)
         s_mat = mat.initial_state(t_i, xi=1.0, stress=sigma_i)
         l0 = pre["unstretched_wire_length_m"]
         installed = l0 * (1.0 + s_mat[K.S_EPS])
         q = np.zeros(C.NQ)
         q[C.Q_KIND] = C.KIND_DYNAMIC
-        pack_wire(q, pre, mat, installed, l0, t_a, series_resistor, tolerances)
+        pack_wire(q, pre, mat, installed, l0, ambient_temperature, series_resistor, tolerances)
         q[C.Q_DYN_EPS0] = s_mat[K.S_EPS]
         q[C.Q_DYN_SLOPE] = -(2.0 * pre["pulley_radius_m"] / l0)
         q[C.Q_DYN_X0] = theta0

@@ -23,11 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import sensors
-from ..material import Material
 from ..material import kernels as K
-from ..parameters import Preset, load_preset
 from . import coupled as C
-from .actuator import Actuator, ambient, initial_state_vector, pack_wire
+from .actuator import Actuator, initial_state_vector, pack_wire
 from .coupled import INPUT_TOTAL, INPUT_WIRE, coordinate_from_stress
 from .registry import DISPLACEMENT, SystemSpec, register_system
 
@@ -45,25 +43,10 @@ class VWireActuator(Actuator):
                 "h1_W_per_m2K3", "cv_A_J_per_m3K", "cv_M_J_per_m3K", "rho_A0_ohm_m",
                 "rho_M0_ohm_m", "density_kg_per_m3")
 
+    DEFAULT_PRESET = "wire-table4.3"
+
     @classmethod
-    def from_preset(
-        cls,
-        preset: str | Preset = "wire-table4.3",
-        ambient_temperature: float | None = None,
-        series_resistor: float = 5.0,
-        model: str = "modified",
-        hardening: str | None = None,
-        yield_function: str | None = None,
-        overrides: dict | None = None,
-        tolerances: tuple[float, float, float, float] = (1e-8, 1e-9, 1.0, 1e-13),
-    ) -> VWireActuator:
-        """``tolerances``: return mapping (MPa of driving stress), heat balance (K),
-        equilibrium (Pa) and the δ correction that ends the iteration (m); the defaults are
-        those of the simulated truth."""
-        pre = load_preset(preset, overrides)
-        pre.require(cls.REQUIRED, "the V-wire actuator")
-        mat = Material.from_preset(pre, model, hardening, yield_function,
-                                   tolerance=tolerances[0])
+    def _pack(cls, pre, mat, ambient_temperature, series_resistor, tolerances):
         d = pre["wire_diameter_m"]
         area = math.pi * d * d / 4.0
         length = pre["wire_length_m"]
@@ -78,8 +61,8 @@ class VWireActuator(Actuator):
         l0 = l_i / (1.0 + s_mat[K.S_EPS])
         q = np.zeros(C.NQ)
         q[C.Q_KIND] = C.KIND_V_GEOMETRY
-        pack_wire(q, pre, mat, length, 2.0 * l0, ambient(pre, ambient_temperature),
-                  series_resistor, tolerances)
+        pack_wire(q, pre, mat, length, 2.0 * l0, ambient_temperature, series_resistor,
+                  tolerances)
         q[C.Q_L0], q[C.Q_D1], q[C.Q_D2] = l0, d1, d2
         q[C.Q_KS] = pre["spring_stiffness_N_per_m"]
         q[C.Q_F0] = 2.0 * sigma_i * area * d1 / l_i
