@@ -182,6 +182,57 @@ def test_ekf_jacobians_against_central_differences_of_the_model(heating_run, nam
     assert checked >= 10
 
 
+@pytest.mark.parametrize("name", ["ekf", "ekf-h"])
+def test_actuator_ekf_equals_the_generic_ekf(heating_run, name):
+    """Every step of the actuator EKF equals the generic EKF (itself the Kalman filter on a
+    linear model) on the same process and measurement functions with the same forward
+    differences: the covariance and the log-likelihood of every step."""
+    from smasense.estimators.gaussian import ekf_filter
+
+    f = heating_run.frame
+    ekf = make_estimator(name, FilterModel.from_rig(heating_run.rig))
+    ekf.calibrate = False
+    ekf.reset()
+    var_r = 0.05**2
+    for k in range(1, 700):
+        v, r = float(f.v_sma_V.iloc[k]), float(f.r_sma_ohm.iloc[k])
+        x0, p0, s0 = ekf.x.copy(), ekf.P.copy(), ekf.s.copy()
+        x_pred, _, s_pred = ekf.linearise_process(v)
+        process, measurement = _model_functions(ekf, v, s0, s_pred)
+        steps = np.array(ekf.fd, float)
+        if ekf.estimates_h:  # k_A does not enter the process: its column of F is exact
+            steps[3] = 1.0
+        means, covs, loglik = ekf_filter(lambda x, u, p=process: p(x), measurement,
+                                         np.diag(ekf.q_diag), np.array([[var_r]]), x0, p0,
+                                         np.array([[r]]), fd_steps=steps)
+        est = ekf._step(v, r, var_r)
+        scale = np.sqrt(np.outer(np.diag(ekf.P), np.diag(ekf.P)))
+        assert np.max(np.abs(covs[0] - ekf.P) / scale) < 1e-6, k
+        assert est.loglik == pytest.approx(loglik, abs=1e-6), k
+
+
+def test_estimators_refuse_non_finite_inputs(heating_run):
+    """A run handed to the library with a NaN channel (the CLI refuses it on reading) is
+    refused before any step, whatever the estimator."""
+    from smasense.errors import InputError
+
+    for col in ("v_sma_V", "r_sma_ohm"):
+        frame = heating_run.frame.iloc[:50].copy()
+        frame.loc[10, col] = np.nan
+        for name in ("ekf", "pf"):
+            est = make_estimator(name, FilterModel.from_rig(heating_run.rig), particles=10)
+            with pytest.raises(InputError, match="NaN"):
+                est.run(RunData(frame, heating_run.meta))
+
+
+def test_a_run_without_a_model_option_gets_the_modified_model(heating_run):
+    """rig.model absent: the filters take the modified model, as the virtual rig does."""
+    rig = {k: v for k, v in heating_run.rig.items() if k not in ("model", "hardening", "yield")}
+    model = FilterModel.from_rig(rig)
+    assert model.actuator.material.constants.model == "modified"
+    assert model.actuator.material.constants.hardening == "smooth"  # the preset's
+
+
 @pytest.mark.parametrize("name", ["ukf", "ukf-h"])
 def test_actuator_ukf_equals_the_generic_ukf(heating_run, name):
     """Every step of the actuator UKF equals the generic UKF (smasense.estimators.gaussian,

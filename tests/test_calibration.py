@@ -252,3 +252,24 @@ def test_major_loop_amplitudes_vanish_at_the_ends():
         assert c.yield_parameters(0.0)["Y2_xi_r_L"] == 0.0
         assert c.yield_parameters(1.0)["Y3_1mxi_r_L"] == pytest.approx(0.0, abs=1e-9)
         assert np.isfinite(c.yield_parameters(1e-9)["Y2_xi_r_L"])
+
+
+@pytest.mark.parametrize("hardening", ["polynomial", "smooth"])
+@pytest.mark.parametrize("xi_r", [0.05, 0.5, 0.95])
+def test_a4_keeps_gibbs_energy_continuous_for_every_hardening(hardening, xi_r):
+    """Condition 5 for the polynomial (D12) and smooth forms: h_f^fwd(ξ_r) = h_f^rev(ξ_r),
+    with the energies written as in Eqs (4.6) and D12 (½ b ξ² for the polynomial)."""
+    preset = "branco-table2.1" if hardening == "polynomial" else "wire-table4.3"
+    c = derive_constants(load_preset(preset), "modified", hardening, "linear")
+    a4 = c.a4(xi_r)
+    if hardening == "polynomial":
+        e_f, e_r = 0.5 * c.forward.c * xi_r**2, 0.5 * c.reverse.c * xi_r**2
+    else:
+        def energy(b):
+            return b.c * (xi_r ** (b.n_a + 1) / (b.n_a + 1)
+                          + (1 - xi_r) ** (b.n_b + 1) / (b.n_b + 1))
+        e_f, e_r = energy(c.forward), energy(c.reverse)
+    h_fwd = e_f + (c.forward.a3 + a4) * xi_r
+    h_rev = e_r + (c.reverse.a3 - a4) * xi_r
+    assert h_fwd == pytest.approx(h_rev, rel=1e-12, abs=1e-6)
+    assert a4 == pytest.approx((e_r - e_f + (c.reverse.a3 - c.forward.a3) * xi_r) / (2 * xi_r))

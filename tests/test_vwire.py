@@ -192,3 +192,33 @@ def test_delta_from_stress_inverts_equilibrium(actuator):
     for sigma in (109.05e6, 150e6, 250e6):
         d = actuator.delta_from_stress(sigma)
         assert W.kinematics(actuator.q, d, 0.0, 0.0, 0.0, 0.0)[2] == pytest.approx(sigma, rel=1e-12)
+
+
+def test_the_coupled_newton_converges_fast_and_takes_the_fast_path(actuator):
+    """The step's own effort (W_NEWTON iterations, W_SOLVER): over a full heating and
+    cooling cycle the thermo-elastic predictor takes about 2 iterations a step and a
+    transforming step about 6, and the monolithic Newton in (T, δ, ξ) solves nearly every
+    transforming step. A wrong entry in either Jacobian still converges -- the line search
+    and the nested fallback see to that -- but slowly or by the other path, and fails here."""
+    dt = 0.01
+    t = np.arange(1, 9001) * dt
+    s = actuator.simulate(np.interp(t, [0, 5, 25, 35, 50, 90], [1, 1, 20, 20, 1, 1]), dt)[1:]
+    transforming = s[:, W.W_SOLVER] != W.SOLVED_ELASTIC
+    assert transforming.sum() > 1000
+    assert np.mean(s[transforming, W.W_SOLVER] == W.SOLVED_MONOLITHIC) > 0.95
+    assert s[~transforming, W.W_NEWTON].mean() < 2.5
+    assert s[transforming, W.W_NEWTON].mean() < 7.0
+    assert s[:, W.W_NEWTON].max() <= 20
+    assert np.all(s[:, W.W_VEL] == 0.0) and np.all(s[:, W.W_ACC] == 0.0)  # static mechanism
+
+
+@pytest.mark.parametrize("scale", ["celsius", "kelvin"])
+def test_natural_convection_reads_the_presets_temperature_scale(scale):
+    """h = h0 + h1 T² with T in °C (D17) or in K, at the initial state and at 350 K."""
+    act = VWireActuator.from_preset("wire-table4.3", overrides={"h_temperature_scale": scale})
+    t_i = 296.68
+    offset = 273.15 if scale == "celsius" else 0.0
+    assert act.initial_state[W.W_H] == pytest.approx(160.0 + 0.02 * (t_i - offset) ** 2)
+    states = act.simulate(np.full(2000, 12.0), 0.01)
+    end = states[-1]
+    assert end[W.W_H] == pytest.approx(160.0 + 0.02 * (end[K.S_T] - offset) ** 2, rel=1e-12)

@@ -307,6 +307,12 @@ class Worker:
                 dest = stash / f"{len(moved)}-{p.name}"
                 shutil.move(p, dest)
                 moved.append((p, dest))
+        # compiled functions in the tests (njit helpers) link the code they call: their
+        # cache must go too, or they would run the unmutated code
+        for p in (self.root / "tests" / "__pycache__").glob("*.nb[ic]"):
+            dest = stash / f"{len(moved)}-{p.name}"
+            shutil.move(p, dest)
+            moved.append((p, dest))
         try:
             target.write_text(text)
             return self.pytest(tests, timeout)
@@ -315,6 +321,8 @@ class Worker:
             for dep in [rel, *DEPENDENTS.get(rel, [])]:
                 for p in self.cache_files(dep):  # what the mutant compiled
                     p.unlink()
+            for p in (self.root / "tests" / "__pycache__").glob("*.nb[ic]"):
+                p.unlink()
             for p, dest in moved:
                 shutil.move(dest, p)
             shutil.rmtree(stash, ignore_errors=True)

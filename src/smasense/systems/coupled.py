@@ -100,7 +100,13 @@ W_XP = K.NS + 6  # x, dx/dt, d²x/dt² at the previous step, and its time step: 
 W_VP = K.NS + 7  # Newmark equilibrium of this step depends on (a state rebuilt from
 W_AP = K.NS + 8  # (T, σ) solves that equilibrium again, D16)
 W_DT = K.NS + 9  # 0 at rest: the equilibrium is then static
-NW = K.NS + 10
+W_NEWTON = K.NS + 10  # Newton iterations the step took (predictor and corrector together)
+W_SOLVER = K.NS + 11  # how the step was solved: SOLVED_ELASTIC, _MONOLITHIC or _NESTED
+NW = K.NS + 12
+
+SOLVED_ELASTIC = 0.0  # the thermo-elastic predictor was the solution
+SOLVED_MONOLITHIC = 1.0  # a transforming step, by the Newton iteration in (T, x, ξ)
+SOLVED_NESTED = 2.0  # ... by the nested scheme (the fast path could not decide)
 
 INPUT_TOTAL = 0  # voltage across wire + R0 (the supply)
 INPUT_WIRE = 1  # voltage across the wire alone (what an estimator is given)
@@ -244,6 +250,7 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
     last_dt = 0.0
     last_dd = 0.0
     for _ in range(80):
+        out[W_NEWTON] += 1.0
         eps, deps, sig_eq, dsig_eq = kinematics(q, delta, xp, vp, ap, dt)
         st = K.material_update(p, s, eps, temp, mat, tan, True, allowed)
         if st < 0:
@@ -331,6 +338,7 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, temp, de
     phi_tol = p[K.P_TOL] * p[K.P_PHI_SCALE]
     xi = xi_n
     for _ in range(25):
+        out[W_NEWTON] += 1.0
         eps, deps, sig_eq, dsig_eq = kinematics(q, delta, xp, vp, ap, dt)
         s_x = s_a + xi * ds
         dtt = temp - t0
@@ -402,6 +410,8 @@ def system_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
     if not math.isfinite(h_scale) and air_speed > 0.0:
         # air properties at the film temperature of the previous step (lagged by one step)
         h_forced = thermal.h_forced_cylinder(air_speed, q[Q_DIAM], s[K.S_T], q[Q_TA])
+    out[W_NEWTON] = 0.0
+    out[W_SOLVER] = SOLVED_ELASTIC
     st = _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, K.ELASTIC_ONLY, s[K.S_T],
                         s[W_X], out, mat, tan)
     if st < 0:
@@ -410,8 +420,10 @@ def system_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
     branch = K.trial_branch(p, s, eps_e, out[K.S_T], True)
     if branch != K.ELASTIC:
         t_e, d_e = out[K.S_T], out[W_X]
+        out[W_SOLVER] = SOLVED_MONOLITHIC
         if _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, branch == K.FORWARD,
                              t_e, d_e, out) != OK:
+            out[W_SOLVER] = SOLVED_NESTED
             st = _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, branch, t_e, d_e,
                                 out, mat, tan)
             if st < 0:
