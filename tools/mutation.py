@@ -48,7 +48,7 @@ GROUPS = {
         "files": ["material/kernels.py", "material/constants.py", "material/model.py",
                   "material/drivers.py"],
         "tests": ["tests/test_return_mapping.py", "tests/test_minor_loops.py",
-                  "tests/test_calibration.py"],
+                  "tests/test_calibration.py", "tests/test_material_contract.py"],
     },
     "systems": {
         "files": ["systems/coupled.py", "systems/vwire.py", "systems/manipulator.py",
