@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from smasense.estimators import ESTIMATORS, FilterModel, make_estimator
+from smasense.estimators import FilterModel, estimator_names, make_estimator
 from smasense.estimators.gaussian import ukf_filter
 from smasense.estimators.kalman import IS, IT, propagate_points, resistance_points
 from smasense.estimators.particle import CoolingPrior, cooling_walk
@@ -311,13 +311,12 @@ def test_a_daq_loop_gets_the_batch_estimates(heating_run):
 
 
 def _estimators():
-    names = list(ESTIMATORS)
+    """Every registered estimator (the LSTM where torch is installed)."""
+    names = list(estimator_names())
     try:
         import torch  # noqa: F401
-
-        names.append("lstm")
     except ImportError:
-        pass
+        names.remove("lstm")
     return names
 
 
@@ -344,7 +343,16 @@ def test_no_estimator_sees_truth_or_sensors(heating_run, name):
             net = build_network(len(FEATURES), 4, 1)
             model = LSTMModel("v-wire", net, np.zeros(5), np.ones(5), 0.0, 1.0, 4, 1, 0.05, 5)
             return LSTMEstimator(model).run(r).frame
-        est = make_estimator(name, FilterModel.from_rig(run.rig), particles=40, seed=2)
+        trained = None
+        if name == "poly-map":
+            from smasense.estimators.polymap import PolyMap
+
+            trained = PolyMap("v-wire", "hysteretic", 2, 0.1, 50.0, 2.5,
+                              {"heating": np.array([1e-3, -4e-3, 1e-3]),
+                               "cooling": np.array([2e-3, -3e-3, 5e-4])},
+                              {"heating": 1e-4, "cooling": 2e-4}, switch_band_ohm=0.1)
+        est = make_estimator(name, FilterModel.from_rig(run.rig), particles=40, seed=2,
+                             trained=trained)
         return est.run(r).frame.drop(columns=[], errors="ignore")
 
     clean = estimate(run)

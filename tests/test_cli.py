@@ -142,3 +142,35 @@ def test_reproduce_flexinol_missing_data(tmp_path, capsys):
     code, _, err = run(capsys, "reproduce", "flexinol", "--data", str(tmp_path / "none"),
                        "--out", str(tmp_path / "o"))
     assert code == 2 and "file not found" in err
+
+
+def test_calibrate_map_then_estimate(tmp_path, capsys):
+    """The firmware baseline from the command line: fit on one run with the laser, write
+    the per-sample fit, estimate another run with the map."""
+    from smasense.estimators.polymap import PolyMap
+    from smasense.experiments import read_run
+
+    cal, other = tmp_path / "cal.parquet", tmp_path / "run.csv"
+    assert main(["simulate", "CAL-L", "--out", str(cal)]) == 0
+    assert main(["simulate", "PH-L-natural", "--out", str(other)]) == 0
+    capsys.readouterr()
+    code, out, err = run(capsys, "calibrate-map", str(cal), "--variant", "power", "--out",
+                         str(tmp_path / "map.toml"), "--residuals", str(tmp_path / "fit.csv"),
+                         "--json")
+    assert code == 0, err
+    fit = json.loads(out)
+    assert fit["run"] == str(cal) and fit["samples"] == len(read_run(cal).frame)
+    assert 0 < fit["rms_pct"] < 3.0  # δ(R, P) on its own calibration run
+    pmap = PolyMap.load(tmp_path / "map.toml")
+    assert pmap.variant == "power" and len(pmap.coefficients["all"]) == 10
+    residuals = pd.read_csv(tmp_path / "fit.csv", comment="#")
+    assert {"r_sma_smoothed_ohm", "power_smoothed_W", "fitted_delta_m",
+            "residual_m"} <= set(residuals.columns)
+    code, out, err = run(capsys, "estimate", str(other), "--estimator", "poly-map", "--model",
+                         str(tmp_path / "map.toml"), "--out", str(tmp_path / "est.csv"),
+                         "--json")
+    assert code == 0, err
+    metrics = json.loads(out)
+    assert 0 < metrics["rms_pct"] < 5.0
+    est = pd.read_csv(tmp_path / "est.csv", comment="#")
+    assert list(est.columns) == ["time_s", "delta_m", "delta_m_std"]

@@ -266,6 +266,11 @@ CH4_QUICK_RMS_PCT = {
     ("PC-L-V-high", "ekf"): 3.373, ("PC-L-V-high", "pf"): 13.05,
     ("PC-L-V-high", "ekf-h"): 4.872, ("PC-L-V-high", "pf-h"): 0.701,
     ("PC-L-V-high", "ukf-h"): 4.992,
+    # the baselines (issue 17): the Brinson-type EKF and the cubic map fitted on CAL-L
+    ("PH-L-natural", "brinson-ekf"): 5.546, ("PC-L-natural", "brinson-ekf"): 5.061,
+    ("PH-L-II-medium", "brinson-ekf"): 5.066, ("PC-L-V-high", "brinson-ekf"): 5.395,
+    ("PH-L-natural", "poly-map"): 10.25, ("PC-L-natural", "poly-map"): 12.75,
+    ("PH-L-II-medium", "poly-map"): 8.768, ("PC-L-V-high", "poly-map"): 13.09,
 }
 
 
@@ -275,10 +280,12 @@ def test_reproduce_ch4_quick(tmp_path):
     lines = reproduce_ch4(tmp_path, quick=True, workers=1, particles=200)
     table = pd.read_csv(tmp_path / "table_all.csv")
     assert_rms_within_bands(table, CH4_QUICK_RMS_PCT)
-    assert set(table.estimator) == {"ekf", "pf", "ekf-h", "pf-h", "ukf-h", "ukf"}
-    assert len(table) == 4 * 5 + 2 and not (tmp_path / "failed_tasks.csv").exists()
+    assert set(table.estimator) == {"ekf", "pf", "ekf-h", "pf-h", "ukf-h", "ukf",
+                                    "brinson-ekf", "poly-map"}
+    assert len(table) == 4 * 7 + 2 and not (tmp_path / "failed_tasks.csv").exists()
     assert table.notna().all().all()  # every value present
-    natural = table[table.case.str.contains("natural")]
+    natural = table[table.case.str.contains("natural")
+                    & ~table.estimator.isin(["brinson-ekf", "poly-map"])]
     assert (natural.rms_pct < 3.0).all()
     study = pd.read_csv(tmp_path / "study_values.csv")  # Table 4.4 beside ours
     assert len(study[(study.quantity == "rms_pct") & study.case.str.contains("natural")]) == 4

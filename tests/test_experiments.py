@@ -297,11 +297,13 @@ def test_bad_run_file_rejected(tmp_path, run_ph, capsys):
 def test_cli_cases_simulate_plot(tmp_path, capsys):
     assert main(["cases"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
-    # 2 x (1 + 9 x 3) for the V-wire, 2 x (1 + 6 x 3) + NP-natural for the manipulator
-    assert len(out) == 56 + 39 and out[0].startswith("PH-L-natural")
-    assert out[-1].startswith("NP-natural")
+    # 2 x (1 + 9 x 3) for the V-wire, 2 x (1 + 6 x 3) + NP-natural for the manipulator,
+    # and the calibration run of each
+    assert len(out) == 56 + 39 + 2 and out[0].startswith("PH-L-natural")
+    assert sum(line.startswith(("CAL-L ", "CAL-NL ")) for line in out) == 2
+    assert out[-2].startswith("NP-natural") and out[-1].startswith("CAL-NL")
     assert main(["cases", "--system", "NL"]) == 0
-    assert len(capsys.readouterr().out.strip().splitlines()) == 39
+    assert len(capsys.readouterr().out.strip().splitlines()) == 39 + 1
     assert main(["cases", "--show", "PC-L-IV-high"]) == 0
     toml = capsys.readouterr().out
     assert 'level = "high"' in toml and "truth_overrides" in toml

@@ -28,7 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from smasense.cli import main
-from smasense.experiments import run_scenario, scenario_from_dict, write_run
+from smasense.experiments import RunData, run_scenario, scenario_from_dict, write_run
 
 FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -567,6 +567,64 @@ def test_lstm_model_file(capsys, ws, model_blob, damage):
             path.write_bytes(path.read_bytes()[:200])
     refused(capsys, ws, "estimate", ws.root / "run.csv", "--estimator", "lstm", "--model", path,
             "--out", ws.root / "out.csv")
+
+
+# -- poly-map files and their calibration -------------------------------------------------------
+def _map_text(valid_run, tmp: Path) -> str:
+    from smasense.estimators.polymap import fit_map
+
+    pmap, _ = fit_map(valid_run, degree=2)
+    return pmap.save(tmp / "fitted.toml").read_text()
+
+
+@pytest.mark.parametrize("damage", ["garbage", "utf8", "degree", "nan-coefficient",
+                                    "zero-scale", "branch", "format", "system", "missing",
+                                    "negative-residual", "variant"])
+def test_poly_map_file(capsys, ws, valid_run, damage):
+    case = _fresh(ws)
+    text = _map_text(valid_run, case)
+    (case / "fitted.toml").unlink()
+    edits = {"degree": ("degree = 2", "degree = 3"),
+             "nan-coefficient": ("all = [", "all = [nan, "),
+             "zero-scale": ("r_scale_ohm = ", "r_scale_ohm = 0.0\nold_r_scale = "),
+             "branch": ("[coefficients]\n", "[coefficients]\nheating = [1.0, 2.0, 3.0]\n"),
+             "format": ("smasense-poly-map/1", "other/1"),
+             "system": ('system = "v-wire"', 'system = "tripod"'),
+             "missing": ("r_center_ohm = ", "old_center = "),
+             "negative-residual": ("[residual_rms]\nall = ", "[residual_rms]\nall = -"),
+             "variant": ('variant = "static"', 'variant = "spline"')}
+    path = case / "m.toml"
+    if damage == "garbage":
+        path.write_bytes(b"\x00\x01 not toml [[[")
+    elif damage == "utf8":
+        path.write_bytes(text.encode() + b"\xff\xfe")
+    else:
+        old, new = edits[damage]
+        assert old in text, (damage, text)
+        path.write_text(text.replace(old, new, 1))
+    refused(capsys, ws, "estimate", ws.root / "run.csv", "--estimator", "poly-map", "--model",
+            path, "--out", ws.root / "out.csv")
+
+
+@pytest.mark.parametrize("argv", [
+    ["calibrate-map", "{run}", "--degree", "0", "--out", "{root}/m.toml"],
+    ["calibrate-map", "{run}", "--degree", "40", "--out", "{root}/m.toml"],
+    ["calibrate-map", "{run}", "--smoothing-s", "nan", "--out", "{root}/m.toml"],
+    ["calibrate-map", "{run}", "--smoothing-s", "-1", "--out", "{root}/m.toml"],
+    ["calibrate-map", "{run}", "--out", "{root}/m.csv"],
+    ["calibrate-map", "{run}", "--out", "{run}"],
+    ["calibrate-map", "{run}", "--out", "{root}/m.toml", "--residuals", "{run}"],
+    ["calibrate-map", "{run}", "--out", "{root}/m.toml", "--residuals", "{root}/m.toml"],
+    ["calibrate-map", "{root}/nolaser.csv", "--out", "{root}/m.toml"],
+    ["estimate", "{run}", "--estimator", "poly-map", "--out", "{o}"],
+    ["estimate", "{run}", "--estimator", "ekf", "--model", "{root}/scenario.toml", "--out", "{o}"],
+])
+def test_calibrate_map_bad_input(capsys, ws, valid_run, argv):
+    r = ws.root
+    f = valid_run.frame.drop(columns=["measured_delta_m"])
+    write_run(RunData(f, valid_run.meta), r / "nolaser.csv")
+    filled = [a.format(run=r / "run.csv", o=r / "out.csv", root=r) for a in argv]
+    refused(capsys, ws, *filled)
 
 
 # -- outputs that must not be written, absurd sizes --------------------------------------------

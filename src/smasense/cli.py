@@ -271,7 +271,13 @@ SYSTEM_HELP = ("a system by name or alias: v-wire (L, linear), the spring-biased
               help="Print one case's scenario as TOML (a starting point for your own).")
 def cases(system, show) -> None:
     """List the named virtual experiments, one line each."""
-    from .experiments.cases import case_names, case_scenario, case_tags, describe
+    from .experiments.cases import (
+        calibration_scenario,
+        case_names,
+        case_scenario,
+        case_tags,
+        describe,
+    )
     from .systems import system_spec
 
     if show is not None:
@@ -283,6 +289,8 @@ def cases(system, show) -> None:
     for tag in tags:
         for name in case_names(tag):
             click.echo(f"{name:<18} {describe(name)}")
+        cal = calibration_scenario(tag)
+        click.echo(f"{cal.name:<18} {cal.description} (to fit a map or a preset on)")
 
 
 @cli.command()
@@ -357,7 +365,8 @@ def plot(run_file, out, estimates) -> None:
 @cli.command()
 @click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--estimator", "name", required=True,
-              help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | lstm.")
+              help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | lstm | "
+                   "brinson-ekf | poly-map.")
 @click.option("--particles", type=int, default=20, show_default=True,
               help="Particles of pf and pf-h (the study used 20).")
 @click.option("--resampling", default="systematic", show_default=True,
@@ -365,7 +374,8 @@ def plot(run_file, out, estimates) -> None:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--model", "model_file", default=None,
               type=click.Path(dir_okay=False, path_type=Path),
-              help="The trained network of --estimator lstm (smasense train-lstm).")
+              help="The trained model of --estimator lstm (smasense train-lstm) or "
+                   "poly-map (smasense calibrate-map).")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Estimate file (.csv or .parquet).")
 @click.option("--json", "as_json", is_flag=True,
@@ -386,7 +396,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
     spec = estimator_spec(name)
     if spec.model_file and model_file is None:
         raise InputError("--model", None, f"--estimator {name} needs --model MODEL "
-                         "(smasense train-lstm)")
+                         f"({spec.model_hint})")
     run = read_run(run_file)
     model = FilterModel.from_rig(run.rig, str(run_file))
     est = make_estimator(name, model, particles=particles, resampling=resampling, seed=seed,
@@ -423,6 +433,61 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
     click.echo(f"  {coord.symbol} error ({metrics['reference']}): RMS {metrics[f'rms_{d}']:.3f} "
                f"{d} ({pct('rms_pct')} of {coord.span_label} = {coord.shown(span)}), max "
                f"{metrics[f'max_{d}']:.3f} {d} ({pct('max_pct')})")
+
+
+@cli.command("calibrate-map")
+@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--degree", type=int, default=3, show_default=True,
+              help="Polynomial degree (total degree in R and P for --variant power).")
+@click.option("--variant", type=click.Choice(["static", "power", "hysteretic"]),
+              default="static", show_default=True,
+              help="static: δ(R); power: δ(R, P) with the wire power; hysteretic: separate "
+                   "heating and cooling branches of δ(R).")
+@click.option("--smoothing-s", type=float, default=0.1, show_default=True,
+              help="Time constant of the first-order low-pass on R (and P), as firmware "
+                   "smooths; 0 for none.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The map file (.toml) for --estimator poly-map --model.")
+@click.option("--residuals", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the per-sample fit (smoothed R, sensor, fitted, residual) as "
+                   ".csv or .parquet.")
+@click.option("--json", "as_json", is_flag=True, help="Print the fit metrics as JSON.")
+def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_json) -> None:
+    """Fit the empirical map from R_sma to δ (θ) on a run with the laser (encoder): the
+    firmware baseline (--estimator poly-map)."""
+    import math
+
+    from .estimators.polymap import fit_map
+    from .experiments import RunData, read_run, write_run
+    from .experiments.runfile import check_run_output
+
+    if not 1 <= degree <= 9:
+        raise InputError("--degree", None, f"must be 1 to 9, got {degree}")
+    if not (math.isfinite(smoothing_s) and 0 <= smoothing_s <= 3600):
+        raise InputError("--smoothing-s", None, f"must be 0 to 3600 s, got {smoothing_s:g}")
+    check_output(out, "--out", [run_file, residuals], suffixes=(".toml",))
+    if residuals is not None:
+        check_run_output(residuals, [run_file, out], option="--residuals")
+    run = read_run(run_file)
+    pmap, table = fit_map(run, degree, variant, smoothing_s, source=str(run_file))
+    if residuals is not None:
+        write_run(RunData(table, {"format": "smasense-map-fit/1", "map": str(out),
+                                  **pmap.fit}), residuals)
+    pmap.save(out)
+    fit = pmap.fit
+    if as_json:
+        click.echo(dumps_json({**fit, "variant": variant, "degree": degree,
+                               "residual_rms": pmap.residual_rms}))
+        return
+    from .systems import system_spec
+
+    coord = system_spec(pmap.system).coordinate
+    rms = fit[f"rms_{coord.unit}"] * coord.display_scale
+    pct = "" if fit["rms_pct"] is None else f" ({fit['rms_pct']:.2f} % of {coord.span_label})"
+    click.echo(f"{variant} map of degree {degree} on {run_file} ({fit['samples']} samples) "
+               f"-> {out}")
+    click.echo(f"  fit residual: RMS {rms:.3f} {coord.display_unit}{pct}, max "
+               f"{fit[f'max_{coord.unit}'] * coord.display_scale:.3f} {coord.display_unit}")
 
 
 @cli.command("train-lstm")

@@ -1,5 +1,6 @@
 """Self-sensing estimators (Chs 3-4, 6): EKF, UKF, particle filter, each also with the
-heat-transfer coefficient h as an extra state, and the LSTM network; one registry of them.
+heat-transfer coefficient h as an extra state, the LSTM network, and the baselines (the
+Brinson-type EKF of Sec. 3.9, the empirical resistance-to-position map); one registry.
 
 >>> from smasense.experiments import case_scenario, run_scenario
 >>> from smasense.estimators import FilterModel, make_estimator
@@ -43,12 +44,26 @@ def _particle(estimate_h):
 
 
 def _lstm(model, particles=20, resampling="systematic", seed=0, model_file=None,
-          network=None, **options):
+          trained=None, **options):
     from .lstm import LSTMEstimator, LSTMModel
 
-    network = network if network is not None else LSTMModel.load(model_file,
-                                                                  system=model.system)
+    network = trained if trained is not None else LSTMModel.load(model_file,
+                                                                 system=model.system)
     return LSTMEstimator(network, model, **options)
+
+
+def _poly_map(model, particles=20, resampling="systematic", seed=0, model_file=None,
+              trained=None, **options):
+    from .polymap import PolyMap, PolyMapEstimator
+
+    pmap = trained if trained is not None else PolyMap.load(model_file, system=model.system)
+    return PolyMapEstimator(pmap, model, **options)
+
+
+def _brinson(model, particles=20, resampling="systematic", seed=0, **options):
+    from .brinson import BrinsonEKF
+
+    return BrinsonEKF(model, **options)
 
 
 for _spec in (
@@ -65,7 +80,12 @@ for _spec in (
     EstimatorSpec("pf-h", _particle(True), "particle filter with the heat-transfer factor "
                   "(Eq. 4.20)", "PF-h", "tab:red", samples=True),
     EstimatorSpec("lstm", _lstm, "LSTM network from the electrical signals (Ch. 6)", "LSTM",
-                  "tab:brown", model_file=True),
+                  "tab:brown", model_file=True, model_hint="smasense train-lstm"),
+    EstimatorSpec("brinson-ekf", _brinson, "EKF on a Brinson-type model (the baseline of "
+                  "Sec. 3.9, a reconstruction of [84])", "Brinson EKF", "tab:olive"),
+    EstimatorSpec("poly-map", _poly_map, "empirical polynomial map from R_sma to the output "
+                  "(the firmware baseline of Sec. 3.1)", "poly map", "tab:gray",
+                  model_file=True, model_hint="smasense calibrate-map"),
 ):
     register_estimator(_spec)
 

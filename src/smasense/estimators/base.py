@@ -206,6 +206,35 @@ class Estimator(ABC):
                 "model_noise_ohm": self.model_noise_ohm}
 
 
+class SignalEstimator(Estimator):
+    """An estimator that maps the signals (V_SMA, R_sma) to the output with no measurement
+    model -- a trained network, a fitted map: ``feed(v_sma, r_sma, time_s)`` is its step;
+    the measurement variance and the divider channels are not used, nothing is calibrated.
+    The filter model, where given, is the run's (its system, its sample period)."""
+
+    def __init__(self, model: FilterModel | None = None):
+        self.model = model
+        self.time = 0.0
+        self._ready = False
+
+    @abstractmethod
+    def feed(self, v_sma: float, r_sma: float, time_s: float | None = None) -> StepEstimate:
+        """One sample (at ``time_s``, else one sample period after the last)."""
+
+    def _step(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
+        return self.feed(v_sma, r_sma)
+
+    def update(self, v_sma: float, r_sma: float, var_r: float = 0.0) -> StepEstimate:
+        self._ensure_ready()
+        return self.feed(v_sma, r_sma)
+
+    def step(self, v_sma: float, r_sma: float, v_t: float | None = None,
+             v_r: float | None = None, time_s: float | None = None) -> StepEstimate:
+        """One online step; the divider channels are not needed."""
+        self._ensure_ready()
+        return self.feed(v_sma, r_sma, time_s)
+
+
 def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
     """RMS and maximum error of the output (true root mean square, D1) against the run's
     reference (truth, else the rig's sensor of the coordinate: laser, encoder).

@@ -37,7 +37,7 @@ from .. import schema as S
 from ..errors import InputError
 from ..experiments.runfile import RunData
 from ..systems import check_system, system_spec
-from .base import EstimateResult, Estimator, StepEstimate
+from .base import EstimateResult, SignalEstimator, StepEstimate
 from .model import FilterModel
 
 FEATURES = ("v_sma_V", "dv_sma_dt_V_per_s", "r_sma_ohm", "dr_sma_dt_ohm_per_s", "power_W")
@@ -297,7 +297,7 @@ class LSTMModel:
 
 
 # -- the estimator ----------------------------------------------------------------------------
-class LSTMEstimator(Estimator):
+class LSTMEstimator(SignalEstimator):
     """The network behind the estimators' interface: ``step`` per sample, ``filter``, ``run``.
 
     It estimates the output (δ or θ) only: no temperature, stress or uncertainty. The
@@ -317,9 +317,7 @@ class LSTMEstimator(Estimator):
                 raise InputError("model", None, f"sample period {model.dt:g} s, the network "
                                  f"was trained at {network.sample_period_s:g} s")
         self.network = network
-        self.model = model
-        self.time = 0.0
-        self._ready = False
+        super().__init__(model)
 
     def reset(self) -> None:
         self._state = None
@@ -333,20 +331,6 @@ class LSTMEstimator(Estimator):
 
     def _current(self) -> StepEstimate:
         return self._estimate(self.time, self._last)
-
-    def _step(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
-        return self.feed(v_sma, r_sma)
-
-    def update(self, v_sma: float, r_sma: float, var_r: float = 0.0) -> StepEstimate:
-        self._ensure_ready()
-        return self.feed(v_sma, r_sma)
-
-    def step(self, v_sma: float, r_sma: float, v_t: float | None = None,
-             v_r: float | None = None, time_s: float | None = None) -> StepEstimate:
-        """One online step (the divider channels are not needed: the network reads V_SMA
-        and R_sma); the network's hidden state carries the history."""
-        self._ensure_ready()
-        return self.feed(v_sma, r_sma, time_s)
 
     def feed(self, v_sma: float, r_sma: float, time_s: float | None = None) -> StepEstimate:
         torch = require_torch()

@@ -23,7 +23,8 @@ class EstimatorSpec:
     """``build(model, particles=..., resampling=..., seed=..., **options)`` returns the
     estimator for a :class:`~smasense.estimators.model.FilterModel`. Every estimator takes
     ``particles``, ``resampling`` and ``seed`` (those that do not sample ignore them);
-    ``model_file`` marks one that needs a trained model (``--model``)."""
+    ``model_file`` marks one that needs a trained model (``--model``): a file, or the
+    model itself as ``trained=``; ``model_hint`` names the command that makes one."""
 
     name: str
     build: Callable
@@ -31,6 +32,7 @@ class EstimatorSpec:
     label: str = ""
     color: str = "tab:gray"
     model_file: bool = False
+    model_hint: str = ""
     samples: bool = False  # whether particles, resampling and seed matter
 
     def __post_init__(self):
@@ -70,11 +72,13 @@ def make_estimator(name: str, model, particles: int = 20, resampling: str = "sys
     """An estimator by name (the CLI's ``--estimator``) for a filter model."""
     spec = estimator_spec(name)
     model_file = options.pop("model_file", None)
+    trained = options.pop("trained", None)
     if spec.model_file:
-        if model_file is None and options.get("network") is None:
-            raise InputError("model_file", None, f"estimator {name} needs a trained model")
-        options["model_file"] = model_file
-    elif model_file is not None:
+        if model_file is None and trained is None:
+            raise InputError("model_file", None, f"estimator {name} needs a trained model"
+                             + (f" ({spec.model_hint})" if spec.model_hint else ""))
+        options.update(model_file=model_file, trained=trained)
+    elif model_file is not None or trained is not None:
         takers = ", ".join(n for n, s in _ESTIMATORS.items() if s.model_file) or "none"
         raise InputError("model_file", None, f"estimator {name} takes no model file (those "
                          f"that do: {takers})")

@@ -97,6 +97,22 @@ def natural_scenario(proto: str, system: str = "L") -> Scenario:
     )
 
 
+def calibration_scenario(system: str = "L") -> Scenario:
+    """``CAL-<tag>``: the matrix's wire (the same truth) on the ``calibration`` protocol
+    with the laser, natural cooling: the one run a user's baseline map is fitted on."""
+    spec = _spec_of_tag(system if system in _matrix_systems()
+                        else system_spec(system).case_tag)
+    name = f"CAL-{spec.case_tag}"
+    levels = dict(spec.calibration_levels)
+    return Scenario(
+        name=name, system=spec.name, preset=spec.default_preset,
+        description="calibration run: two full cycles, a partial heating and a partial "
+                    "cooling, natural cooling",
+        voltage_protocol="calibration",
+        voltage_points=tuple(protocols.protocol_points("calibration", **levels)),
+        protocol_levels=tuple(levels.items()), seed=_seed(name), truth_overrides=TRUTH_OVERRIDES)
+
+
 @functools.lru_cache(maxsize=8)
 def anchors(proto: str, system: str = "L") -> dict[str, float]:
     """Fan start times (peak, transient, boundary) from the natural response's truth."""
@@ -156,12 +172,14 @@ def describe(name: str) -> str:
 def case_scenario(name: str) -> Scenario:
     """The scenario of a named case (unknown names list the valid pattern)."""
     parts = name.split("-")
-    valid = ("valid: {PH,PC}-L-natural, {PH,PC}-L-{I..IX}-{low,medium,high}, "
+    valid = ("valid: CAL-L, CAL-NL, {PH,PC}-L-natural, {PH,PC}-L-{I..IX}-{low,medium,high}, "
              "{PH,PC}-NL-natural, {PH,PC}-NL-{I..VI}-{low,medium,high}, NP-natural; "
              "see `smasense cases`")
     if name == NP_CASE:
         return natural_scenario("NP", "NL")
     specs = _matrix_systems()
+    if len(parts) == 2 and parts[0] == "CAL" and parts[1] in specs:
+        return calibration_scenario(parts[1])
     if (len(parts) not in (3, 4) or parts[1] not in specs
             or parts[0] not in specs[parts[1]].case_protocols):
         raise InputError("case", name, f"unknown case; {valid}")

@@ -15,7 +15,10 @@ are the voltage of the supply across wire plus R0 = 5 Ω (0-20 V), as turning po
 - ``triangular-partial-heating``, ``triangular-partial-cooling``: the manipulator's
   triangular versions (Fig. 5.11), levels chosen on the Table 5.3 set-up;
 - ``non-proportional``: one slow ramp that takes the manipulator, set up at θ0 = -5.8°,
-  past the angle of largest wire stress and back (Fig. 5.32a).
+  past the angle of largest wire stress and back (Fig. 5.32a);
+- ``calibration``: not the study's; the run with a laser that fits a baseline map
+  (``smasense calibrate-map``) or a preset: two full cycles, one partial heating and one
+  partial cooling at levels the matrix does not use.
 
 At rest the supply stays at 1 V, not 0 V: the divider then still measures the wire's
 resistance (R_sma = R0 (V_t - V_r)/V_r needs V_r > 0), while heating the wire by well under
@@ -105,7 +108,31 @@ def non_proportional(peak_v: float = 20.0, rest_v: float = REST_V, ramp_s: float
             (2 * pause_s + 2 * ramp_s + hold_s + 10.0, rest_v)]
 
 
+def calibration(full_v: float = FULL_V, partial_peak_v: float = 16.0,
+                partial_dip_v: float = 11.75, rest_v: float = REST_V, ramp_s: float = 20.0,
+                fast_ramp_s: float = 8.0, plateau_s: float = 10.0, pause_s: float = 10.0):
+    """A run with the laser while setting up, to calibrate on (D26): a slow and a fast full
+    cycle, a partial heating triangle and a partial cooling dip, at levels between those of
+    the case matrix (so that no matrix run is the calibration run again)."""
+    pts = [(0.0, rest_v), (pause_s / 2, rest_v)]
+    t = pause_s / 2
+    for ramp in (ramp_s, fast_ramp_s):  # two full cycles
+        pts += [(t + ramp, full_v), (t + ramp + plateau_s, full_v),
+                (t + 2 * ramp + plateau_s, rest_v), (t + 2 * ramp + plateau_s + pause_s, rest_v)]
+        t += 2 * ramp + plateau_s + pause_s
+    pts += [(t + ramp_s, partial_peak_v), (t + 2 * ramp_s, rest_v),
+            (t + 2 * ramp_s + pause_s, rest_v)]
+    t += 2 * ramp_s + pause_s
+    pts += [(t + ramp_s, full_v), (t + ramp_s + plateau_s, full_v)]
+    t += ramp_s + plateau_s
+    pts += [(t + ramp_s, partial_dip_v), (t + 2 * ramp_s, full_v),
+            (t + 2 * ramp_s + plateau_s, full_v), (t + 3 * ramp_s + plateau_s, rest_v),
+            (t + 3 * ramp_s + plateau_s + 1.5 * pause_s, rest_v)]
+    return pts
+
+
 PROTOCOLS = {
+    "calibration": calibration,
     "partial-heating": partial_heating,
     "partial-cooling": partial_cooling,
     "triangular-partial-heating": triangular_partial_heating,

@@ -111,6 +111,7 @@ class Scenario:
     hardening: str | None = None
     yield_function: str | None = None
     voltage_protocol: str | None = None
+    protocol_levels: tuple[tuple[str, Any], ...] = ()  # the protocol's levels not at default
     duration_s: float | None = None
     time_step_s: float = 0.01
     sample_rate_Hz: float = 20.0
@@ -146,6 +147,9 @@ class Scenario:
         out: dict[str, Any] = {"scenario": head}
         if self.voltage_protocol:
             out["voltage"] = {"protocol": self.voltage_protocol}
+            if self.protocol_levels:
+                out["voltage"]["levels"] = {k: list(v) if isinstance(v, tuple) else v
+                                            for k, v in self.protocol_levels}
         else:
             out["voltage"] = {"points": [list(p) for p in self.voltage_points]}
         fans = []
@@ -288,7 +292,9 @@ def _read_voltage(data: dict, source: str):
         if not 0.0 <= volts <= MAX_SUPPLY_V:
             raise InputError(source, at(i), f"{volts:g} V is outside the supply's "
                              f"0-{MAX_SUPPLY_V:g} V")
-    return protocol, points
+    levels = tuple((k, tuple(v) if isinstance(v, list) else v)
+                   for k, v in (volt.get("levels") or {}).items()) if protocol else ()
+    return protocol, points, levels
 
 
 def _read_fans(data: dict, end: float, source: str) -> tuple[FanEvent, ...]:
@@ -354,7 +360,7 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
         raise InputError(source, "scenario.sample_rate_Hz",
                          f"the sample period 1/{rate:g} s must be a whole multiple of "
                          f"time_step_s ({time_step:g} s)")
-    protocol, points = _read_voltage(data, source)
+    protocol, points, levels = _read_voltage(data, source)
     duration = head.get("duration_s")
     end = duration if duration is not None else points[-1][0]
     _check_size(end, time_step, rate, source)
@@ -366,8 +372,8 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
         name=head.get("name", Path(source).stem), description=head.get("description", ""),
         system=system, preset=head.get("preset", spec.default_preset), model=head["model"],
         hardening=head.get("hardening"), yield_function=head.get("yield"),
-        voltage_protocol=protocol, voltage_points=tuple(points), duration_s=duration,
-        time_step_s=time_step, sample_rate_Hz=rate,
+        voltage_protocol=protocol, protocol_levels=levels, voltage_points=tuple(points),
+        duration_s=duration, time_step_s=time_step, sample_rate_Hz=rate,
         ambient_temperature_K=head.get("ambient_temperature_K"), seed=head["seed"],
         fan=_read_fans(data, end, source), fan_model=FanModel(**fm),
         rig=Rig(**RIG_SPEC.read(data.get("rig", {}), source, "rig")),

@@ -34,7 +34,8 @@ from .grid import TaskStore, default_workers, grid_backend, run_grid
 
 CHAPTER_TITLES = {
     "ch2": "Chapter 2: constitutive models, minor loops (Figs 2.4, 2.5)",
-    "ch3": "Chapter 3: the EKF on the spring-biased wire (Figs 3.5, 3.6)",
+    "ch3": "Chapter 3: the EKF on the spring-biased wire (Figs 3.5, 3.6) and the baselines "
+           "(Figs 3.16, 3.17)",
     "ch4": "Chapter 4: EKF, PF and their -h variants under forced cooling (Tables 4.4-4.7)",
     "ch5": "Chapter 5: the rotary manipulator (Fig. 5.13, Table 5.4, Fig. 5.32)",
     "ch6": "Chapter 6: the LSTM network against PF-h (Figs 6.4-6.13)",
@@ -117,7 +118,7 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
         with grid_backend(client, TaskStore(out / "tasks")) as backend:
             jobs = []
             if "ch4" in names:
-                jobs += ch4.jobs(quick, particles)
+                jobs += ch4.jobs(quick, particles, ch4.baseline_map(out / "ch4"))
             if "ch5" in names:
                 jobs += ch5.jobs(quick, particles)
             if "ch6" in names and learn:

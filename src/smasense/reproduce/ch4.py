@@ -29,6 +29,9 @@ from .grid import PF_PARTICLES, EstimationJob, run_grid
 from .study_values import study_value
 
 ESTIMATORS = ("ekf", "pf", "ekf-h", "pf-h", "ukf-h")
+# the baselines beside them (docs/baselines.md): the Brinson-type EKF of Sec. 3.9 and the
+# cubic resistance-to-displacement map, fitted on the wire's calibration run CAL-L
+BASELINES = ("brinson-ekf", "poly-map")
 QUICK_CASES = ("PH-L-natural", "PC-L-natural", "PH-L-II-medium", "PC-L-V-high")
 QUICK_PARTICLES = 1000
 LEVELS = ("low", "medium", "high")
@@ -58,6 +61,9 @@ def figure_specs():
                     number += 1
             if proto == "PH" and group == "transient":
                 number += 1  # Fig. 4.18 (estimated R) is not reproduced
+    specs.append(("fig4_baselines", "the baselines beside EKF and PF-h",
+                  ["PH-L-natural", "PC-L-natural", "PC-L-V-high"],
+                  ("ekf", "pf-h", *BASELINES), "delta"))
     return specs
 
 
@@ -77,13 +83,29 @@ def _duration(case: str) -> float:
     return 0.0
 
 
-def jobs(quick: bool = False, particles: int | None = None) -> list[EstimationJob]:
+def baseline_map(out_dir: str | Path, system: str = "L") -> Path:
+    """Fit the firmware baseline (a cubic δ(R_sma), ``smasense calibrate-map`` defaults)
+    on the calibration run of the matrix's wire (``CAL-L``, with the laser); its file."""
+    from ..estimators.polymap import fit_map
+    from ..experiments.cases import calibration_scenario
+
+    pmap, _ = fit_map(run_scenario(calibration_scenario(system)), source=f"CAL-{system}")
+    return pmap.save(Path(out_dir) / "maps" / f"poly-map_{system}.toml")
+
+
+def jobs(quick: bool = False, particles: int | None = None,
+         map_file: str | Path | None = None) -> list[EstimationJob]:
     """The grid of this chapter: every case with every estimator (and the plain UKF where
-    every method is compared: natural cooling, Table 4.4)."""
+    every method is compared: natural cooling, Table 4.4), and the baselines (the map's
+    jobs only with its file, :func:`baseline_map`)."""
     cases = list(QUICK_CASES) if quick else case_names()
     n_part = particles or (QUICK_PARTICLES if quick else PF_PARTICLES)
     out = [EstimationJob(c, e, n_part) for c in cases for e in ESTIMATORS]
-    return out + [EstimationJob(c, "ukf", n_part) for c in cases if c.endswith("natural")]
+    out += [EstimationJob(c, "ukf", n_part) for c in cases if c.endswith("natural")]
+    out += [EstimationJob(c, "brinson-ekf", n_part) for c in cases]
+    if map_file is not None:
+        out += [EstimationJob(c, "poly-map", n_part, model_file=str(map_file)) for c in cases]
+    return out
 
 
 def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None = None,
@@ -93,8 +115,9 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     out.mkdir(parents=True, exist_ok=True)
     cases = list(QUICK_CASES) if quick else case_names()
     n_part = particles or (QUICK_PARTICLES if quick else PF_PARTICLES)
+    map_file = baseline_map(out)
     results = {(r.job.case, r.job.estimator): r
-               for r in run_grid(jobs(quick, particles), workers, "Ch. 4 runs")}
+               for r in run_grid(jobs(quick, particles, map_file), workers, "Ch. 4 runs")}
     def describe(case):
         proto, group, level = _group(case)
         return {"protocol": proto, "stage": group, "level": level, "fan_s": _duration(case)}
@@ -108,8 +131,8 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
             "study_rms_pct", "study_max_pct", "error"]
     written, subset = write_case_tables(table, cols, out, note)
 
-    subset(["PH-L-natural", "PC-L-natural"], (*ESTIMATORS, "ukf"), "table4_4",
-           "Table 4.4: natural cooling")
+    subset(["PH-L-natural", "PC-L-natural"], (*ESTIMATORS, "ukf", *BASELINES), "table4_4",
+           "Table 4.4: natural cooling (and the baselines)")
     subset([f"PH-L-{r}-medium" for r in ROMAN[:3]], ("ekf", "pf"), "table4_5",
            "Table 4.5: PH I-III, medium level, EKF and PF")
     subset([f"PH-L-{r}-{lv}" for lv in LEVELS for r in ROMAN[:3]], ("ekf-h", "pf-h"),
@@ -142,10 +165,10 @@ def reproduce_ch4(out_dir: str | Path, quick: bool = False, workers: int | None 
     for r in failures.itertuples():
         summary.append(f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}")
     forced = table[table.stage != "natural"]
-    for est in (*ESTIMATORS, "ukf"):
+    for est in (*ESTIMATORS, "ukf", *BASELINES):
         nat = table[(table.stage == "natural") & (table.estimator == est)]
         frc = forced[forced.estimator == est]
-        head = f"  {estimator_label(est):6s} natural RMS {nat.rms_pct.max():.2f} %"
+        head = f"  {estimator_label(est):11s} natural RMS {nat.rms_pct.max():.2f} %"
         summary.append(f"{head} (worst); forced RMS mean {frc.rms_pct.mean():.2f} %, worst "
                        f"{frc.rms_pct.max():.2f} %" if len(frc) else head)
     return Reproduction('ch4', out, written, summary, {"all": table, "groups": groups},

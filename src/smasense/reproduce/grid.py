@@ -19,6 +19,7 @@ import contextvars
 import json
 import os
 import traceback
+import zlib
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -37,11 +38,17 @@ class EstimationJob:
     estimator: str
     particles: int = PF_PARTICLES
     seed: int = 1
+    model_file: str | None = None  # the trained model of an lstm or poly-map job
 
     @property
     def key(self) -> str:
         n = f"-N{self.particles}" if self.estimator.startswith("pf") else ""
-        return f"{self.case}__{self.estimator}{n}__seed{self.seed}"
+        m = ""
+        if self.model_file:  # the file's contents: a refitted model is a new task
+            path = Path(self.model_file)
+            digest = zlib.crc32(path.read_bytes()) if path.is_file() else 0
+            m = f"-{path.stem}-{digest:08x}"
+        return f"{self.case}__{self.estimator}{n}{m}__seed{self.seed}"
 
 
 @dataclass
@@ -69,7 +76,7 @@ def run_estimation(job: EstimationJob) -> EstimationResult:
 
         run = run_scenario(case_scenario(job.case))
         est = make_estimator(job.estimator, FilterModel.from_rig(run.rig),
-                             particles=job.particles, seed=job.seed)
+                             particles=job.particles, seed=job.seed, model_file=job.model_file)
         result = est.run(run)
         keep = [c for c in ("time_s", "delta_m", "delta_m_std", "theta_rad", "theta_rad_std",
                             "temperature_K", "stress_Pa", "stress_Pa_std", "h_W_m2K",

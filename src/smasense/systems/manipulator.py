@@ -155,4 +155,6 @@ MANIPULATOR = register_system(SystemSpec(
     # percent of error in h there is a kelvin or two that the particles must be free to
     # follow from R (tuned on PH-NL and PC-NL natural)
     process_noise_temperature_K=0.2, sensor_name="encoder", label="manipulator",
+    # between the triangles of Fig. 5.11 (peaks 19-17 V, dips 16.5-13.5 V)
+    calibration_levels={"partial_peak_v": 18.5, "partial_dip_v": 15.75},
     description="the SMA wire actuated 1-DOF rotary manipulator (Ch. 5)"))

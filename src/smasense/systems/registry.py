@@ -101,6 +101,8 @@ class SystemSpec:
     - ``cases``: the named forced-cooling matrix, if the study has one for the system:
       a tag (``L``), the protocols of PH and PC, the fan cases (roman numerals)
     - ``process_noise_temperature_K``: the particle filters' process noise on T
+    - ``calibration_levels``: levels of the ``calibration`` protocol for the matrix's wire
+      (the run a baseline map or a preset is fitted on, ``CAL-<tag>``)
     """
 
     name: str
@@ -116,6 +118,7 @@ class SystemSpec:
     case_protocols: dict[str, str] = field(default_factory=dict)
     case_romans: tuple[str, ...] = ()
     process_noise_temperature_K: float = 0.01
+    calibration_levels: dict[str, float] = field(default_factory=dict)
     sensor_name: str = "sensor"  # the rig's sensor of the coordinate, in figures: "laser"
     label: str = ""
     description: str = ""

@@ -1,0 +1,335 @@
+"""The baselines (docs/baselines.md): the Brinson-type model and its EKF (D25), and the
+empirical resistance-to-position map (D26).
+
+The Brinson kinetics are checked against the closed forms of the published cosine laws
+(Brinson 1993; Bekker and Brinson 1997), not against this module's own constants: the
+transformation lines of the phase diagram, the cosine law at mid-zone, the temperature-
+induced martensite of a zero-stress cool-down, the dead zones, continuity where a
+transformation starts inside its zone, ξ_S + ξ_T in [0, 1] on random paths. The map must
+recover a known polynomial exactly and track the branch of a hysteretic one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from smasense.errors import InputError
+from smasense.estimators import FilterModel, errors_against_truth, make_estimator
+from smasense.estimators import brinson as B
+from smasense.estimators.polymap import (
+    COOLING,
+    HEATING,
+    BranchTracker,
+    PolyMap,
+    fit_map,
+    smooth,
+)
+from smasense.experiments import RunData, case_scenario, run_scenario
+from smasense.material import kernels as K
+from smasense.parameters import load_preset
+from smasense.systems import coupled as C
+
+# Table 3.2 (the study's [84] wire): M_f 293, M_s 300, A_s 312, A_f 319 K, C_M 10, C_A 12 MPa/K
+PRESET = load_preset("wire-table3.2")
+M_F, M_S, A_S, A_F = 293.0, 300.0, 312.0, 319.0
+C_M, C_A = 10e6, 12e6
+SIG_S, SIG_F = 100e6, 170e6  # Brinson (1993), NiTi
+BC = B.brinson_constants(PRESET)
+
+
+def state(temp, sigma, xs, xt):
+    s = np.zeros(B.NBS)
+    s[B.BS_T], s[B.BS_SIG], s[B.BS_XS], s[B.BS_XT] = temp, sigma, xs, xt
+    return s
+
+
+def walk(points, s, steps=400):
+    """Drive the kinetics along straight segments of (T, σ) in small steps."""
+    out = np.empty(B.NBS)
+    for temp, sigma in points:
+        t0, s0 = s[B.BS_T], s[B.BS_SIG]
+        for a in np.linspace(0, 1, steps + 1)[1:]:
+            B.kinetics(BC, s, s0 + a * (sigma - s0), t0 + a * (temp - t0), out)
+            s = out.copy()
+    return s
+
+
+def test_table_3_2_is_the_preset_under_test():
+    assert (PRESET["M_f_K"], PRESET["M_s_K"], PRESET["A_s_K"], PRESET["A_f_K"]) == (
+        M_F, M_S, A_S, A_F)
+    assert (PRESET["C_M_Pa_per_K"], PRESET["C_A_Pa_per_K"]) == (C_M, C_A)
+
+
+# -- the phase diagram ----------------------------------------------------------------------
+@pytest.mark.parametrize("sigma", [0.0, 60e6, 150e6])
+def test_reverse_transformation_between_the_shifted_austenite_lines(sigma):
+    """Heating martensite at constant σ: ξ starts to fall at A_s + σ/C_A, is half-way at
+    the zone's middle and zero at A_f + σ/C_A (Brinson's ξ0/2 (cos(a_A (T - A_s -
+    σ/C_A)) + 1))."""
+    start, finish = A_S + sigma / C_A, A_F + sigma / C_A
+    s = state(280.0, sigma, 0.6, 0.4)
+    below = walk([(start - 0.01, sigma)], s)
+    assert below[B.BS_XS] + below[B.BS_XT] == pytest.approx(1.0)
+    for frac in (0.25, 0.5, 0.8):
+        temp = start + frac * (finish - start)
+        got = walk([(temp, sigma)], s)
+        expected = 0.5 * (math.cos(math.pi * frac) + 1.0)
+        assert got[B.BS_XS] + got[B.BS_XT] == pytest.approx(expected, abs=1e-9)
+        assert got[B.BS_XS] / got[B.BS_XT] == pytest.approx(0.6 / 0.4)  # in proportion
+    done = walk([(finish + 0.01, sigma)], s)
+    assert done[B.BS_XS] + done[B.BS_XT] == 0.0
+
+
+@pytest.mark.parametrize("temp", [285.0, 310.0, 330.0])
+def test_detwinning_and_stress_induced_martensite_lines(temp):
+    """Loading at constant T: ξ_S starts at σ_s^cr + C_M⟨T - M_s⟩ and reaches 1 at
+    σ_f^cr + C_M⟨T - M_s⟩, with (1 - cos)/2 between (Brinson's cosine law from ξ_S0 = 0,
+    from austenite above M_s and from twinned martensite below)."""
+    shift = C_M * max(temp - M_S, 0.0)
+    xt0 = 1.0 if temp < M_S else 0.0
+    s = state(temp, 0.0, 0.0, xt0)
+    assert walk([(temp, SIG_S + shift - 1e3)], s)[B.BS_XS] == 0.0
+    for frac in (0.3, 0.5):
+        got = walk([(temp, SIG_S + shift + frac * (SIG_F - SIG_S))], s)
+        expected = 0.5 * (1.0 - math.cos(math.pi * frac))
+        assert got[B.BS_XS] == pytest.approx(expected, abs=1e-9)
+        # Brinson: ξ_T = ξ_T0 - ξ_T0 (ξ_S - ξ_S0) / (1 - ξ_S0)
+        assert got[B.BS_XT] == pytest.approx(xt0 * (1.0 - expected), abs=1e-9)
+    assert walk([(temp, SIG_F + shift + 1e3)], s)[B.BS_XS] == 1.0
+
+
+def test_cooling_at_zero_stress_gives_twinned_martensite():
+    """Austenite cooled at σ = 0: ξ_T from 0 at M_s to 1 at M_f by (1 - cos)/2, no
+    detwinned martensite, and no strain from the transformation."""
+    s = state(330.0, 0.0, 0.0, 0.0)
+    for temp, expected in ((M_S + 0.01, 0.0), (0.5 * (M_S + M_F), 0.5),
+                           (M_S - 0.25 * (M_S - M_F), 0.5 * (1 - math.cos(math.pi / 4))),
+                           (M_F - 1.0, 1.0)):
+        got = walk([(temp, 0.0)], s)
+        assert got[B.BS_XT] == pytest.approx(expected, abs=1e-9)
+        assert got[B.BS_XS] == 0.0
+        assert B.strain_of(BC, got) == pytest.approx(PRESET["alpha_A_per_K"]
+                                                     * (temp - PRESET["T0_K"]))
+
+
+def test_dead_zones_leave_xi():
+    """Unloading inside the detwinning zone, heating below A_s and cooling above M_s
+    change nothing."""
+    s = walk([(285.0, 0.5 * (SIG_S + SIG_F))], state(285.0, 0.0, 0.0, 1.0))
+    for path in ([(285.0, 20e6)], [(A_S - 1.0, 20e6)], [(M_S + 5.0, 20e6)]):
+        got = walk(path, s.copy())
+        assert (got[B.BS_XS], got[B.BS_XT]) == (s[B.BS_XS], s[B.BS_XT])
+
+
+def test_one_step_or_many_along_a_monotone_path():
+    """The incremental law telescopes: one step across a zone equals many small ones."""
+    s = state(330.0, 50e6, 0.7, 0.2)
+    one = np.empty(B.NBS)
+    B.kinetics(BC, s, 80e6, 335.0, one)
+    many = walk([(335.0, 80e6)], s, steps=1000)
+    assert one[B.BS_XS] + one[B.BS_XT] == pytest.approx(many[B.BS_XS] + many[B.BS_XT],
+                                                         abs=1e-12)
+
+
+def test_a_transformation_resumed_inside_its_zone_is_continuous():
+    """Heat half-way through the reverse zone, cool a little (dead zone), heat again:
+    ξ does not jump where the transformation starts again."""
+    s = walk([(A_S + 0.5 * (A_F - A_S), 0.0), (A_S + 0.3 * (A_F - A_S), 0.0)],
+             state(280.0, 0.0, 1.0, 0.0))
+    xi_before = s[B.BS_XS] + s[B.BS_XT]
+    out = np.empty(B.NBS)
+    B.kinetics(BC, s, 0.0, s[B.BS_T] + 1e-6, out)
+    assert abs(out[B.BS_XS] + out[B.BS_XT] - xi_before) < 1e-5
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(270.0, 360.0), st.floats(0.0, 400e6)), min_size=1,
+                max_size=12),
+       st.floats(0.0, 1.0), st.floats(0.0, 1.0))
+def test_volume_fractions_stay_in_the_unit_interval(path, xs, xt):
+    s = state(300.0, 100e6, xs * 0.999, (1.0 - xs) * xt)
+    out = np.empty(B.NBS)
+    for temp, sigma in path:
+        B.kinetics(BC, s, sigma, temp, out)
+        assert 0.0 <= out[B.BS_XS] <= 1.0
+        assert 0.0 <= out[B.BS_XT]
+        assert out[B.BS_XS] + out[B.BS_XT] <= 1.0 + 1e-12
+        s = out.copy()
+
+
+def test_critical_stresses_are_ordered():
+    with pytest.raises(Exception, match="sigma_cr_start_Pa < sigma_cr_finish_Pa"):
+        B.brinson_constants(PRESET, 200e6, 100e6)
+
+
+# -- the actuator and its EKF --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def heating_run():
+    return run_scenario(replace(case_scenario("PH-L-natural"), duration_s=80.0))
+
+
+A_F_43 = 351.0  # A_f of Table 4.3, the preset of the case runs
+
+
+def test_brinson_actuator_reaches_the_steady_heat_balance(heating_run):
+    """At a constant voltage the wire settles where Joule heat equals convection:
+    V²/R = h(T) A (T - T_a), the same balance as every system (a known answer)."""
+    model = FilterModel.from_rig(heating_run.rig)
+    q = model.q
+    b = B.brinson_constants(model.actuator.preset)
+    s0 = B.initial_brinson_state(b, q, float(model.initial_state[K.S_T]),
+                                 float(model.initial_state[K.S_SIG]))
+    states = B.simulate_brinson(b, q, s0, np.full(1200, 18.0), 0.05, C.INPUT_WIRE)
+    end = states[-1]
+    temp = end[B.BS_T]
+    h = q[C.Q_H0] + q[C.Q_H1] * (temp - q[C.Q_HOFF]) ** 2
+    joule = 18.0**2 / end[B.BS_R]
+    assert joule == pytest.approx(h * q[C.Q_ASURF] * (temp - q[C.Q_TA]), rel=1e-4)
+    assert temp - end[B.BS_SIG] / C_A > A_F_43  # 18 V across the wire: past A_f ...
+    assert end[B.BS_XS] + end[B.BS_XT] == 0.0  # ... and fully austenite
+    # the spring's equilibrium holds: its stress is the wire's
+    assert C.kinematics(q, end[B.BS_X], 0.0, 0.0, 0.0, 0.0)[2] == pytest.approx(
+        end[B.BS_SIG], rel=1e-6)
+
+
+def test_brinson_ekf_tracks_its_own_model(heating_run):
+    """The filter on a truth of its own model (the Brinson actuator, noisy R): the
+    displacement within 1 % of its stroke -- the EKF works; what it loses on smasense's
+    truth is the model's form."""
+    model = FilterModel.from_rig(heating_run.rig)
+    b = B.brinson_constants(model.actuator.preset)
+    q = model.q
+    s0 = B.initial_brinson_state(b, q, float(model.initial_state[K.S_T]),
+                                 float(model.initial_state[K.S_SIG]))
+    f = heating_run.frame
+    volts = f.v_sma_V.to_numpy()[1:]
+    truth = B.simulate_brinson(b, q, s0, volts, model.dt, C.INPUT_WIRE)
+    rng = np.random.default_rng(5)
+    r_meas = truth[1:, B.BS_R] + rng.normal(0.0, 0.02, len(volts))
+    est = make_estimator("brinson-ekf", model)
+    got = [est.update(v, r, 0.02**2 + est.model_noise_ohm**2).output
+           for v, r in zip(volts, r_meas, strict=True)]
+    err = np.array(got) - truth[1:, B.BS_X]
+    span = np.max(np.abs(truth[:, B.BS_X]))
+    assert span > 5e-3
+    assert np.sqrt(np.mean(err**2)) / span < 0.01  # 0.13 % at this seed
+
+
+def test_brinson_ekf_refuses_the_manipulator():
+    run = run_scenario(replace(case_scenario("PH-NL-natural"), duration_s=2.0))
+    with pytest.raises(Exception, match="V-wire"):
+        make_estimator("brinson-ekf", FilterModel.from_rig(run.rig))
+
+
+# -- the empirical map ----------------------------------------------------------------------------
+def synthetic_run(delta, r, v=None, dt=0.05):
+    n = len(r)
+    v = np.full(n, 2.0) if v is None else v
+    frame = pd.DataFrame({"time_s": np.arange(n) * dt, "v_sma_V": v, "r_sma_ohm": r,
+                          "measured_delta_m": delta})
+    return RunData(frame, {"rig": {"system": "v-wire"}})
+
+
+def test_map_recovers_a_known_cubic():
+    rng = np.random.default_rng(0)
+    r = rng.uniform(46.0, 51.0, 800)
+    x = (r - 48.5) / 2.5
+    delta = 4e-3 - 3e-3 * x + 0.5e-3 * x**2 + 0.2e-3 * x**3
+    pmap, table = fit_map(synthetic_run(delta, r), degree=3, smoothing_s=0.0)
+    np.testing.assert_allclose(pmap.evaluate(r), delta, atol=1e-12)
+    assert pmap.residual_rms["all"] < 1e-12
+    assert np.abs(table.residual_m).max() < 1e-12
+
+
+def test_power_map_recovers_a_known_bivariate_polynomial():
+    rng = np.random.default_rng(1)
+    r = rng.uniform(46.0, 51.0, 900)
+    v = rng.uniform(0.5, 8.0, 900)
+    p = v**2 / r
+    delta = 2e-3 + 1e-4 * (r - 48.0) * p - 3e-5 * p**2
+    pmap, _ = fit_map(synthetic_run(delta, r, v), degree=2, variant="power", smoothing_s=0.0)
+    np.testing.assert_allclose(pmap.evaluate(r, p), delta, atol=1e-11)
+
+
+def test_hysteretic_branches_follow_the_direction_of_r():
+    """Triangles of R with noise: heating (R falling) and cooling (R rising) are told
+    apart once R comes back by the band, and the noise at rest does not chatter."""
+    tracker = BranchTracker(band_ohm=0.1)
+    assert tracker(50.0) == COOLING
+    got = [tracker(r) for r in np.linspace(50.0, 47.0, 50)]
+    assert got[-1] == HEATING and got.count(COOLING) <= 2
+    assert tracker(47.05) == HEATING  # inside the band
+    assert tracker(47.2) == COOLING
+    rng = np.random.default_rng(2)
+    rest = [tracker(47.2 + e) for e in rng.normal(0.0, 0.01, 200)]
+    assert set(rest) == {COOLING}
+
+
+def test_hysteretic_map_recovers_two_branches():
+    r = np.concatenate([np.linspace(51.0, 46.0, 300), np.linspace(46.0, 51.0, 300)] * 2)
+    heating = np.r_[np.ones(300), np.zeros(300)] > 0
+    heating = np.r_[heating, heating]
+    x = (r - 48.5) / 2.5
+    # a loop that closes at both ends, as a hysteresis loop does
+    delta = 5e-3 - 4e-3 * x + np.where(heating, 0.0, -1.5e-3 * (1 - x**2))
+    pmap, table = fit_map(synthetic_run(delta, r), degree=2, variant="hysteretic",
+                          smoothing_s=0.0, switch_band_ohm=0.05)
+    wrong = (table.branch == "heating").to_numpy() != heating
+    # only the samples inside the band after each of the 4 turns (0.05 Ω at 0.0167 Ω per
+    # sample: 3 each) are on the other branch
+    assert wrong.sum() <= 4 * 3
+    ok = ~wrong
+    np.testing.assert_allclose(table["fitted_delta_m"].to_numpy()[ok], delta[ok],
+                               atol=1e-4)
+
+
+def test_smoothing_is_the_first_order_low_pass():
+    x = np.r_[np.zeros(5), np.ones(200)]
+    y = smooth(x, 0.05, 0.5)
+    a = 0.05 / 0.55
+    assert y[5] == pytest.approx(a)
+    assert y[5 + 11] == pytest.approx(1 - (1 - a) ** 12)
+
+
+def test_map_file_round_trip_and_online_equals_batch(tmp_path, heating_run):
+    pmap, _ = fit_map(heating_run, variant="hysteretic")
+    path = pmap.save(tmp_path / "map.toml")
+    loaded = PolyMap.load(path, system="L")
+    assert loaded.coefficients.keys() == pmap.coefficients.keys()
+    for k in pmap.coefficients:
+        np.testing.assert_array_equal(loaded.coefficients[k], pmap.coefficients[k])
+    model = FilterModel.from_rig(heating_run.rig)
+    batch = make_estimator("poly-map", model, model_file=path).run(heating_run).frame
+    est = make_estimator("poly-map", model, trained=loaded)
+    f = heating_run.frame
+    online = [est.step(v, r, time_s=t).output for t, v, r in
+              zip(f.time_s, f.v_sma_V, f.r_sma_ohm, strict=True)]
+    np.testing.assert_array_equal(online, batch.delta_m.to_numpy())
+    m = errors_against_truth(make_estimator("poly-map", model, trained=loaded)
+                             .run(heating_run), heating_run)
+    assert m["rms_pct"] < 20.0  # fitted on this run: the map's own residual, a few %
+
+
+def test_map_file_is_checked(tmp_path, heating_run):
+    pmap, _ = fit_map(heating_run, degree=2)
+    text = pmap.save(tmp_path / "ok.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("degree = 2", "degree = 3"))
+    with pytest.raises(InputError, match="coefficients.all: must be 4 finite numbers"):
+        PolyMap.load(bad)
+    with pytest.raises(InputError, match="fitted on a v-wire run"):
+        PolyMap.load(tmp_path / "ok.toml", system="manipulator")
+
+
+def test_map_needs_the_sensor():
+    run = synthetic_run(np.zeros(100), np.linspace(46, 51, 100))
+    run = RunData(run.frame.drop(columns=["measured_delta_m"]), run.meta)
+    with pytest.raises(InputError, match="measured_delta_m"):
+        fit_map(run)
