@@ -273,7 +273,7 @@ def test_run_metadata_shape(capsys, ws, valid_run, meta, fmt):
 
 COLUMN_DAMAGE = ["nan", "inf", "huge", "text", "drop", "one-row", "backwards", "vr-zero",
                  "r-negative", "laser-nan", "truth-nan", "boolean", "inconsistent", "r-tiny",
-                 "duplicate-header", "laser-huge", "temperature-negative"]
+                 "duplicate-header", "laser-huge", "temperature-negative", "laser-volts-nan"]
 
 
 @FUZZ
@@ -316,6 +316,8 @@ def test_run_columns(capsys, ws, valid_run, damage, row, column, fmt, command):
         f.loc[row, "measured_delta_m"] = 1e9
     elif damage == "temperature-negative":
         f.loc[row, "measured_temperature_K"] = -30.0
+    elif damage == "laser-volts-nan":  # a sensor's raw voltage carries no gaps either (D20)
+        f.loc[row, "v_laser_V"] = math.nan
     elif damage == "duplicate-header":
         f = f.rename(columns={"v_laser_V": column})
         fmt = "csv"
@@ -683,6 +685,34 @@ def test_absurd_options(capsys, monkeypatch, ws, argv):
     r = ws.root
     filled = [a.format(run=r / "run.csv", o=r / "out.csv", root=r) for a in argv]
     refused(capsys, ws, *filled)
+
+
+@pytest.mark.parametrize("limit", ["inf", "1e400", "abc", "-5", "0"])
+def test_a_bad_memory_limit_is_refused(capsys, monkeypatch, ws, limit):
+    monkeypatch.setenv("SMASENSE_MEMORY_LIMIT", limit)
+    r = ws.root
+    refused(capsys, ws, "estimate", str(r / "run.csv"), "--estimator", "pf", "--particles",
+            "100", "--out", str(r / "out.csv"))
+
+
+def test_outputs_keep_the_usual_file_mode(capsys, ws):
+    """An atomic write leaves the mode a new file gets (umask), or the replaced file's."""
+    import os
+    import stat
+
+    out = _fresh(ws) / "e.csv"
+    old = os.umask(0o022)
+    try:
+        assert main(["estimate", str(ws.root / "run.csv"), "--estimator", "ekf", "--out",
+                     str(out)]) == 0
+        assert stat.S_IMODE(out.stat().st_mode) == 0o644
+        out.chmod(0o640)
+        assert main(["estimate", str(ws.root / "run.csv"), "--estimator", "ekf", "--out",
+                     str(out)]) == 0
+        assert stat.S_IMODE(out.stat().st_mode) == 0o640
+    finally:
+        os.umask(old)
+    capsys.readouterr()
 
 
 def test_a_reference_that_never_moves_gives_no_percent_figure(capsys, ws, valid_run):

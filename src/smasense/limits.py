@@ -9,6 +9,7 @@ memory)``, instead of failing later with a MemoryError or swapping the machine t
 
 from __future__ import annotations
 
+import math
 import os
 
 from .errors import InputError
@@ -35,9 +36,14 @@ def memory_limit() -> int:
     env = os.environ.get("SMASENSE_MEMORY_LIMIT")
     if env:
         try:
-            return max(int(float(env)), 1)
+            value = float(env)
         except ValueError:
-            pass
+            value = math.nan
+        if not (math.isfinite(value) and value >= 1):
+            from .errors import InputError
+
+            raise InputError("SMASENSE_MEMORY_LIMIT", env, "must be a positive number of bytes")
+        return int(value)
     return machine_memory() // 2
 
 

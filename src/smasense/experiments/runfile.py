@@ -339,7 +339,7 @@ def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
         row = int(np.argmax(off))
         raise InputError(source, "v_sma_V", f"{v_sma[row]:g} V at row {row} is not "
                          f"v_total_V - v_r0_V = {v_t[row] - v_r[row]:g} V")
-    r = finite("r_sma_ohm", -math.inf, MAX_RESISTANCE_OHM)
+    r = finite("r_sma_ohm", -MAX_RESISTANCE_OHM, MAX_RESISTANCE_OHM)
     if (r < MIN_RESISTANCE_OHM).any():
         row = int(np.argmax(r < MIN_RESISTANCE_OHM))
         raise InputError(source, "r_sma_ohm", f"resistance {r[row]:g} ohm at row {row}: below "
@@ -349,6 +349,8 @@ def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
     for col in frame.columns:
         if col.startswith(("measured_", "true_")) or col == "fan_level":
             finite(col, *_column_range(col))
+        elif col.startswith("v_") and col.endswith("_V"):  # another sensor's voltage
+            finite(col, -MAX_ABS_VOLTAGE_V, MAX_ABS_VOLTAGE_V)
 
 
 # -- users' own data ------------------------------------------------------------------------
