@@ -172,7 +172,7 @@ def test_scenario_file_round_trips_through_toml(tmp_path):
         (lambda t: t.replace("duration_s = 2.0", "duration_s = 30.0"), "fan[0].duration_s",
          "past the end"),
         (lambda t: t.replace("h0_W_per_m2K = 1.1", "h0 = 1.1"), "truth_overrides.h0",
-         "not a numeric preset key"),
+         "not a preset key"),
         (lambda t: t.replace("[voltage]", "[voltages]"), "[voltages]", "unknown table"),
         (lambda t: t.replace('name = "mine"', 'name = "mine'), None, "malformed TOML"),
         (lambda t: t.replace('time_step_s = 0.01', 'time_step_s = "fast"'),

@@ -253,12 +253,18 @@ def material(preset, sets, model, hardening, yield_function, temperature, strain
 
 
 # -- virtual experiments ----------------------------------------------------------------
-def _scenario_from_arg(spec: str):
+def _scenario_from_arg(spec: str, population: str | None = None, population_seed: int = 0):
     from .experiments import case_scenario, load_scenario
 
     if spec.endswith(".toml") or Path(spec).exists():
+        if population is not None:
+            raise InputError("--population", population, "for a wire case (W07/<case>), not "
+                             "a scenario file: its [truth_overrides] give its wire")
         return load_scenario(spec)
-    return case_scenario(spec)
+    if population is not None and "/" not in spec:
+        raise InputError("--population", population, f"{spec} is not a wire case; name one "
+                         f"as W07/{spec}")
+    return case_scenario(spec, population, population_seed)
 
 
 SYSTEM_HELP = ("a system by name or alias: v-wire (L, linear), the spring-biased V-wire of "
@@ -269,7 +275,15 @@ SYSTEM_HELP = ("a system by name or alias: v-wire (L, linear), the spring-biased
 @click.option("--system", default="all", show_default=True, help=f"all, or {SYSTEM_HELP}.")
 @click.option("--show", default=None, metavar="CASE",
               help="Print one case's scenario as TOML (a starting point for your own).")
-def cases(system, show) -> None:
+@click.option("--population", default=None, metavar="NAME",
+              help="List the cases on wires of a population (tolerance, "
+                   "tolerance-manipulator): W01/<case>, ... each wire's truth drawn from "
+                   "its tolerance bands.")
+@click.option("--wires", type=int, default=20, show_default=True,
+              help="How many wires of the population.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="The population's seed (which wires are drawn).")
+def cases(system, show, population, wires, seed) -> None:
     """List the named virtual experiments, one line each."""
     from .experiments.cases import (
         calibration_scenario,
@@ -278,19 +292,55 @@ def cases(system, show) -> None:
         case_tags,
         describe,
     )
+    from .experiments.populations import MAX_WIRES, wire_label
+    from .experiments.populations import population as population_named
     from .systems import system_spec
 
+    _at_least(("--seed", seed, 0), ("--wires", wires, 1))
+    if wires > MAX_WIRES:
+        raise InputError("--wires", str(wires), f"at most {MAX_WIRES}")
+    pop = population_named(population) if population is not None else None
     if show is not None:
-        click.echo(case_scenario(show).to_toml(), nl=False)
+        click.echo(case_scenario(show, population, seed).to_toml(), nl=False)
         return
-    tags = case_tags() if system == "all" else (system_spec(system, "--system").case_tag,)
+    if pop is not None:
+        if system != "all" and system_spec(system, "--system").name != pop.system:
+            raise InputError("--population", pop.name, f"a population of {pop.system} wires")
+        tags = (system_spec(pop.system).case_tag,)
+    else:
+        tags = case_tags() if system == "all" else (system_spec(system, "--system").case_tag,)
     if None in tags:
         raise InputError("--system", system, "the study has no case matrix for this system")
     for tag in tags:
-        for name in case_names(tag):
-            click.echo(f"{name:<18} {describe(name)}")
-        cal = calibration_scenario(tag)
-        click.echo(f"{cal.name:<18} {cal.description} (to fit a map or a preset on)")
+        names = [*case_names(tag), calibration_scenario(tag).name]
+        if pop is None:
+            for name in names[:-1]:
+                click.echo(f"{name:<18} {describe(name)}")
+            cal = calibration_scenario(tag)
+            click.echo(f"{cal.name:<18} {cal.description} (to fit a map or a preset on)")
+            continue
+        click.echo(f"# {pop.name} (seed {seed}): {pop.description}; simulate with "
+                   f"--population {pop.name} --population-seed {seed}")
+        for wire in range(1, wires + 1):
+            label = wire_label(wire)
+            click.echo(f"# {label}: {_wire_summary(pop.draw(seed, wire))}")
+            for name in names:
+                click.echo(f"{label}/{name}")
+
+
+def _wire_summary(overrides) -> str:
+    """The drawn wire in a line: temperatures shifted, the largest factors, the switches."""
+    parts = []
+    for key, value in overrides:
+        if isinstance(value, bool):
+            parts.append(f"{key}={'on' if value else 'off'}")
+        elif isinstance(value, str) and value.startswith("="):
+            parts.append(f"{key}={float(value[1:]):.4g}")
+        elif isinstance(value, str):
+            parts.append(f"{key}{float(value):+.3g}")
+        elif abs(value - 1.0) >= 0.05:
+            parts.append(f"{key}x{value:.3f}")
+    return ", ".join(parts)
 
 
 @cli.command()
@@ -298,15 +348,22 @@ def cases(system, show) -> None:
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Run file to write (.csv or .parquet).")
 @click.option("--seed", type=int, default=None, help="Noise seed (default: the scenario's).")
-def simulate(scenario, out, seed) -> None:
-    """Run a named case or a scenario file on the virtual rig and write a run file."""
+@click.option("--population", default=None, metavar="NAME",
+              help="For a wire case W07/<case>: the population (default: the system's "
+                   "first, tolerance for the V-wire).")
+@click.option("--population-seed", type=int, default=0, show_default=True,
+              help="For a wire case: the population's seed, as in `smasense cases --seed`.")
+def simulate(scenario, out, seed, population, population_seed) -> None:
+    """Run a named case or a scenario file on the virtual rig and write a run file.
+    A case on a population wire, W07/PH-L-V-medium, draws its truth from tolerance bands
+    and records the drawn wire in the run's truth."""
     from .experiments import run_scenario, write_run
     from .experiments.runfile import check_run_output, validate_run_frame
     from .systems import system_spec
 
     check_run_output(out, [scenario if Path(scenario).is_file() else None])
-    _at_least(("--seed", seed, 0))
-    sc = _scenario_from_arg(scenario)
+    _at_least(("--seed", seed, 0), ("--population-seed", population_seed, 0))
+    sc = _scenario_from_arg(scenario, population, population_seed)
     if sc.preset and Path(sc.preset).is_file():
         check_run_output(out, [sc.preset])
     run = run_scenario(sc, seed=seed, command=" ".join(sys.argv))
@@ -707,7 +764,7 @@ OPTION_OF_PARAMETER = {
     "hardening": "--hardening", "yield_function": "--yield", "temperature": "--temperature-path",
     "strain_points": "--strain-path", "stress_points": "--stress-path",
     "steps_per_segment": "--steps-per-segment", "set": "--set", "system": "--system",
-    "chapters": "--chapters",
+    "chapters": "--chapters", "population": "--population",
 }
 
 

@@ -169,12 +169,37 @@ def describe(name: str) -> str:
         "heating" if proto == "PH" else "cooling")
 
 
-def case_scenario(name: str) -> Scenario:
-    """The scenario of a named case (unknown names list the valid pattern)."""
+def wire_case(name: str, population: str | None = None, seed: int = 0) -> Scenario:
+    """``W07/PH-L-V-medium``: the case with wire 7 of a population (default: the system's
+    first, ``tolerance`` for the V-wire) drawn with ``seed`` as its truth. The wire replaces
+    the matrix's few-percent ``TRUTH_OVERRIDES``; the filters still get the nominal preset."""
+    from .populations import default_population, parse_wire
+    from .populations import population as population_named
+
+    label, _, case = name.partition("/")
+    wire = parse_wire(label)
+    base = case_scenario(case)
+    pop = (population_named(population) if population
+           else default_population(base.system))
+    if pop.system != system_spec(base.system).name:
+        raise InputError("population", pop.name, f"a population of {pop.system} wires; "
+                         f"{case} is a {base.system} case")
+    return replace(base, name=name, seed=_seed(name),
+                   truth_overrides=pop.draw(seed, wire),
+                   wire=f"{pop.name} seed {seed} {label}",
+                   description=f"{base.description}; wire {label} of {pop.name} (seed {seed})")
+
+
+def case_scenario(name: str, population: str | None = None, population_seed: int = 0
+                  ) -> Scenario:
+    """The scenario of a named case (unknown names list the valid pattern); ``W07/<case>``
+    names wire 7 of ``population`` drawn with ``population_seed`` (:func:`wire_case`)."""
+    if "/" in name:
+        return wire_case(name, population, population_seed)
     parts = name.split("-")
     valid = ("valid: CAL-L, CAL-NL, {PH,PC}-L-natural, {PH,PC}-L-{I..IX}-{low,medium,high}, "
-             "{PH,PC}-NL-natural, {PH,PC}-NL-{I..VI}-{low,medium,high}, NP-natural; "
-             "see `smasense cases`")
+             "{PH,PC}-NL-natural, {PH,PC}-NL-{I..VI}-{low,medium,high}, NP-natural, each also "
+             "as a population wire W01/<case>; see `smasense cases`")
     if name == NP_CASE:
         return natural_scenario("NP", "NL")
     specs = _matrix_systems()

@@ -27,9 +27,16 @@ air_speed_high_m_per_s = 2.5
 series_resistor_ohm = 5.0
 v_total_noise_V = 2e-3
 
-[truth_overrides]               # multiplicative factors on preset values, truth only
-h0_W_per_m2K = 1.05
+[truth_overrides]               # the truth's wire only (D27): a factor, an offset, a value
+h0_W_per_m2K = 1.05             # a number: a factor on the preset's value
+A_s_K = "+4"                    # "+x" / "-x": an offset in the key's unit
+calibration_stress_Pa = "=100e6"  # "=x": the value
+delta_cv_in_theta = true        # switches and choices: the value
 ```
+
+A population wire (``W07/PH-L-V-medium``, :mod:`smasense.experiments.populations`) is a
+case whose truth overrides are drawn from tolerance bands; ``wire`` in ``[scenario]``
+records which (``"tolerance seed 0 W07"``).
 
 Every problem is one :class:`~smasense.errors.InputError` naming the file and the key.
 """
@@ -120,7 +127,8 @@ class Scenario:
     fan: tuple[FanEvent, ...] = ()
     fan_model: FanModel = field(default_factory=FanModel)
     rig: Rig = field(default_factory=Rig)
-    truth_overrides: tuple[tuple[str, float], ...] = ()
+    truth_overrides: tuple[tuple[str, Any], ...] = ()
+    wire: str = ""  # the population wire the truth overrides were drawn for, if any
 
     @property
     def end_s(self) -> float:
@@ -140,6 +148,8 @@ class Scenario:
                                 "sample_rate_Hz": self.sample_rate_Hz, "seed": self.seed}
         if self.description:
             head["description"] = self.description
+        if self.wire:
+            head["wire"] = self.wire
         for key in ("hardening", "yield_function", "duration_s", "ambient_temperature_K"):
             value = getattr(self, key)
             if value is not None:
@@ -191,6 +201,7 @@ SCENARIO_SPEC = S.Table({
     "sample_rate_Hz": S.number(1e-3, 1e5, default=20.0),
     "ambient_temperature_K": S.number(200.0, 450.0),
     "seed": S.integer(0, 2**63 - 1, default=0),
+    "wire": S.string(),
 })
 VOLTAGE_SPEC = S.Table({"protocol": S.string(tuple(protocols.PROTOCOLS)),
                         "points": S.Field("any"), "levels": S.Field("any")})
@@ -318,19 +329,57 @@ def _read_fans(data: dict, end: float, source: str) -> tuple[FanEvent, ...]:
     return tuple(fans)
 
 
-def _read_truth_overrides(data: dict, source: str) -> tuple[tuple[str, float], ...]:
+def offset_text(x: float) -> str:
+    """The canonical text of an additive truth override (``"+4.0"``, ``"-0.5"``)."""
+    return ("+" if x >= 0 else "") + repr(float(x))
+
+
+def value_text(x: float) -> str:
+    """The canonical text of a value truth override (``"=100000000.0"``)."""
+    return f"={float(x)!r}"
+
+
+def parse_truth_override(key: str, value: Any, source: str) -> Any:
+    """One truth override, checked (D27): on a numeric key a number is a factor, a string
+    ``"+4"``/``"-0.5e-3"`` an additive offset and ``"=100e6"`` a value; on a switch or a
+    choice (``delta_cv_in_theta``, ``hardening``, ``yield_function``) the value itself."""
+    where = f"truth_overrides.{key}"
+    spec = SCHEMA.get(key)
+    if spec is None:
+        raise InputError(source, where, f"not a preset key{S.close_match(key, SCHEMA)}")
+    if spec.kind is bool:
+        if not isinstance(value, bool):
+            raise InputError(source, where, f"must be true or false, got {value!r}")
+        return value
+    if spec.kind is str:
+        if not isinstance(value, str) or (spec.choices and value not in spec.choices):
+            raise InputError(source, where, f"must be one of {', '.join(spec.choices)}, "
+                             f"got {value!r}")
+        return value
+    if isinstance(value, str):
+        text = value.strip()
+        if text[:1] not in ("+", "-", "="):
+            raise InputError(source, where, f"{value!r}: give a factor (1.05), an offset "
+                             "(\"+4\", \"-0.5\") or a value (\"=100e6\")")
+        body = text[1:] if text[0] == "=" else text
+        number = S.number(-1e12, 1e12).read(_float_or(body), source, where)
+        return value_text(number) if text[0] == "=" else offset_text(number)
+    return S.number(0.0, 100.0, lo_open=True).read(value, source, where)
+
+
+def _float_or(text: str) -> Any:
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _read_truth_overrides(data: dict, source: str) -> tuple[tuple[str, Any], ...]:
     raw = data.get("truth_overrides", {})
     if not isinstance(raw, dict):
-        raise InputError(source, "truth_overrides", "must be a table of preset key = factor")
-    factor = S.number(0.0, 100.0, lo_open=True)
-    out = []
-    for key, value in raw.items():
-        spec = SCHEMA.get(key)
-        if spec is None or spec.kind is not float:
-            raise InputError(source, f"truth_overrides.{key}",
-                             f"not a numeric preset key{S.close_match(key, SCHEMA)}")
-        out.append((key, factor.read(value, source, f"truth_overrides.{key}")))
-    return tuple(out)
+        raise InputError(source, "truth_overrides",
+                         "must be a table of preset key = factor, \"+offset\" or \"=value\"")
+    return tuple((key, parse_truth_override(key, value, source)) for key, value in raw.items())
 
 
 def _check_size(end: float, time_step: float, rate: float, source: str) -> None:
@@ -377,7 +426,7 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
         ambient_temperature_K=head.get("ambient_temperature_K"), seed=head["seed"],
         fan=_read_fans(data, end, source), fan_model=FanModel(**fm),
         rig=Rig(**RIG_SPEC.read(data.get("rig", {}), source, "rig")),
-        truth_overrides=_read_truth_overrides(data, source),
+        truth_overrides=_read_truth_overrides(data, source), wire=head.get("wire", ""),
     )
 
 

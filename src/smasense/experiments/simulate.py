@@ -36,16 +36,32 @@ class Truth:
 
 
 def truth_preset(scenario: Scenario):
-    """The preset with the scenario's truth-only factors applied."""
+    """The preset with the scenario's truth-only overrides applied (D27): factors, offsets
+    (``"+4"``), values (``"=100e6"``) and switches; the result is validated as a preset."""
     base = load_preset(scenario.preset)
-    factors = dict(scenario.truth_overrides)
     changed = {}
-    for key, factor in factors.items():
-        if key not in base:
-            raise InputError(scenario.name, f"truth_overrides.{key}",
-                             f"preset {base.name} has no value to scale")
-        changed[key] = base[key] * factor
+    for key, value in scenario.truth_overrides:
+        where = f"truth_overrides.{key}"
+        if isinstance(value, str) and value[:1] == "=":
+            changed[key] = float(value[1:])
+        elif isinstance(value, bool) or isinstance(value, str) and value[:1] not in "+-":
+            changed[key] = value
+        elif key not in base:
+            raise InputError(scenario.name, where, f"preset {base.name} has no value to "
+                             "scale or shift; give a value (\"=x\")")
+        elif isinstance(value, str):
+            changed[key] = base[key] + float(value)
+        else:
+            changed[key] = base[key] * value
     return base.with_overrides(changed, where=f"truth_overrides of {scenario.name}")
+
+
+def _wire_values(scenario: Scenario, nominal) -> dict:
+    """The truth's preset values that differ from the nominal preset's (the drawn wire)."""
+    if not scenario.truth_overrides:
+        return {}
+    drawn = truth_preset(scenario)
+    return {k: drawn[k] for k in drawn.values if nominal.get(k) != drawn[k]}
 
 
 def build_actuator(scenario: Scenario, truth: bool) -> Actuator:
@@ -149,7 +165,8 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
         "format": FORMAT,
         "rig": rig,
         "truth": {"scenario": scenario.to_dict(), "seed": scenario.seed,
-                  "truth_overrides": dict(scenario.truth_overrides)},
+                  "truth_overrides": dict(scenario.truth_overrides),
+                  "wire": scenario.wire, "wire_values": _wire_values(scenario, nominal)},
         "provenance": {"smasense": __version__, "command": command},
     }
     return RunData(frame, meta)

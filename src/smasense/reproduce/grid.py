@@ -48,7 +48,8 @@ class EstimationJob:
             path = Path(self.model_file)
             digest = zlib.crc32(path.read_bytes()) if path.is_file() else 0
             m = f"-{path.stem}-{digest:08x}"
-        return f"{self.case}__{self.estimator}{n}{m}__seed{self.seed}"
+        case = self.case.replace("/", "+")  # a population wire W07/<case>: one file name
+        return f"{case}__{self.estimator}{n}{m}__seed{self.seed}"
 
 
 @dataclass
