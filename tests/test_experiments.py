@@ -51,7 +51,7 @@ def test_case_matrix_names_and_fan_times():
     a = anchors("PH")
     k = np.searchsorted(nat.time_s, a["peak"])
     window = (nat.time_s > a["transient"] - 10) & (nat.time_s < a["peak"] + 3)
-    assert nat.delta[k] == pytest.approx(nat.delta[window].max(), rel=1e-9)
+    assert nat.output[k] == pytest.approx(nat.output[window].max(), rel=1e-9)
 
 
 @pytest.mark.parametrize("bad", ["PH-L-X-low", "PH-L-I-loud", "PX-L-natural", "PH-NL"])

@@ -87,7 +87,7 @@ def test_full_natural_cycle_reaches_delta_max():
 
             sc = replace(sc, truth_overrides=())
         truth = simulate_truth(sc)
-        assert truth.delta.max() == pytest.approx(9.8e-3, abs=0.1e-3)
+        assert truth.output.max() == pytest.approx(9.8e-3, abs=0.1e-3)
         assert truth.states[:, K.S_XI].min() == 0.0
 
 
@@ -115,10 +115,10 @@ def test_fan_lowers_delta_while_it_runs(case):
     fan, nat = simulate_truth(fan_sc), simulate_truth(nat_sc)
     ev = fan_sc.fan[0]
     during = (fan.time_s > ev.start_s + 0.5) & (fan.time_s < ev.end_s)
-    assert np.all(fan.delta[during] <= nat.delta[during] + 1e-9)
-    assert (nat.delta[during] - fan.delta[during]).max() > 1e-3
+    assert np.all(fan.output[during] <= nat.output[during] + 1e-9)
+    assert (nat.output[during] - fan.output[during]).max() > 1e-3
     before = fan.time_s < ev.start_s
-    assert np.array_equal(fan.delta[before], nat.delta[before])
+    assert np.array_equal(fan.output[before], nat.output[before])
     h_fan = fan.states[during, W.W_H]
     h_nat = nat.states[during, W.W_H]
     assert np.all(h_fan > 1.1 * h_nat)

@@ -120,7 +120,7 @@ def anchors(proto: str, system: str = "L") -> dict[str, float]:
 
     sc = natural_scenario(proto, system)
     truth = simulate_truth(sc)
-    t, d = truth.time_s, truth.delta
+    t, d = truth.time_s, truth.output
     t0, t1 = protocols.partial_windows(sc.voltage_protocol, sc.voltage_points)[0]
     win = (t >= t0) & (t <= t1)
     tw, dw = t[win], d[win]

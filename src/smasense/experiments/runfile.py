@@ -251,7 +251,11 @@ def read_run(path: str | Path) -> RunData:
 
 
 ESTIMATOR_META_SPEC = S.Table({"estimator": S.string()}, strict=False)
-OUTPUT_COLUMNS = ("delta_m", "theta_rad")
+
+
+def output_columns() -> tuple[str, ...]:
+    """The registered systems' output columns (``delta_m``, ``theta_rad``, ...)."""
+    return tuple(dict.fromkeys(spec.coordinate.column for spec in all_systems()))
 
 
 def read_estimate(path: str | Path) -> RunData:
@@ -259,14 +263,16 @@ def read_estimate(path: str | Path) -> RunData:
     est = read_table(path, "estimate file")
     src = str(path)
     f = est.frame
-    if "time_s" not in f or not set(OUTPUT_COLUMNS) & set(f.columns):
-        raise InputError(src, "time_s/delta_m/theta_rad", "missing column (not an estimate file?)")
+    outputs = output_columns()
+    if "time_s" not in f or not set(outputs) & set(f.columns):
+        raise InputError(src, "/".join(("time_s", *outputs)),
+                         "missing column (not an estimate file?)")
     for col in f.columns:
         values = pd.to_numeric(f[col], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
         if bad.any():
             raise InputError(src, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
-        bound = 100.0 if col in OUTPUT_COLUMNS else 1e12  # m or rad; anything else
+        bound = 100.0 if col in outputs else 1e12  # m or rad; anything else
         if (np.abs(values) > bound).any():
             row = int(np.argmax(np.abs(values) > bound))
             raise InputError(src, col, f"{values[row]:g} at row {row} is beyond any actuator "

@@ -30,8 +30,8 @@ class Truth:
     fan_level: np.ndarray
 
     @property
-    def delta(self) -> np.ndarray:
-        """The system's coordinate: δ [m] (V-wire) or θ [rad] (manipulator)."""
+    def output(self) -> np.ndarray:
+        """The system's coordinate x: δ [m] (V-wire), θ [rad] (manipulator), ..."""
         return self.states[:, W.W_X]
 
 
