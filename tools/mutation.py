@@ -59,18 +59,21 @@ GROUPS = {
     },
     "estimators": {
         "files": ["estimators/kalman.py", "estimators/gaussian.py", "estimators/particle.py",
-                  "estimators/model.py", "estimators/base.py", "estimators/resampling.py"],
-        "tests": ["tests/test_estimators.py", "tests/test_audits.py"],
+                  "estimators/model.py", "estimators/base.py", "estimators/resampling.py",
+                  "estimators/brinson.py", "estimators/polymap.py", "estimators/registry.py"],
+        "tests": ["tests/test_estimators.py", "tests/test_audits.py", "tests/test_baselines.py",
+                  "tests/test_robustness.py"],
     },
 }
 # modules whose compiled functions compile in those of another (numba's cache does not know)
 DEPENDENTS = {
     "material/kernels.py": ["systems/coupled.py", "estimators/model.py",
-                            "estimators/particle.py", "estimators/kalman.py"],
+                            "estimators/particle.py", "estimators/kalman.py",
+                            "estimators/brinson.py"],
     "thermal.py": ["systems/coupled.py", "estimators/model.py", "estimators/particle.py",
-                   "estimators/kalman.py"],
+                   "estimators/kalman.py", "estimators/brinson.py"],
     "systems/coupled.py": ["estimators/model.py", "estimators/particle.py",
-                           "estimators/kalman.py"],
+                           "estimators/kalman.py", "estimators/brinson.py"],
     "estimators/model.py": ["estimators/particle.py", "estimators/kalman.py"],
 }
 
@@ -85,25 +88,25 @@ class Planted:
 
 
 PLANTED = [
-    Planted("latent heat removed from the V-wire heat balance", "systems/vwire.py",
-            'q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
-            "q[Q_LATENT] = 0.0", ("tests/test_audits.py", "tests/test_vwire.py")),
-    Planted("latent heat with its sign flipped where the constant is set", "systems/vwire.py",
-            'q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
-            'q[Q_LATENT] = -pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
+    Planted("latent heat removed from the V-wire heat balance", "systems/actuator.py",
+            'q[C.Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
+            "q[C.Q_LATENT] = 0.0", ("tests/test_audits.py", "tests/test_vwire.py")),
+    Planted("latent heat with its sign flipped where the constant is set", "systems/actuator.py",
+            'q[C.Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
+            'q[C.Q_LATENT] = -pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
             ("tests/test_audits.py", "tests/test_vwire.py")),
-    Planted("latent heat per mass, not times the density (D4)", "systems/vwire.py",
-            'q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
-            'q[Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0)',
+    Planted("latent heat per mass, not times the density (D4)", "systems/actuator.py",
+            'q[C.Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0) * pre["density_kg_per_m3"]',
+            'q[C.Q_LATENT] = pre.get("latent_heat_J_per_kg", 0.0)',
             ("tests/test_audits.py", "tests/test_vwire.py")),
     Planted("PF-h's importance correction for proposed fan starts dropped",
             "estimators/particle.py",
-            "return math.exp(prior[8] + u_start * (prior[9] - prior[8])), 1, prior[11]",
-            "return math.exp(prior[8] + u_start * (prior[9] - prior[8])), 1, 0.0",
+            "return math.exp(log_c), 1, prior[CP_LOG_W_START]",
+            "return math.exp(log_c), 1, 0.0",
             ("tests/test_audits.py", "tests/test_estimators.py")),
-    Planted("the actuator UKF's covariance reduction halved", "estimators/kalman.py",
-            "P_new = P_pred - np.outer(gain, gain) * S",
-            "P_new = P_pred - 0.5 * np.outer(gain, gain) * S",
+    Planted("the UKF's covariance reduction halved", "estimators/gaussian.py",
+            "P = P_pred - np.outer(gain, gain) * s",
+            "P = P_pred - 0.5 * np.outer(gain, gain) * s",
             ("tests/test_audits.py", "tests/test_estimators.py")),
     Planted("the EKF's dR/dsigma Jacobian halved", "estimators/kalman.py",
             "hm[0, IS] = (r[2] - r[0]) / self.fd[1]",
@@ -133,9 +136,9 @@ PLANTED = [
             "self.injection_rate = (0.0 if estimate_h else 0.0)",
             ("tests/test_estimators.py",)),
     Planted("the online step skips the divider channels' noise model", "estimators/base.py",
-            "var_r = float(self.model.channel_variance(np.float64(v_t), np.float64(v_r))\n"
-            "                      + self.model_noise_ohm**2)",
-            "var_r = float(self.model_noise_ohm**2)",
+            "return float(self.model.channel_variance(np.float64(v_t), np.float64(v_r))\n"
+            "                     + self.model_noise_ohm**2)",
+            "return float(self.model_noise_ohm**2)",
             ("tests/test_estimators.py", "tests/test_audits.py")),
 ]
 
