@@ -359,3 +359,28 @@ def test_no_estimator_sees_truth_or_sensors(heating_run, name):
     for other in (RunData(poisoned, meta), RunData(removed, meta)):
         got = estimate(other)
         assert got.equals(clean)
+
+
+def test_air_properties_against_tables():
+    """Dry air at 1 atm (Incropera, Table A.4): μ 1.846e-5 Pa s and ν 15.89e-6 m²/s at
+    300 K, μ 2.181e-5 and ν 23.75e-6 at 380 K; k 0.0263 and 0.0325 W/m K (the thermal model's
+    forced convection rests on them, and its own Nusselt chain cannot see a wrong one)."""
+    from smasense.thermal import air_properties
+
+    for t, k_ref, nu_ref in ((300.0, 0.0263, 15.89e-6), (380.0, 0.0325, 23.75e-6)):
+        k, nu = air_properties(t)
+        assert k == pytest.approx(k_ref, rel=0.02)
+        assert nu == pytest.approx(nu_ref, rel=0.02)
+
+
+def test_the_laser_reads_the_displacement_through_its_gain():
+    """Eq. 3.50: δ = 25 mm/V (V_out - V_i): the laser voltage of a simulated run, converted
+    back with the datasheet gain, is the true δ within the channel's noise and quantisation
+    (a wrong scale in the rig's laser model would move it by its whole stroke)."""
+    run = run_scenario(case_scenario("PH-L-natural"))
+    f = run.frame
+    volts = f.v_laser_V.to_numpy()
+    delta = 25.0e-3 * (volts - volts[:20].mean())
+    err = delta - f.true_delta_m.to_numpy()
+    assert np.max(np.abs(err)) < 0.1e-3 and f.true_delta_m.max() > 9e-3
+    assert np.allclose(f.measured_delta_m, delta, atol=0.05e-3)

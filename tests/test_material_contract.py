@@ -201,3 +201,26 @@ def test_tangent_with_the_delta_cv_term_against_finite_differences():
         assert dxi_dt == pytest.approx((up[K.S_XI] - lo[K.S_XI]) / (2 * h), rel=1e-4)
         checked += 1
     assert checked >= 3
+
+
+def test_yield_ratio_in_closed_form_for_each_kind():
+    """R(ξ) = L(ξ)/L(ξ_r) of Eqs (2.18), (2.20) on both branches, each kind against its own
+    closed form (linear: (1-ξ)/(1-ξ_r) forward, ξ/ξ_r reverse; exponential with γ:
+    expm1(γ(1-ξ))/expm1(γ(1-ξ_r)), expm1(γξ)/expm1(γξ_r)) and its slope."""
+    import math
+
+    from smasense.material import kernels as K
+
+    gamma, xi_r = 7.0, 0.6
+    for xi in (0.1, 0.45, 0.59):  # reverse: from ξ_r = 0.6 down
+        lin, dlin = K._yield_ratio(K.YIELD_LINEAR, gamma, xi, xi_r, False)
+        ex, dex = K._yield_ratio(K.YIELD_EXPONENTIAL, gamma, xi, xi_r, False)
+        assert lin == pytest.approx(xi / xi_r, rel=1e-14) and dlin == pytest.approx(1 / xi_r)
+        assert ex == pytest.approx(math.expm1(gamma * xi) / math.expm1(gamma * xi_r), rel=1e-14)
+        assert dex == pytest.approx(gamma * math.exp(gamma * xi) / math.expm1(gamma * xi_r))
+    for xi in (0.65, 0.8, 0.99):  # forward: from ξ_r = 0.6 up
+        lin, _ = K._yield_ratio(K.YIELD_LINEAR, gamma, xi, xi_r, True)
+        ex, _ = K._yield_ratio(K.YIELD_EXPONENTIAL, gamma, xi, xi_r, True)
+        assert lin == pytest.approx((1 - xi) / (1 - xi_r), rel=1e-14)
+        assert ex == pytest.approx(math.expm1(gamma * (1 - xi)) / math.expm1(gamma * (1 - xi_r)),
+                                   rel=1e-14)
