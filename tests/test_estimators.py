@@ -196,8 +196,10 @@ def test_estimate_cli_json(tmp_path, natural_run, capsys):
     code = main(["estimate", str(run), "--estimator", "ekf", "--out", str(out), "--json"])
     assert code == 0
     obj = json.loads(capsys.readouterr().out)
-    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "rms_mm", "max_mm", "seconds"}
+    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "rms_mm", "max_mm",
+                        "coverage_2sigma", "seconds"}
     assert obj["rms_pct"] < 3.0 and obj["rms_m"] < 0.3e-3
+    assert 0.85 <= obj["coverage_2sigma"] <= 1.0  # the band holds the truth on the nominal
     est = read_table(out, "estimate file")
     assert est.meta["format"] == "smasense-estimate/1"
     assert list(est.frame.columns[:3]) == ["time_s", "delta_m", "delta_m_std"]

@@ -135,7 +135,9 @@ def test_estimate_cli_with_lstm(tmp_path, data, trained, capsys):
                "--out", str(out), "--json"])
     assert rc == 0
     obj = json.loads(capsys.readouterr().out)
-    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "rms_mm", "max_mm", "seconds"}
+    assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "rms_mm", "max_mm",
+                        "coverage_2sigma", "seconds"}
+    assert obj["coverage_2sigma"] is None  # the network gives no band
     assert out.exists()
     # no model: one-line error, exit 2, no output file
     out2 = tmp_path / "est2.csv"

@@ -192,7 +192,8 @@ def test_estimate_cli_on_a_manipulator_run(tmp_path, forced_run, capsys):
     out = tmp_path / "est.csv"
     assert main(["estimate", str(run), "--estimator", "ukf", "--out", str(out), "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)
-    assert set(obj) == {"rms_pct", "max_pct", "rms_rad", "max_rad", "rms_deg", "max_deg", "seconds"}
+    assert set(obj) == {"rms_pct", "max_pct", "rms_rad", "max_rad", "rms_deg", "max_deg",
+                        "coverage_2sigma", "seconds"}
     est = read_run(run)  # the run is unchanged
     assert "true_theta_rad" in est.frame
     from smasense.experiments import read_table

@@ -424,8 +424,9 @@ def plot(run_file, out, estimates) -> None:
 @click.option("--estimator", "name", required=True,
               help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | lstm | "
                    "brinson-ekf | poly-map.")
-@click.option("--particles", type=int, default=20, show_default=True,
-              help="Particles of pf and pf-h (the study used 20).")
+@click.option("--particles", type=int, default=1000, show_default=True,
+              help="Particles of pf, pf-h and pf-h-wire (the study used 20, too few for "
+                   "forced cooling; 1000 run at about 40x real time on one core).")
 @click.option("--resampling", default="systematic", show_default=True,
               help="multinomial | systematic | stratified | residual")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -467,7 +468,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
     coord = system_spec(system).coordinate
     if as_json:
         keys = ("rms_pct", "max_pct", f"rms_{coord.unit}", f"max_{coord.unit}",
-                f"rms_{coord.display_unit}", f"max_{coord.display_unit}")
+                f"rms_{coord.display_unit}", f"max_{coord.display_unit}", "coverage_2sigma")
         obj = {k: (metrics[k] if metrics else None) for k in keys}
         if not metrics:
             obj["metrics"] = "no reference in the run (no truth or sensor of the coordinate)"
@@ -490,6 +491,9 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
     click.echo(f"  {coord.symbol} error ({metrics['reference']}): RMS {metrics[f'rms_{d}']:.3f} "
                f"{d} ({pct('rms_pct')} of {coord.span_label} = {coord.shown(span)}), max "
                f"{metrics[f'max_{d}']:.3f} {d} ({pct('max_pct')})")
+    if metrics.get("coverage_2sigma") is not None:
+        share = 100 * metrics["coverage_2sigma"]
+        click.echo(f"  its ±2σ band holds the reference in {share:.1f} % of the samples")
 
 
 @cli.command("calibrate-map")
@@ -556,22 +560,29 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--hidden", type=int, default=30, show_default=True, help="Units per layer.")
 @click.option("--layers", type=int, default=3, show_default=True, help="LSTM layers.")
-def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
+@click.option("--population-wires", type=int, default=0, show_default=True,
+              help="Also train on this many wires of the system's population (W21, W22, "
+                   "...: never the W01-W20 the robustness table judges on), each on one "
+                   "training case: domain randomisation.")
+def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wires) -> None:
     """Train the Chapter 6 LSTM on the Table 6.5 runs (fan 1 s and 5 s) of one system."""
     from .estimators.lstm import (
         TrainingConfig,
+        population_training_cases,
         require_torch,
         simulate_cases,
         train_lstm,
         training_cases,
     )
+    from .experiments.populations import MAX_WIRES
     from .limits import lstm_bytes, require_memory
     from .systems import system_spec
 
     _at_least(("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
-              ("--layers", layers, 1))
+              ("--layers", layers, 1), ("--population-wires", population_wires, 0))
     for option, value, most in (("--hidden", hidden, 4096), ("--layers", layers, 64),
-                                ("--epochs", epochs, 100_000)):
+                                ("--epochs", epochs, 100_000),
+                                ("--population-wires", population_wires, MAX_WIRES - 20)):
         if value > most:
             raise InputError(option, None, f"at most {most}, got {value}")
     require_memory(lstm_bytes(hidden, layers, 5), "--hidden/--layers", None,
@@ -583,7 +594,8 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers) -> None:
         raise InputError("--system", system, "the study's training runs (Table 6.5) exist "
                          "for the systems with a case matrix only")
     sys_name = spec.name
-    data = simulate_cases(training_cases(sys_name))
+    data = simulate_cases(training_cases(sys_name)
+                          + population_training_cases(sys_name, population_wires))
     config = TrainingConfig(hidden=hidden, layers=layers, epochs=epochs, seed=seed)
     model, history = train_lstm(data, sys_name, config)
     model.save(out)
@@ -652,6 +664,37 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
 
     _check_grid(out, workers, particles, tasks=len(jobs(quick, particles)))
     for line in run(out, quick=quick, workers=workers, particles=particles).lines():
+        click.echo(line)
+
+
+@reproduce.command("robustness")
+@_grid_options("2 wires x 2 cases, 200 particles, for CI.")
+@click.option("--lstm", "lstm_models", multiple=True, metavar="MODEL.pt",
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="A trained network to judge beside the filters (repeatable): "
+                   "smasense train-lstm, with or without --population-wires.")
+@click.option("--estimators", "only", default=None, metavar="LIST",
+              help="Only these estimators of the grid, comma-separated (default: all).")
+def reproduce_robustness(out, quick, workers, particles, lstm_models, only) -> None:
+    """Every estimator on 20 wires drawn from tolerance bands (the V-wire's 6 cases, the
+    manipulator's 4): mean and worst RMS, and how often each ±2σ band holds the truth."""
+    from .estimators import estimator_names
+    from .estimators.lstm import LSTMModel
+    from .reproduce.robustness import jobs
+    from .reproduce.robustness import reproduce_robustness as run
+
+    only = tuple(x.strip() for x in only.split(",") if x.strip()) if only else ()
+    for name in only:
+        if name not in estimator_names():
+            raise InputError("--estimators", name, f"unknown estimator; valid: "
+                             f"{', '.join(estimator_names())}")
+
+    for path in lstm_models:
+        LSTMModel.load(path)  # checked before any work
+    _check_grid(out, workers, particles, inputs=lstm_models,
+                tasks=len(jobs(quick, particles)))
+    for line in run(out, quick=quick, workers=workers, particles=particles,
+                    lstm_models=tuple(lstm_models), only=only).lines():
         click.echo(line)
 
 

@@ -43,6 +43,17 @@ def _particle(estimate_h):
     return build
 
 
+def _particle_wire(model, particles=20, resampling="systematic", seed=0, **options):
+    """PF-h with the wire-level unknowns of a real wire (D28); options override the prior."""
+    from .particle import WIRE_PRIOR
+
+    get_resampler(resampling)
+    pf = ParticleFilter(model, particles, estimate_h=True, resampling=resampling, seed=seed,
+                        **{**WIRE_PRIOR, **options})
+    pf.name = "pf-h-wire"
+    return pf
+
+
 def _lstm(model, particles=20, resampling="systematic", seed=0, model_file=None,
           trained=None, **options):
     from .lstm import LSTMEstimator, LSTMModel
@@ -79,6 +90,9 @@ for _spec in (
                   "tab:purple"),
     EstimatorSpec("pf-h", _particle(True), "particle filter with the heat-transfer factor "
                   "(Eq. 4.20)", "PF-h", "tab:red", samples=True),
+    EstimatorSpec("pf-h-wire", _particle_wire, "PF-h that also estimates what a real wire "
+                  "changes: its resistivity ratio, the rig's still-air h and the shift of its "
+                  "transformation temperatures (D28)", "PF-h-wire", "darkred", samples=True),
     EstimatorSpec("lstm", _lstm, "LSTM network from the electrical signals (Ch. 6)", "LSTM",
                   "tab:brown", model_file=True, model_hint="smasense train-lstm"),
     EstimatorSpec("brinson-ekf", _brinson, "EKF on a Brinson-type model (the baseline of "

@@ -12,6 +12,7 @@ estimator sees the run.
 
 from __future__ import annotations
 
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
@@ -22,6 +23,12 @@ import pandas as pd
 
 from ..experiments.runfile import RunData
 from .model import FilterModel, check_inputs
+
+# The spread of a real wire's full stroke against its preset's (relative std, D28): 0.061
+# over 60 wires of the ``tolerance`` population drawn with seed 123 (never the seed the
+# robustness table is judged on), from H, the moduli, C_A/C_M, the spring and D1 -- what
+# the resistance cannot tell.
+STROKE_TOLERANCE = 0.06
 
 
 @dataclass
@@ -85,6 +92,10 @@ class Estimator(ABC):
 
     calibration_max_s = 10.0  # the longest leading rest period used to scale R (see model)
     default_model_noise_ohm = 0.05
+    # What R cannot tell (D28): the stroke of a real wire against its preset's, relative
+    # std. It widens the reported band of the output by stroke_tolerance x |x - x_0|; 0 for
+    # a wire whose preset is known to be right (its own calibrated preset).
+    stroke_tolerance = STROKE_TOLERANCE
 
     def __init__(self, model: FilterModel, calibrate: bool = True,
                  model_noise_ohm: float | None = None):
@@ -100,6 +111,13 @@ class Estimator(ABC):
         if not self._ready:
             self.reset()
             self._ready = True
+
+    @property
+    def _x0(self) -> float:
+        """The output at the known initial state (δ_0 = 0, θ_0)."""
+        from ..systems import coupled as W
+
+        return float(self.model.initial_state[W.W_X])
 
     def calibrate_resistance(self, r_rest: np.ndarray) -> None:
         """Scale the model's resistance to the run's measured R at rest (the known initial
@@ -143,6 +161,9 @@ class Estimator(ABC):
         self.time += self.model.dt
         est = self._step(float(v_sma), float(r_sma), float(var_r))
         est.time_s = self.time
+        if self.stroke_tolerance > 0.0:
+            moved = self.stroke_tolerance * abs(est.output - self._x0)
+            est.output_std = math.hypot(est.output_std, moved)
         return est
 
     def step(self, v_sma: float, r_sma: float, v_t: float | None = None,
@@ -203,7 +224,8 @@ class Estimator(ABC):
         return {"estimator": self.name, "preset": self.model.preset_name,
                 "sample_period_s": self.model.dt,
                 "resistance_scale": self.model.resistance_scale,
-                "model_noise_ohm": self.model_noise_ohm}
+                "model_noise_ohm": self.model_noise_ohm,
+                "stroke_tolerance": self.stroke_tolerance}
 
 
 class SignalEstimator(Estimator):
@@ -274,5 +296,20 @@ def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
            "max_pct": None if still else 100 * mx / span}
     if still:
         out["pct_note"] = f"{ref_col} does not move: no % figure"
+    out["coverage_2sigma"] = band_coverage(result.frame, coord.column, ref)
     out.update(seconds=result.seconds, reference=ref_col)
     return out
+
+
+def band_coverage(frame: pd.DataFrame, column: str, reference: np.ndarray) -> float | None:
+    """How often the estimate's ±2σ band holds the reference (share of samples); None for
+    an estimator that gives no σ. A band that means what it says holds it about 95 % of
+    the time."""
+    std = f"{column}_std"
+    if std not in frame:
+        return None
+    sd = frame[std].to_numpy(float)
+    if not np.all(np.isfinite(sd)):
+        return None
+    err = frame[column].to_numpy(float) - reference
+    return float(np.mean(np.abs(err) <= 2.0 * sd))

@@ -73,6 +73,19 @@ def testing_cases(system: str) -> list[str]:
     return table_cases(system, TEST_ROMANS)
 
 
+# Domain randomisation (issue 13): wires of the system's population join the training runs.
+# The robustness table judges on wires W01-W20; training wires start at W21, so a network
+# is always judged on wires it never saw.
+FIRST_TRAINING_WIRE = 21
+
+
+def population_training_cases(system: str, wires: int) -> list[str]:
+    """``wires`` population wires from W21, each on one of the Table 6.5 training cases in
+    turn (both protocols, every level and fan time)."""
+    cases = training_cases(system)
+    return [f"W{FIRST_TRAINING_WIRE + k:02d}/{cases[k % len(cases)]}" for k in range(wires)]
+
+
 # -- features -----------------------------------------------------------------------------
 def lstm_features(time_s: np.ndarray, v_sma: np.ndarray, r_sma: np.ndarray) -> np.ndarray:
     """The five inputs per sample, shape (n, 5); rates are causal backward differences."""
@@ -439,8 +452,8 @@ def _split(names: Sequence[str], n_val: int, rng: np.random.Generator) -> tuple[
     if n_val <= 0:
         return list(range(len(names))), []
     groups = {}
-    for i, n in enumerate(names):
-        groups.setdefault(n.split("-")[0], []).append(i)
+    for i, n in enumerate(names):  # by protocol, for a population wire's case too
+        groups.setdefault(n.split("/")[-1].split("-")[0], []).append(i)
     pools = [list(rng.permutation(g)) for g in groups.values()]
     val = []
     while len(val) < n_val and any(pools):

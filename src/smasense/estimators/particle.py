@@ -126,13 +126,27 @@ def cooling_walk(c, regime, prior, z, u_switch, u_start):
                              prior[CP_ON_HI])), 1, 0.0
 
 
+# PF-h on a wire it was not built from (``pf-h-wire``, D28): the wire-level unknowns as
+# particle parameters with priors of the sizes of the ``tolerance`` population's bands --
+# the austenite/martensite resistivity ratio (two ±5 % bands: std 4 %), the rig's still-air
+# convection (±20 %: log-std 0.1) and the batch shift of the transformation temperatures
+# (±5 K uniform: std 3 K); each walks slowly so that a drifting rig is followed.
+WIRE_PRIOR = {"p0_ka": 0.04, "p0_natural": 0.1, "q_natural": 0.002, "p0_shift_K": 3.0,
+              "q_shift_K": 0.01, "p_delta_cv": 0.5}
+
 LOGLIK_FLOOR = -1e6  # the log-likelihood increment recorded for a sample no particle explains
 # layout of a particle's parameters (the columns of ``pars``): c of h = c (h0 + h1 T²), the
-# cooling regime (0 no fan, 1 a fan), k_A of the austenite resistivity
+# cooling regime (0 no fan, 1 a fan), k_A of the austenite resistivity, and c_n, the
+# rig's natural convection against the preset's (D28): h = c_n c (h0 + h1 T²)
 PP_C = 0
 PP_REGIME = 1
 PP_KA = 2
-NPP = 3
+PP_CN = 3
+PP_TS = 4  # the wire's shift of the transformation temperatures against the preset's [K]
+PP_DCV = 5  # the ΔC_v of Θ (3.23) the particle's model form keeps: 0 or cv_M - cv_A (D28)
+NPP = 6
+CN_BOUNDS = (0.6, 1.6)  # the rig's still-air convection against the preset's (D28)
+TS_BOUND_K = 15.0  # |shift| of the transformation temperatures a particle may take (D28)
 # layout of one sample's scalars (``sample``)
 SM_V_SMA = 0  # input: the wire's voltage [V]
 SM_DT = 1  # the step [s]
@@ -148,13 +162,19 @@ def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_st
     """Step every particle, add process noise, rebuild its state and weigh it by R_sma.
 
     ``states`` (N, NW) and ``pars`` (N, NPP) in, ``out_states``/``out_pars`` out; ``noise``
-    (N, 4) standard normals (T, σ, c, k_A), ``uniforms`` (N, 2) (a fan switch, its c);
-    ``q_std``: the process noise of T, σ, (unused), k_A. Returns the number of particles
-    whose step failed (their log-likelihood is -inf)."""
+    (N, 6) standard normals (T, σ, c, k_A, c_n, shift), ``uniforms`` (N, 2) (a fan switch,
+    its c); ``q_std``: the process noise of T, σ, (unused), k_A, log c_n, the shift [K].
+    A particle's shift s of the transformation temperatures enters as ρΔu0 + ρΔs0 s on
+    each branch (the transformation at T + s of the shifted wire is that at T of the
+    preset's, D28). Returns the number of particles whose step failed (their
+    log-likelihood is -inf)."""
     n = states.shape[0]
     tmp = np.empty(W.NW)
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
+    p_i = p.copy()
+    fwd_u0, rev_u0 = K.P_FWD + K.B_RDU0, K.P_REV + K.B_RDU0
+    fwd_s0, rev_s0 = p[K.P_FWD + K.B_RDS0], p[K.P_REV + K.B_RDS0]
     v_sma, dt, r_meas, var_r = sample[SM_V_SMA], sample[SM_DT], sample[SM_R], sample[SM_VAR_R]
     walk_h = sample[SM_WALK_H] != 0.0
     log_var = math.log(var_r) + LOG_2PI
@@ -165,12 +185,28 @@ def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_st
         out_pars[i, PP_C] = pars[i, PP_C]
         out_pars[i, PP_REGIME] = pars[i, PP_REGIME]
         out_pars[i, PP_KA] = pars[i, PP_KA]
+        c_n = pars[i, PP_CN]
+        if q_std[4] > 0.0:  # (noise has columns 4 and 5 only when they walk)
+            c_n = math.exp(_reflect(math.log(c_n) + q_std[4] * noise[i, 4],
+                                    math.log(CN_BOUNDS[0]), math.log(CN_BOUNDS[1])))
+        out_pars[i, PP_CN] = c_n
+        shift = pars[i, PP_TS]
+        if q_std[5] > 0.0:
+            shift = _reflect(shift + q_std[5] * noise[i, 5], -TS_BOUND_K, TS_BOUND_K)
+        out_pars[i, PP_TS] = shift
+        p_i[fwd_u0] = p[fwd_u0] + fwd_s0 * shift
+        p_i[rev_u0] = p[rev_u0] + rev_s0 * shift
+        p_i[K.P_DCV] = pars[i, PP_DCV]
+        out_pars[i, PP_DCV] = pars[i, PP_DCV]
         if walk_h:
             c_h, reg, correction = cooling_walk(pars[i, PP_C], int(pars[i, PP_REGIME]), prior,
                                                 noise[i, 2], uniforms[i, 0], uniforms[i, 1])
             out_pars[i, PP_C] = c_h
             out_pars[i, PP_REGIME] = reg
-        st = step_state(p, q, states[i], v_sma, c_h, dt, tmp, mat, tan)
+            c_h *= c_n
+        elif c_n != 1.0:
+            c_h = c_n
+        st = step_state(p_i, q, states[i], v_sma, c_h, dt, tmp, mat, tan)
         if st < 0:
             for j in range(W.NW):
                 out_states[i, j] = states[i, j]
@@ -179,7 +215,7 @@ def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_st
             continue
         t_new = tmp[K.S_T] + q_std[0] * noise[i, 0]
         s_new = tmp[K.S_SIG] + q_std[1] * noise[i, 1]
-        reconstruct(p, q, tmp, t_new, s_new, out_states[i])
+        reconstruct(p_i, q, tmp, t_new, s_new, out_states[i])
         if q_std[3] > 0.0:
             out_pars[i, PP_KA] = _reflect(pars[i, PP_KA] + q_std[3] * noise[i, 3], KA_BOUNDS[0],
                                           KA_BOUNDS[1])
@@ -278,13 +314,15 @@ class BootstrapFilter:
 class ParticleFilter(Estimator):
     """Bootstrap PF on [T, σ] (``estimate_h=False``) or PF-h on [T, σ, h]."""
 
-    def __init__(self, model: FilterModel, n_particles: int = 20, estimate_h: bool = False,
+    def __init__(self, model: FilterModel, n_particles: int = 1000, estimate_h: bool = False,
                  resampling: str = "systematic", ess_threshold: float = 0.5, seed: int = 0,
                  q_temperature: float | None = None, q_stress: float = 0.1e6, q_h: float = 0.05,
                  p0_h: float = 0.02, cooling_prior: CoolingPrior | None = None,
                  injection_rate: float | None = None, p0_ka: float = 0.005,
                  q_ka: float = 1e-4, estimate_austenite_scale: bool = True,
-                 calibrate: bool = True, model_noise_ohm: float | None = 0.2):
+                 calibrate: bool = True, model_noise_ohm: float | None = 0.2,
+                 p0_natural: float = 0.0, q_natural: float = 0.0,
+                 p0_shift_K: float = 0.0, q_shift_K: float = 0.0, p_delta_cv: float = 0.0):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
         self.name = "pf-h" if estimate_h else "pf"
@@ -300,7 +338,19 @@ class ParticleFilter(Estimator):
             # per system: the manipulator's stroke needs more (its registry spec says why)
             q_temperature = model.spec.process_noise_temperature_K
         self.p0_ka = p0_ka if with_ka else 0.0
-        self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0])
+        # the rig's still-air convection c_n (D28): a log-normal prior of std p0_natural,
+        # a slow walk of q_natural per sample; p0_natural = q_natural = 0: the preset's h
+        self.p0_natural, self.q_natural = float(p0_natural), float(q_natural)
+        # the wire's shift of its transformation temperatures (D28): normal prior of std
+        # p0_shift_K, a slow walk of q_shift_K per sample; 0, 0: the preset's temperatures
+        self.p0_shift, self.q_shift = float(p0_shift_K), float(q_shift_K)
+        # the open model form (D28): a share p_delta_cv of the particles keeps the ΔC_v term
+        # of Θ that the preset leaves out (or the reverse, for a preset that keeps it)
+        if not 0.0 <= p_delta_cv <= 1.0:
+            raise InputError("p_delta_cv", None, f"must lie in [0, 1], got {p_delta_cv}")
+        self.p_delta_cv = float(p_delta_cv)
+        self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0,
+                               self.q_natural, self.q_shift])
         self.p0_h = p0_h  # std of the initial factor c
         self.cooling_prior = cooling_prior or CoolingPrior()
         self._prior = self.cooling_prior.packed(model.dt)
@@ -327,11 +377,27 @@ class ParticleFilter(Estimator):
                                          C_MAX)
         self.pars[:, PP_KA] = np.clip(1.0 + self.p0_ka * self.rng.standard_normal(n),
                                       *KA_BOUNDS)
+        self.pars[:, PP_CN] = 1.0
+        if self.p0_natural > 0:
+            self.pars[:, PP_CN] = np.clip(np.exp(self.p0_natural * self.rng.standard_normal(n)),
+                                          *CN_BOUNDS)
+        own = m.p[K.P_DCV]  # the preset's choice; the other form is cv_M - cv_A or 0
+        other = float(m.q[W.Q_CVM] - m.q[W.Q_CVA]) if own == 0.0 else 0.0
+        self.pars[:, PP_DCV] = own
+        if self.p_delta_cv > 0:
+            self.pars[self.rng.random(n) < self.p_delta_cv, PP_DCV] = other
+        self.pars[:, PP_TS] = 0.0
+        if self.p0_shift > 0:
+            self.pars[:, PP_TS] = np.clip(self.p0_shift * self.rng.standard_normal(n),
+                                          -TS_BOUND_K, TS_BOUND_K)
         self.logw = np.zeros(n)
         # the buffers every step reuses: the spare particle set, draws, the likelihoods
         self._out_states = np.empty_like(self.states)
         self._out_pars = np.empty_like(self.pars)
-        self._noise = np.empty((n, 4))
+        # the wire-level unknowns' draws only where they are estimated: without them the
+        # random stream (and every estimate) is that of the study's PF
+        wire = self.q_natural > 0 or self.q_shift > 0
+        self._noise = np.empty((n, 6 if wire else 4))
         self._uniforms = np.empty((n, 2))
         self._sample = np.zeros(NSM)
         self._sample[SM_DT] = m.dt
@@ -403,6 +469,9 @@ class ParticleFilter(Estimator):
         # the parameter k_A is shared by every hypothesis: take it from the posterior
         donors = self.rng.choice(n, size=k, p=w)
         self.pars[idx, PP_KA] = self.pars[donors, PP_KA]
+        self.pars[idx, PP_CN] = self.pars[donors, PP_CN]
+        self.pars[idx, PP_TS] = self.pars[donors, PP_TS]
+        self.pars[idx, PP_DCV] = self.pars[donors, PP_DCV]
         rebuild_particles(m.p, m.q, ekf.s, draws, idx, self.states)
         self.pars[idx, PP_C] = 1.0
         self.pars[idx, PP_REGIME] = 0.0
@@ -463,5 +532,8 @@ class ParticleFilter(Estimator):
                    companion_failures=self.companion_failures,
                    companion_failure=self.companion_failure,
                    process_noise_temperature_K=float(self.q_std[0]),
+                   natural_convection_factor=float(self._weights() @ self.pars[:, PP_CN]),
+                   transformation_shift_K=float(self._weights() @ self.pars[:, PP_TS]),
+                   delta_cv_share=float(self._weights() @ (self.pars[:, PP_DCV] != 0.0)),
                    estimates_austenite_scale=self.estimates_ka)
         return out

@@ -67,7 +67,7 @@ def estimator_spec(name: str) -> EstimatorSpec:
                          f"{', '.join(_ESTIMATORS)}") from None
 
 
-def make_estimator(name: str, model, particles: int = 20, resampling: str = "systematic",
+def make_estimator(name: str, model, particles: int = 1000, resampling: str = "systematic",
                    seed: int = 0, **options):
     """An estimator by name (the CLI's ``--estimator``) for a filter model."""
     spec = estimator_spec(name)

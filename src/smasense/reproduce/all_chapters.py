@@ -28,7 +28,7 @@ from .. import __version__
 from ..errors import InputError
 from ..fileio import atomic_path, write_text_atomic
 from ..progress import track
-from . import ch2, ch3, ch4, ch5, ch6, flexinol
+from . import ch2, ch3, ch4, ch5, ch6, flexinol, robustness
 from .common import Reproduction
 from .grid import TaskStore, default_workers, grid_backend, run_grid
 
@@ -39,6 +39,7 @@ CHAPTER_TITLES = {
     "ch4": "Chapter 4: EKF, PF and their -h variants under forced cooling (Tables 4.4-4.7)",
     "ch5": "Chapter 5: the rotary manipulator (Fig. 5.13, Table 5.4, Fig. 5.32)",
     "ch6": "Chapter 6: the LSTM network against PF-h (Figs 6.4-6.13)",
+    "robustness": "Beyond the study: every estimator on wires drawn from tolerance bands",
     "flexinol": "Real data: Flexinol isobaric cycles",
 }
 
@@ -121,6 +122,9 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                 jobs += ch4.jobs(quick, particles, ch4.baseline_map(out / "ch4"))
             if "ch5" in names:
                 jobs += ch5.jobs(quick, particles)
+            if "robustness" in names:
+                jobs += robustness.jobs(quick, particles,
+                                        robustness.all_maps(out / "robustness", quick))
             if "ch6" in names and learn:
                 jobs += ch6.pf_jobs(quick, particles)
                 _train_networks(client, out, quick, None, 0, failures)
@@ -137,6 +141,8 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                                                  particles=particles, model_dir=out / "ch6",
                                                  progress=False),
                 "flexinol": lambda: flexinol.reproduce_flexinol(data_dir, out / "flexinol"),
+                "robustness": lambda: robustness.reproduce_robustness(
+                    out / "robustness", quick=quick, workers=workers, particles=particles),
             }
             for name in names:
                 outcome = ChapterOutcome(name)

@@ -37,7 +37,7 @@ from ..errors import SmasenseError
 from ..estimators import FilterModel, errors_against_truth, estimator_label, make_estimator
 from ..estimators.base import rest_samples
 from ..estimators.model import step_state
-from ..experiments import RunData, protocols, run_scenario
+from ..experiments import protocols, run_scenario
 from ..experiments.cases import calibration_scenario, natural_scenario
 from ..experiments.scenario import scenario_from_dict
 from ..plotting import plt, save_figure
@@ -77,15 +77,6 @@ def baseline_scenarios() -> dict:
     return out
 
 
-def band_coverage(estimate: pd.DataFrame, run: RunData, column: str) -> float | None:
-    """How often the ±2σ band of the estimate holds the truth (None without a σ)."""
-    std = f"{column}_std"
-    if std not in estimate or not np.all(np.isfinite(estimate[std])):
-        return None
-    err = estimate[column].to_numpy(float) - run.frame[f"true_{column}"].to_numpy(float)
-    return float(np.mean(np.abs(err) <= 2.0 * estimate[std].to_numpy(float)))
-
-
 def compare_baselines(out: Path) -> tuple[pd.DataFrame, dict, dict]:
     """Every estimator and map variant on the partial runs: the table, the runs, the
     estimates by (run, label)."""
@@ -109,7 +100,7 @@ def compare_baselines(out: Path) -> tuple[pd.DataFrame, dict, dict]:
             frame = result.frame
             row = {"run": name, "estimator": label, "rms_mm": m["rms_mm"],
                    "rms_pct": m["rms_pct"], "max_pct": m["max_pct"],
-                   "coverage_2sigma": band_coverage(frame, run, "delta_m")}
+                   "coverage_2sigma": m["coverage_2sigma"]}
             if "temperature_K" in frame:
                 dt_err = frame.temperature_K - run.frame.true_temperature_K
                 row["temperature_rms_K"] = float(np.sqrt(np.mean(dt_err**2)))

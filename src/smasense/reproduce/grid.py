@@ -62,9 +62,9 @@ class EstimationResult:
     def row(self) -> dict:
         out = asdict(self.job)
         if self.metrics:
-            out.update({k: self.metrics[k] for k in ("rms_m", "max_m", "rms_deg", "max_deg",
-                                                       "rms_pct", "max_pct", "seconds")
-                        if k in self.metrics})
+            keys = ("rms_m", "max_m", "rms_deg", "max_deg", "rms_pct", "max_pct",
+                    "coverage_2sigma", "seconds")
+            out.update({k: self.metrics[k] for k in keys if k in self.metrics})
         out["error"] = self.error or ""
         return out
 

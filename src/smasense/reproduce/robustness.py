@@ -1,0 +1,220 @@
+"""Self-sensing wires smasense was not built from: every estimator on a population of wires
+drawn from tolerance bands (docs/populations.md, docs/robustness.md).
+
+The filters keep the nominal preset; the truth of each run is wire ``Wnn`` of the
+population (``tolerance`` for the V-wire, ``tolerance-manipulator`` for the manipulator),
+drawn with seed 0. The empirical map is fitted on each wire's own calibration run
+(``Wnn/CAL-L``, with the laser), as a user would. The table gives, per estimator, the mean
+and worst RMS (% of δ_max, or of θ_span) and how often its ±2σ band holds the truth.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..estimators import estimator_color, estimator_label
+from ..experiments import case_scenario, run_scenario
+from ..plotting import plt, save_figure
+from .common import Reproduction, write_table
+from .grid import PF_PARTICLES, EstimationJob, run_grid
+
+POPULATION_SEED = 0
+WIRES = 20
+CASES = {
+    "v-wire": ("PH-L-natural", "PC-L-natural", "PH-L-V-medium", "PC-L-II-high",
+               "PC-L-VIII-low", "PH-L-III-high"),
+    "manipulator": ("PH-NL-natural", "PC-NL-natural", "PH-NL-II-medium", "PC-NL-V-high"),
+}
+ESTIMATORS = {
+    "v-wire": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "brinson-ekf", "poly-map"),
+    "manipulator": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "poly-map"),
+}
+QUICK = {"wires": 2, "cases": {"v-wire": ("PH-L-natural", "PC-L-II-high")}, "particles": 200}
+TAGS = {"v-wire": "L", "manipulator": "NL"}
+
+
+def shown(name: str) -> str:
+    """A table name as people read it: ``PF-h``, ``LSTM (lstm_population_L)``."""
+    base, _, rest = name.partition(" ")
+    return estimator_label(base) + (f" {rest}" if rest else "")
+
+
+def wire_name(wire: int) -> str:
+    return f"W{wire:02d}"
+
+
+def wire_map(out_dir: Path, system: str, wire: int) -> Path:
+    """The cubic map of ``smasense calibrate-map`` fitted on the wire's own calibration
+    run, with its laser (a user's one run with the sensor)."""
+    from ..estimators.polymap import fit_map
+
+    name = f"{wire_name(wire)}/CAL-{TAGS[system]}"
+    pmap, _ = fit_map(run_scenario(case_scenario(name)), source=name)
+    return pmap.save(Path(out_dir) / "maps" / f"poly-map_{TAGS[system]}_{wire_name(wire)}.toml")
+
+
+def plan(quick: bool = False) -> dict:
+    """(system -> (wires, cases, estimators)) of the full or the quick grid."""
+    if quick:
+        return {s: (QUICK["wires"], cases, ESTIMATORS[s]) for s, cases in QUICK["cases"].items()}
+    return {s: (WIRES, CASES[s], ESTIMATORS[s]) for s in CASES}
+
+
+def label(job: EstimationJob) -> str:
+    """The table's name of a job's estimator: an LSTM by its network's file."""
+    if job.estimator == "lstm" and job.model_file:
+        return f"lstm ({Path(job.model_file).stem})"
+    return job.estimator
+
+
+def jobs(quick: bool = False, particles: int | None = None,
+         maps: dict | None = None, lstm_models: tuple = (),
+         only: tuple[str, ...] = ()) -> list[EstimationJob]:
+    """Every (wire, case, estimator); the maps' jobs only with their files (:func:`wire_map`,
+    by (system, wire)); each trained network of ``lstm_models`` on its system's runs."""
+    n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
+    networks = {}
+    if lstm_models:
+        from ..estimators.lstm import LSTMModel
+
+        for path in lstm_models:
+            networks.setdefault(LSTMModel.load(path).system, []).append(str(path))
+    out = []
+    for system, (wires, cases, estimators) in plan(quick).items():
+        for wire in range(1, wires + 1):
+            for case in cases:
+                for est in estimators:
+                    if only and est not in only:
+                        continue
+                    if est == "poly-map":
+                        if maps is None:
+                            continue
+                        out.append(EstimationJob(f"{wire_name(wire)}/{case}", est, n_part,
+                                                 model_file=str(maps[(system, wire)])))
+                    else:
+                        out.append(EstimationJob(f"{wire_name(wire)}/{case}", est, n_part))
+                for path in networks.get(system, ()):
+                    out.append(EstimationJob(f"{wire_name(wire)}/{case}", "lstm", n_part,
+                                             model_file=path))
+    return out
+
+
+def all_maps(out_dir: Path, quick: bool = False) -> dict:
+    return {(system, wire): wire_map(out_dir, system, wire)
+            for system, (wires, _, _) in plan(quick).items() for wire in range(1, wires + 1)}
+
+
+def summarise(table: pd.DataFrame) -> pd.DataFrame:
+    ok = table[table.error.fillna("") == ""]
+    return (ok.groupby(["system", "estimator"], sort=False)
+            .agg(runs=("case", "count"), mean_rms_pct=("rms_pct", "mean"),
+                 worst_rms_pct=("rms_pct", "max"), worst_max_pct=("max_pct", "max"),
+                 coverage_mean_pct=("coverage_pct", "mean"),
+                 coverage_worst_pct=("coverage_pct", "min"))
+            .reset_index())
+
+
+def plot_worst(table: pd.DataFrame, results: dict, out: Path) -> list[Path]:
+    """For each (system, estimator): the run where it is worst, truth against the estimate
+    and its ±2σ band."""
+    written = []
+    ok = table[table.error.fillna("") == ""]
+    for system, rows in ok.groupby("system", sort=False):
+        worst = rows.loc[rows.groupby("estimator", sort=False).rms_pct.idxmax()]
+        fig, axes = plt.subplots(len(worst), 1, figsize=(10, 2.4 * len(worst)), squeeze=False)
+        for ax, row in zip(axes[:, 0], worst.itertuples(), strict=True):
+            run = run_scenario(case_scenario(row.case)).frame
+            r = results[(row.case, row.estimator)]
+            col = "delta_m" if "true_delta_m" in run else "theta_rad"
+            scale, unit = (1e3, "mm") if col == "delta_m" else (180 / np.pi, "deg")
+            t = run.time_s.to_numpy()
+            ax.plot(t, run[f"true_{col}"] * scale, "k-", lw=1.3, label="true")
+            e = r.frame
+            color = estimator_color(row.estimator.split(" ")[0])
+            ax.plot(e.time_s, e[col] * scale, color=color, lw=1.0,
+                    label=f"{shown(row.estimator)} (RMS {row.rms_pct:.2f} %)")
+            if f"{col}_std" in e:
+                lo = (e[col] - 2 * e[f"{col}_std"]) * scale
+                hi = (e[col] + 2 * e[f"{col}_std"]) * scale
+                ax.fill_between(e.time_s, lo, hi, color=color, alpha=0.2, lw=0,
+                                label=f"±2σ (holds the truth {row.coverage_pct:.0f} %)")
+            ax.set_title(f"{row.case}: worst run of {shown(row.estimator)}",
+                         fontsize=9)
+            ax.set_ylabel(unit)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc="upper right")
+        axes[-1, 0].set_xlabel("time [s]")
+        fig.suptitle(f"Worst population run of each estimator ({system})", fontsize=10)
+        target = out / f"worst_{TAGS[system]}.png"
+        save_figure(fig, target)
+        written.append(target)
+    return written
+
+
+def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int | None = None,
+                         particles: int | None = None, lstm_models: tuple = (),
+                         only: tuple[str, ...] = ()) -> Reproduction:
+    """The table and figures; ``lstm_models``: trained networks to judge beside the filters
+    (``smasense train-lstm``, with or without ``--population-wires``); ``only``: these
+    estimators of the grid alone (the networks are always judged)."""
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
+    maps = all_maps(out, quick) if not only or "poly-map" in only else None
+    results = {(r.job.case, label(r.job)): r
+               for r in run_grid(jobs(quick, particles, maps, lstm_models, only), workers,
+                                 "population runs")}
+    rows = []
+    for (case, name), r in results.items():
+        system = "manipulator" if "-NL-" in case else "v-wire"
+        row = {"system": system, **r.row(), "estimator": name}
+        cov = (r.metrics or {}).get("coverage_2sigma")
+        row["coverage_pct"] = np.nan if cov is None else 100 * cov
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    cmd = "`smasense reproduce robustness --out DIR" + (" --quick" if quick else "") + "`"
+    note = (f"Truth: wires of the populations `tolerance` / `tolerance-manipulator` (seed "
+            f"{POPULATION_SEED}, docs/populations.md); every filter has the nominal preset. "
+            "RMS: true root mean square in % of δ_max (θ_span); coverage: share of samples "
+            "whose truth lies inside the estimate's ±2σ band (– : no band). poly-map is fitted "
+            f"on each wire's own calibration run. Command: {cmd} ({n_part} particles).")
+    cols = ["system", "case", "estimator", "rms_pct", "max_pct", "coverage_pct", "seconds",
+            "error"]
+    ok = table[table.error.fillna("") == ""]
+    # the CSVs hold every value (D20): an estimator without a band (the LSTM) has no
+    # coverage, so coverage has its own files; the Markdown shows "–" there
+    banded = ok[ok.coverage_pct.notna()]
+    written = write_table(ok[cols[:-3] + ["seconds"]], out, "table_all",
+                          "Every population run", note=note, view=ok[cols[:-1]])
+    written += write_table(banded[["system", "case", "estimator", "coverage_pct"]], out,
+                           "coverage_all", "±2σ coverage of every run with a band", note=note)
+    failed = table[table.error.fillna("") != ""]
+    if len(failed):
+        written += write_table(failed[["case", "estimator"]].assign(
+            failure=failed.error.str.split("|").str[0].str.strip()), out, "failed_tasks",
+            "Tasks that failed")
+    groups = summarise(table)
+    cov_cols = ["coverage_mean_pct", "coverage_worst_pct"]
+    written += write_table(groups.drop(columns=cov_cols), out, "table_robustness",
+                           "Estimators on wires they were not built from", "{:.2f}", note,
+                           view=groups)
+    written += write_table(groups[groups.coverage_mean_pct.notna()][
+        ["system", "estimator", "runs", *cov_cols]], out, "coverage_robustness",
+        "How often each ±2σ band holds the truth", "{:.1f}", note)
+    written += plot_worst(table, results, out)
+    summary = [f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}"
+               for r in failed.itertuples()]
+    for g in groups.itertuples():
+        cov = ("no band" if np.isnan(g.coverage_mean_pct)
+               else f"±2σ holds the truth {g.coverage_mean_pct:.0f} % (worst run "
+                    f"{g.coverage_worst_pct:.0f} %)")
+        summary.append(f"  {g.system:11s} {shown(g.estimator):11s} RMS mean "
+                       f"{g.mean_rms_pct:5.2f} %, worst {g.worst_rms_pct:5.2f} % ({g.runs} runs); "
+                       f"{cov}")
+    return Reproduction("robustness", out, written, summary, {"all": table, "groups": groups},
+                        time.perf_counter() - t_start)

@@ -1,0 +1,179 @@
+"""Estimators on wires they were not built from (D28): the wire-level unknowns of PF-h, the
+stroke band, the coverage metric, and the robustness reproduction."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from smasense.estimators import EstimateResult, FilterModel, make_estimator
+from smasense.estimators.base import STROKE_TOLERANCE, band_coverage
+from smasense.estimators.model import reconstruct, step_state
+from smasense.estimators.particle import (
+    NPP,
+    NSM,
+    PP_C,
+    PP_CN,
+    PP_KA,
+    PP_TS,
+    SM_DT,
+    SM_R,
+    SM_V_SMA,
+    SM_VAR_R,
+    CoolingPrior,
+    propagate_particles,
+)
+from smasense.experiments import case_scenario, run_scenario
+from smasense.material import Material
+from smasense.material import kernels as K
+from smasense.parameters import load_preset
+from smasense.systems import VWireActuator
+from smasense.systems import coupled as W
+
+from .conftest import assert_rms_within_bands
+
+TEMPERATURES = ("M_f_K", "M_s_K", "A_s_K", "A_f_K")
+
+
+@pytest.mark.parametrize("shift", [-6.0, 3.5])
+def test_shift_of_a_particle_is_the_shifted_wire(shift):
+    """A particle's shift s of the transformation temperatures (ρΔu0 + ρΔs0 s on each
+    branch) steps exactly as the preset with M_f, M_s, A_s, A_f all moved by s (with the
+    calibration stress and unequal C_A, C_M of the Table 4.3 wire)."""
+    pre = load_preset("wire-table4.3")
+    moved = pre.with_overrides({k: pre[k] + shift for k in TEMPERATURES})
+    nominal, shifted = VWireActuator.from_preset(pre), VWireActuator.from_preset(moved)
+    p_moved = Material.from_preset(moved).p
+    assert np.allclose(np.delete(nominal.p, [K.P_FWD + K.B_RDU0, K.P_REV + K.B_RDU0]),
+                       np.delete(p_moved, [K.P_FWD + K.B_RDU0, K.P_REV + K.B_RDU0]), rtol=0)
+    # heat the wire through its reverse transformation and cool it back, step by step
+    state = np.array(nominal.initial_state)
+    ref = np.array(nominal.initial_state)
+    tmp, mat, tan = np.empty(W.NW), np.empty(K.NS), np.empty(K.NT)
+    pars = np.zeros((1, NPP))
+    pars[0, PP_C] = pars[0, PP_KA] = pars[0, PP_CN] = 1.0
+    pars[0, PP_TS] = shift
+    out_s, out_p, loglik = np.empty((1, W.NW)), np.empty((1, NPP)), np.empty(1)
+    sample = np.zeros(NSM)
+    sample[SM_DT], sample[SM_R], sample[SM_VAR_R] = 0.05, 45.0, 1.0
+    prior = CoolingPrior().packed(0.05)
+    q_std = np.zeros(6)
+    xis = []
+    for k in range(600):
+        v = 18.0 if k < 300 else 0.5
+        sample[SM_V_SMA] = v
+        propagate_particles(nominal.p, nominal.q, state[None, :], pars, prior, sample,
+                            np.zeros((1, 6)), np.zeros((1, 2)), q_std, out_s, out_p, loglik)
+        state = out_s[0].copy()
+        # the rig is the nominal one (q): the resistivity stays referred to the preset's A_f
+        assert step_state(shifted.p, nominal.q, ref, v, math.nan, 0.05, tmp, mat, tan) >= 0
+        reconstruct(shifted.p, nominal.q, tmp, tmp[K.S_T], tmp[K.S_SIG], ref)
+        assert state[K.S_T] == pytest.approx(ref[K.S_T], abs=1e-6)
+        assert state[K.S_XI] == pytest.approx(ref[K.S_XI], abs=1e-7)
+        assert state[W.W_X] == pytest.approx(ref[W.W_X], abs=1e-9)
+        xis.append(state[K.S_XI])
+    assert min(xis) < 0.1 and max(xis[-50:]) > 0.5  # it did transform both ways
+
+
+@pytest.fixture(scope="module")
+def natural_run():
+    return run_scenario(case_scenario("PH-L-natural"))
+
+
+def test_stroke_band_is_added_in_quadrature(natural_run):
+    """D28: σ_reported² = σ_filter² + (stroke_tolerance · |x - x_0|)², exactly."""
+    model = FilterModel.from_rig(natural_run.rig)
+    a = make_estimator("ekf", model)
+    b = make_estimator("ekf", model)
+    b.stroke_tolerance = 0.0
+    fa, fb = a.run(natural_run).frame, b.run(natural_run).frame
+    assert np.array_equal(fa.delta_m, fb.delta_m)  # the estimate itself is untouched
+    expect = np.hypot(fb.delta_m_std, STROKE_TOLERANCE * np.abs(fb.delta_m))
+    assert np.allclose(fa.delta_m_std[1:], expect[1:], rtol=1e-12, atol=0)
+    assert a.describe()["stroke_tolerance"] == STROKE_TOLERANCE
+
+
+def test_band_coverage_known_answer():
+    frame = pd.DataFrame({"delta_m": [0.0, 1.0, 2.0, 3.0], "delta_m_std": [1.0] * 4})
+    truth = np.array([1.9, -1.5, 2.0, 5.5])  # inside, outside, inside, outside
+    assert band_coverage(frame, "delta_m", truth) == 0.5
+    assert band_coverage(frame.drop(columns="delta_m_std"), "delta_m", truth) is None
+    frame.loc[1, "delta_m_std"] = np.nan
+    assert band_coverage(frame, "delta_m", truth) is None
+
+
+def test_errors_report_coverage(natural_run):
+    from smasense.estimators import errors_against_truth
+
+    res = make_estimator("ekf", FilterModel.from_rig(natural_run.rig)).run(natural_run)
+    m = errors_against_truth(res, natural_run)
+    assert 0.9 <= m["coverage_2sigma"] <= 1.0
+    bad = EstimateResult(res.frame.assign(delta_m_std=1e-9), "ekf", 0.0)
+    assert errors_against_truth(bad, natural_run)["coverage_2sigma"] < 0.05
+
+
+def test_pf_h_without_the_wire_prior_is_the_studys(natural_run):
+    """The wire-level unknowns cost nothing when off: pf-h is unchanged (the same draws)
+    and pf-h-wire with a zero prior is pf-h."""
+    model = FilterModel.from_rig(natural_run.rig)
+    a = make_estimator("pf-h", model, particles=50, seed=3).run(natural_run).frame
+    b = make_estimator("pf-h-wire", model, particles=50, seed=3, p0_ka=0.005, p0_natural=0.0,
+                       q_natural=0.0, p0_shift_K=0.0, q_shift_K=0.0,
+                       p_delta_cv=0.0).run(natural_run).frame
+    assert np.array_equal(a.delta_m, b.delta_m)
+
+
+def test_pf_h_wire_learns_a_wires_resistivity_ratio():
+    """A wire whose austenite resistivity is 3 % above the preset's (beside the matrix's
+    overrides): the wire prior's k_A finds its ratio to the martensite resistivity that the
+    calibration at rest fixes."""
+    sc = case_scenario("PH-L-natural")
+    sc = replace(sc, truth_overrides=(("h0_W_per_m2K", 1.05), ("h1_W_per_m2K3", 0.94),
+                                      ("rho_A0_ohm_m", 1.06), ("rho_M0_ohm_m", 1.025)))
+    run = run_scenario(sc)
+    model = FilterModel.from_rig(run.rig)
+    wire = make_estimator("pf-h-wire", model, particles=300, seed=1)
+    wire.run(run)
+    ka = float(wire._weights() @ wire.kas)
+    assert ka == pytest.approx(1.06 / 1.025, abs=0.012)  # the ratio to the calibrated M
+
+
+# `smasense reproduce robustness --quick --workers 1` (2 wires of `tolerance`, seed 0, 200
+# particles): the RMS in % of δ_max of the estimators whose result is not a matter of which
+# mode 200 particles fall into (pf and pf-h-wire need their 1000: docs/robustness.md)
+ROBUSTNESS_QUICK_RMS_PCT = {
+    ("W01/PH-L-natural", "ekf"): 7.501, ("W01/PH-L-natural", "ekf-h"): 16.162,
+    ("W01/PH-L-natural", "pf-h"): 13.621, ("W01/PH-L-natural", "ukf-h"): 10.22,
+    ("W01/PH-L-natural", "brinson-ekf"): 20.032, ("W01/PH-L-natural", "poly-map"): 15.216,
+    ("W01/PC-L-II-high", "ekf"): 9.449, ("W01/PC-L-II-high", "ekf-h"): 9.333,
+    ("W01/PC-L-II-high", "pf-h"): 11.872, ("W01/PC-L-II-high", "ukf-h"): 8.931,
+    ("W01/PC-L-II-high", "brinson-ekf"): 14.233, ("W01/PC-L-II-high", "poly-map"): 10.261,
+    ("W02/PH-L-natural", "ekf"): 7.021, ("W02/PH-L-natural", "ekf-h"): 2.239,
+    ("W02/PH-L-natural", "pf-h"): 4.431, ("W02/PH-L-natural", "ukf-h"): 1.066,
+    ("W02/PH-L-natural", "brinson-ekf"): 28.645, ("W02/PH-L-natural", "poly-map"): 8.731,
+    ("W02/PC-L-II-high", "ekf"): 8.64, ("W02/PC-L-II-high", "ekf-h"): 5.97,
+    ("W02/PC-L-II-high", "pf-h"): 8.395, ("W02/PC-L-II-high", "ukf-h"): 6.171,
+    ("W02/PC-L-II-high", "brinson-ekf"): 32.32, ("W02/PC-L-II-high", "poly-map"): 9.325,
+}
+
+
+def test_reproduce_robustness_quick(tmp_path):
+    from smasense.reproduce.robustness import reproduce_robustness
+
+    rep = reproduce_robustness(tmp_path, quick=True, workers=1)
+    table = pd.read_csv(tmp_path / "table_all.csv")
+    assert len(table) == 2 * 2 * 8 and not (tmp_path / "failed_tasks.csv").exists()
+    steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
+    assert_rms_within_bands(steady, ROBUSTNESS_QUICK_RMS_PCT)
+    coverage = pd.read_csv(tmp_path / "coverage_all.csv")
+    assert set(coverage.estimator) == set(table.estimator)  # every one gives a band here
+    assert coverage.coverage_pct.between(0.0, 100.0).all() and len(coverage) == len(table)
+    groups = pd.read_csv(tmp_path / "table_robustness.csv")
+    assert set(groups.estimator) == set(table.estimator) and (groups.runs == 4).all()
+    assert (tmp_path / "worst_L.png").stat().st_size > 10_000
+    assert (tmp_path / "maps" / "poly-map_L_W02.toml").is_file()  # each wire's own map
+    assert any("PF-h-wire" in line for line in rep.lines())
