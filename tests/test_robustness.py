@@ -161,6 +161,17 @@ ROBUSTNESS_QUICK_RMS_PCT = {
 }
 
 
+# ... and how often their ±2σ band held the truth (% of samples), the same command
+ROBUSTNESS_QUICK_COVERAGE_PCT = {
+    ("W01/PH-L-natural", "ekf"): 74.4, ("W01/PC-L-II-high", "ekf"): 91.4,
+    ("W02/PH-L-natural", "ekf"): 78.0, ("W02/PC-L-II-high", "ekf"): 89.3,
+    ("W01/PH-L-natural", "pf-h"): 67.6, ("W01/PC-L-II-high", "pf-h"): 87.9,
+    ("W02/PH-L-natural", "pf-h"): 81.5, ("W02/PC-L-II-high", "pf-h"): 75.8,
+    ("W01/PH-L-natural", "ukf-h"): 75.6, ("W02/PC-L-II-high", "ukf-h"): 96.9,
+    ("W01/PC-L-II-high", "poly-map"): 98.2, ("W02/PH-L-natural", "poly-map"): 89.6,
+}
+
+
 def test_reproduce_robustness_quick(tmp_path):
     from smasense.reproduce.robustness import reproduce_robustness
 
@@ -172,6 +183,9 @@ def test_reproduce_robustness_quick(tmp_path):
     coverage = pd.read_csv(tmp_path / "coverage_all.csv")
     assert set(coverage.estimator) == set(table.estimator)  # every one gives a band here
     assert coverage.coverage_pct.between(0.0, 100.0).all() and len(coverage) == len(table)
+    got = {(r.case, r.estimator): r.coverage_pct for r in coverage.itertuples()}
+    for key, value in ROBUSTNESS_QUICK_COVERAGE_PCT.items():  # a band halved or lost fails
+        assert abs(got[key] - value) <= 3.0, f"{key}: coverage {got[key]:.1f} %, not {value}"
     groups = pd.read_csv(tmp_path / "table_robustness.csv")
     assert set(groups.estimator) == set(table.estimator) and (groups.runs == 4).all()
     assert (tmp_path / "worst_L.png").stat().st_size > 10_000
