@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ..experiments.runfile import RunData
+from ..systems.coupled import W_X
 from .model import FilterModel, check_inputs
 
 # The spread of a real wire's full stroke against its preset's (relative std, D28): 0.061
@@ -115,9 +116,7 @@ class Estimator(ABC):
     @property
     def _x0(self) -> float:
         """The output at the known initial state (δ_0 = 0, θ_0)."""
-        from ..systems import coupled as W
-
-        return float(self.model.initial_state[W.W_X])
+        return float(self.model.initial_state[W_X])
 
     def calibrate_resistance(self, r_rest: np.ndarray) -> None:
         """Scale the model's resistance to the run's measured R at rest (the known initial
