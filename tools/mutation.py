@@ -55,7 +55,9 @@ GROUPS = {
                   "systems/actuator.py", "thermal.py"],
         "tests": ["tests/test_vwire.py", "tests/test_manipulator.py",
                   "tests/test_audits.py::test_latent_heat_of_the_reverse_transformation_from_first_principles",
-                  "tests/test_audits.py::test_newmark_is_the_average_acceleration_rule"],
+                  "tests/test_audits.py::test_newmark_is_the_average_acceleration_rule",
+                  "tests/test_audits.py::test_air_properties_against_tables",
+                  "tests/test_audits.py::test_the_laser_reads_the_displacement_through_its_gain"],
     },
     "estimators": {
         "files": ["estimators/kalman.py", "estimators/gaussian.py", "estimators/particle.py",
