@@ -163,14 +163,25 @@ def params_show(name, sets, as_json, derived, model, hardening, yield_function) 
         click.echo(f"  {preset.citation}")
     if preset.description:
         click.echo(f"  {preset.description}")
+    errors = dict(preset.calibration.get("std_error", {}))
     for key, value in info["values"].items():
         spec = SCHEMA[key]
         mark = " *" if key in preset.overridden else ""
         shown = f"{value:.6g}" if isinstance(value, float) else str(value)
+        if isinstance(errors.get(key), int | float):
+            shown += f" ± {errors[key]:.2g}"
         click.echo(f"  {spec.group:<10} {key:<24} {shown:<14} {spec.unit:<12} "
                    f"{spec.description}{mark}")
     for note in preset.notes:
         click.echo(f"  note: {note}")
+    cal = preset.calibration
+    if cal:
+        click.echo(f"  calibrated from {cal.get('base', '?')} on "
+                   f"{', '.join(map(str, cal.get('runs', [])))}; fitted: "
+                   f"{', '.join(cal.get('fitted', []))}")
+        if cal.get("not_identifiable"):
+            click.echo("  not identifiable (base values): "
+                       + ", ".join(cal["not_identifiable"]))
     if derived:
         click.echo("  derived constants:")
         for key, value in info["derived"].items():
@@ -434,11 +445,15 @@ def plot(run_file, out, estimates) -> None:
               type=click.Path(dir_okay=False, path_type=Path),
               help="The trained model of --estimator lstm (smasense train-lstm) or "
                    "poly-map (smasense calibrate-map).")
+@click.option("--preset", "preset_name", default=None, metavar="PRESET",
+              help="Carry this preset (a shipped name, or your wire's file from smasense "
+                   "calibrate) instead of the one the run records.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Estimate file (.csv or .parquet).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the errors and compute time as one JSON object.")
-def estimate(run_file, name, particles, resampling, seed, model_file, out, as_json) -> None:
+def estimate(run_file, name, particles, resampling, seed, model_file, preset_name, out,
+             as_json) -> None:
     """Estimate displacement or angle, stress, temperature (and h) from V_SMA and R_sma."""
     from .estimators import FilterModel, errors_against_truth, estimator_spec, make_estimator
     from .estimators.resampling import get_resampler
@@ -447,8 +462,14 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
     from .limits import check_particles
     from .systems import system_spec
 
-    check_run_output(out, [run_file, model_file])
+    check_run_output(out, [run_file, model_file]
+                     + ([Path(preset_name)] if preset_name else []))
     _at_least(("--particles", particles, 2), ("--seed", seed, 0))
+    preset = None
+    if preset_name is not None:
+        from .parameters import load_preset
+
+        preset = load_preset(preset_name)
     check_particles(particles)
     get_resampler(resampling)
     spec = estimator_spec(name)
@@ -456,7 +477,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
         raise InputError("--model", None, f"--estimator {name} needs --model MODEL "
                          f"({spec.model_hint})")
     run = read_run(run_file)
-    model = FilterModel.from_rig(run.rig, str(run_file))
+    model = FilterModel.from_rig(run.rig, str(run_file), preset=preset)
     est = make_estimator(name, model, particles=particles, resampling=resampling, seed=seed,
                          model_file=model_file)
     result = est.run(run)
@@ -494,6 +515,106 @@ def estimate(run_file, name, particles, resampling, seed, model_file, out, as_js
     if metrics.get("coverage_2sigma") is not None:
         share = 100 * metrics["coverage_2sigma"]
         click.echo(f"  its ±2σ band holds the reference in {share:.1f} % of the samples")
+
+
+@cli.command("calibrate")
+@click.argument("run_files", metavar="RUN...", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--base", "base_name", default=None, metavar="PRESET",
+              help="The preset to start from and extend (default: the run's, if shipped).")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The fitted preset (.toml): use it with estimate --preset.")
+@click.option("--free", "free", default=None, metavar="KEY,...",
+              help="Fit exactly these keys (default: every candidate the data identify).")
+@click.option("--forms", default="delta_cv_in_theta", show_default=True, metavar="KEY,...",
+              help="Model-form switches chosen by fitting each value; 'none' to keep the "
+                   "base's.")
+@click.option("--no-temperature", is_flag=True,
+              help="Ignore the runs' thermocouple channel.")
+@click.option("--step-s", type=float, default=0.01, show_default=True,
+              help="The simulator's step during the fit (the supply interpolated between "
+                   "samples).")
+@click.option("--thermocouple-tau-s", type=float, default=0.1, show_default=True,
+              help="Time constant of the thermocouple's lag.")
+@click.option("--sd-limit", type=float, default=0.3, show_default=True,
+              help="Identifiable: the standard error is below this many tolerances.")
+@click.option("--report", "report_dir", default=None,
+              type=click.Path(file_okay=False, path_type=Path),
+              help="Also write figures and a Markdown summary of the fit here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the fit as one JSON object.")
+def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
+              thermocouple_tau_s, sd_limit, report_dir, as_json) -> None:
+    """Fit the model to your wire from runs with the laser (encoder): a preset that
+    extends the base, with standard errors and an identifiability report."""
+    from .calibration import calibrate_actuator, load_run
+    from .calibration.presetfile import write_preset
+    from .calibration.report import write_report
+    from .parameters import load_preset, shipped_preset_names
+    from .progress import epoch_bar
+
+    check_output(out, "--out", run_files, suffixes=(".toml",))
+    if report_dir is not None:
+        check_output(report_dir, "--report", run_files, folder=True)
+    for name, value, lo, hi in (("--step-s", step_s, 1e-5, 1.0),
+                                ("--thermocouple-tau-s", thermocouple_tau_s, 0.0, 60.0),
+                                ("--sd-limit", sd_limit, 1e-6, 1e3)):
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise InputError(name, None, f"must be {lo:g} to {hi:g}, got {value:g}")
+    runs = [load_run(path, use_temperature=not no_temperature) for path in run_files]
+    if base_name is None:
+        recorded = runs[0].rig.get("preset")
+        if recorded not in shipped_preset_names():
+            raise InputError("--base", None, f"the run's preset {recorded!r} is not a shipped "
+                             "one: name the preset to start from")
+        base_name = recorded
+    base = load_preset(base_name)
+    free_keys = None
+    if free is not None:
+        free_keys = [k.strip() for k in free.split(",") if k.strip()]
+        if not free_keys:
+            raise InputError("--free", free, "name at least one preset key")
+    switches = () if forms.strip().lower() == "none" else tuple(
+        k.strip() for k in forms.split(",") if k.strip())
+    from .parameters import SCHEMA
+
+    for key in switches:
+        if key not in SCHEMA or SCHEMA[key].kind is not bool:
+            raise InputError("--forms", key, "must name a true/false preset key "
+                             "(delta_cv_in_theta)")
+    if free_keys is not None:
+        from .calibration.actuator import parameters_for
+
+        parameters_for(free_keys, runs[0].system, base)
+    command = "smasense " + " ".join(sys.argv[1:])
+    estimate_total = 250 * (len(free_keys) if free_keys else 24)
+    with epoch_bar(estimate_total, "calibrating", enabled=not as_json) as bar:
+        result = calibrate_actuator(
+            runs, base, free_keys, switches=switches, sd_limit=sd_limit, step_s=step_s,
+            thermocouple_tau_s=thermocouple_tau_s,
+            progress=lambda n, status: bar.update(min(n, estimate_total - 1),
+                                                  f"{status}, {n} simulations"))
+    written = [write_preset(result, base_name, out, command)]
+    if report_dir is not None:
+        written += write_report(result, report_dir, out, command)
+    s = result.summary
+    if as_json:
+        click.echo(dumps_json({"preset": str(out), "values": s.values,
+                               "std_errors": s.std_errors,
+                               "not_identifiable": list(s.not_identifiable),
+                               "model_forms": result.forms, "metrics": result.metrics}))
+        return
+    click.echo(f"calibrated {base.name} on {len(runs)} run(s) in {result.seconds:.1f} s "
+               f"({s.evaluations} simulations) -> {out}")
+    for key, value in s.values.items():
+        click.echo(f"  {key:<28} {value:<14.6g} ± {s.std_errors[key]:.2g}")
+    if s.not_identifiable:
+        click.echo("  not identifiable (kept at the base value): "
+                   + ", ".join(s.not_identifiable))
+    for row in result.metrics["runs"]:
+        click.echo(f"  {row['run']}: output RMS {row['rms_pct']:.3f} % of its span, "
+                   f"R RMS {row['rms_r_ohm']:.3g} Ω")
+    if report_dir is not None:
+        click.echo(f"  report: {report_dir}/summary.md")
 
 
 @cli.command("calibrate-map")

@@ -151,6 +151,10 @@ _SPECS: list[ParamSpec] = [
     _spec("delta_cv_in_theta", "model", "-",
           "keep the Delta-C_v term of Eq. (3.23) in Theta (default false, see docs/material.md)",
           kind=bool),
+    _spec("stroke_tolerance", "model", "-",
+          "relative std of the wire's stroke that R cannot tell, added to the estimators' "
+          "band (absent: 0.06 for an uncalibrated preset, D28; smasense calibrate sets it, D29)",
+          check=_range(0.0, 1.0)),
     # -- thermal (Eq. 3.11, D17) -----------------------------------------------------------
     _spec("h0_W_per_m2K", "thermal", "W/(m^2 K)", "natural convection coefficient h0 (3.11)",
           check=_range(0.0, 1e4)),
@@ -332,6 +336,9 @@ class Preset:
     notes: tuple[str, ...] = ()
     origin: str = ""
     overridden: tuple[str, ...] = field(default=())
+    # what a fitted preset records of its fit (``[calibration]`` of smasense calibrate: the
+    # runs, the metrics, each value's standard error); never read as a parameter
+    calibration: Mapping[str, Any] = field(default_factory=dict)
 
     def __getitem__(self, key: str) -> Any:
         try:
@@ -371,6 +378,7 @@ class Preset:
             name=self.name, source=self.source, citation=self.citation,
             description=self.description, values=MappingProxyType(values), notes=self.notes,
             origin=self.origin, overridden=tuple(sorted(set(self.overridden) | set(overrides))),
+            calibration=self.calibration,
         )
 
     def as_dict(self) -> dict[str, Any]:
@@ -383,6 +391,7 @@ class Preset:
             "overridden": list(self.overridden),
             "values": {k: self.values[k] for k in SCHEMA if k in self.values},
             "units": {k: SCHEMA[k].unit for k in SCHEMA if k in self.values},
+            **({"calibration": dict(self.calibration)} if self.calibration else {}),
         }
 
 
@@ -407,8 +416,12 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
     except InputError as exc:
         raise ParameterError(exc.source, exc.field, exc.problem) from None
     values: dict[str, Any] = {}
+    calibration = data.get("calibration", {})
+    if not isinstance(calibration, Mapping):
+        raise ParameterError(where, "calibration", "must be a table (what smasense calibrate "
+                             "records of its fit)")
     for group, table in data.items():
-        if group == "preset":
+        if group in ("preset", "calibration"):
             continue
         if group not in GROUPS:
             raise ParameterError(where, group, f"unknown table{S.close_match(group, GROUPS)}; "
@@ -454,6 +467,7 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
         values=MappingProxyType(values),
         notes=tuple(str(n) for n in notes),
         origin=where,
+        calibration=MappingProxyType(dict(calibration)),
     )
 
 

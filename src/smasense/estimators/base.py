@@ -107,6 +107,8 @@ class Estimator(ABC):
         self.calibrate = calibrate
         self.time = 0.0
         self._ready = False
+        if model.stroke_tolerance is not None:  # the preset's, a calibrated one's (D29)
+            self.stroke_tolerance = model.stroke_tolerance
 
     def _ensure_ready(self) -> None:
         if not self._ready:
@@ -221,6 +223,8 @@ class Estimator(ABC):
 
     def describe(self) -> dict:
         return {"estimator": self.name, "preset": self.model.preset_name,
+                **({"preset_file": self.model.preset_origin} if self.model.preset_origin
+                   else {}),
                 "sample_period_s": self.model.dt,
                 "resistance_scale": self.model.resistance_scale,
                 "model_noise_ohm": self.model_noise_ohm,

@@ -161,6 +161,10 @@ class FilterModel:
     v_r0_noise: float
     preset_name: str
     resistance_scale: float = 1.0
+    # the preset's ``stroke_tolerance`` (None: the estimators' default, D28); where the
+    # preset came from when it is not the run's own (``estimate --preset``, D29)
+    stroke_tolerance: float | None = None
+    preset_origin: str = ""
 
     @property
     def p(self) -> np.ndarray:
@@ -243,20 +247,27 @@ class FilterModel:
         return dataclasses.replace(self, actuator=act)
 
     @classmethod
-    def from_rig(cls, rig: dict, source: str = "run metadata") -> FilterModel:
+    def from_rig(cls, rig: dict, source: str = "run metadata",
+                 preset=None) -> FilterModel:
         """The nominal model of a run: preset values and rig settings from its metadata.
 
         The metadata is checked against its schema first. It must carry the preset's
         values (``rig.preset_values``, which smasense records in every run it writes):
-        a name in metadata is never opened as a file (docs/decisions.md, D21).
+        a name in metadata is never opened as a file (docs/decisions.md, D21). ``preset``
+        (a :class:`~smasense.parameters.Preset`, e.g. the user's calibrated wire): the
+        model carries it instead of the run's recorded preset (D29).
         """
         from ..experiments.runfile import check_preset_values, check_rig_meta
 
         rig = check_rig_meta(rig, source)
         system = rig["system"]
-        # the nominal values the run was recorded with (the truth's overrides are not
-        # in the rig metadata and never reach an estimator)
-        preset = check_preset_values(rig, source)
+        origin = ""
+        if preset is not None:
+            origin = preset.origin or preset.name
+        else:
+            # the nominal values the run was recorded with (the truth's overrides are not
+            # in the rig metadata and never reach an estimator)
+            preset = check_preset_values(rig, source)
         if preset is None:
             raise InputError(source, "rig.preset_values", "missing: the model needs the "
                              "preset's values")
@@ -269,7 +280,8 @@ class FilterModel:
             model=rig.get("model") or "modified", hardening=rig.get("hardening"),
             yield_function=rig.get("yield"), tolerances=FILTER_TOLERANCES)
         return cls(act, 1.0 / float(rate), r0, float(rig.get("v_total_noise_V", 2e-3)),
-                   float(rig.get("v_r0_noise_V", 5e-4)), preset.name)
+                   float(rig.get("v_r0_noise_V", 5e-4)), preset.name,
+                   stroke_tolerance=preset.get("stroke_tolerance"), preset_origin=origin)
 
 
 def check_inputs(v_sma: np.ndarray, r_sma: np.ndarray) -> None:

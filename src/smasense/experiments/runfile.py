@@ -250,7 +250,9 @@ def read_run(path: str | Path) -> RunData:
     return run
 
 
-ESTIMATOR_META_SPEC = S.Table({"estimator": S.string()}, strict=False)
+ESTIMATOR_META_SPEC = S.Table({"estimator": S.string(), "preset": S.string(),
+                               "preset_file": S.string(),
+                               "stroke_tolerance": S.number(0.0, 1.0)}, strict=False)
 
 
 def output_columns() -> tuple[str, ...]:

@@ -1,0 +1,203 @@
+"""``smasense calibrate``: a fit recovers known parameters (noiseless to 1e-3, noisy within
+its reported 2σ), names what the data cannot see, and writes a preset the estimators carry
+(docs/calibration.md, D29)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from smasense.calibration import calibrate_actuator, load_run
+from smasense.calibration.fit import FreeParameter, analyse, select_identifiable
+from smasense.experiments import case_scenario, run_scenario
+from smasense.experiments.scenario import Rig
+from smasense.parameters import load_preset
+
+# what the truth's wire differs in, and what the fit frees: visible in a natural run
+TRUTH = (("A_s_K", "+3"), ("H", 1.05), ("h0_W_per_m2K", 0.9), ("rho_M0_ohm_m", 1.03))
+FREE = [k for k, _ in TRUTH]
+BASE = load_preset("wire-table4.3")
+
+
+def truth_value(key, change):
+    return BASE[key] + float(change) if isinstance(change, str) else BASE[key] * change
+
+
+def scenario(noise: bool, seed: int = 1):
+    s = case_scenario("PH-L-natural")
+    rig = Rig() if noise else Rig(v_total_noise_V=0.0, v_r0_noise_V=0.0, laser_noise_V=0.0,
+                                  thermocouple_noise_K=0.0)
+    return dataclasses.replace(s, rig=rig, truth_overrides=TRUTH, seed=seed)
+
+
+def test_noiseless_fit_recovers_the_truth_to_1e_3():
+    run = load_run(run_scenario(scenario(noise=False)), source="noiseless")
+    res = calibrate_actuator([run], BASE, free=FREE, switches=())
+    for key, change in TRUTH:
+        truth = truth_value(key, change)
+        assert res.summary.values[key] == pytest.approx(truth, rel=1e-3), key
+        # the start was 3-10 % away: the fit moved, and all the way
+        assert abs(res.summary.values[key] - BASE[key]) > 0.5 * abs(truth - BASE[key])
+    assert res.metrics["runs"][0]["rms_pct"] < 0.01
+
+
+def test_noisy_fits_hold_the_truth_within_their_2_sigma():
+    inside, total = 0, 0
+    for seed in (11, 12, 13, 14):
+        run = load_run(run_scenario(scenario(noise=True, seed=seed)), source=f"seed {seed}")
+        res = calibrate_actuator([run], BASE, free=FREE, switches=())
+        assert 0.8 < res.summary.reduced_chi2 < 1.25  # the misfit is the sensors' noise
+        for key, change in TRUTH:
+            se = res.summary.std_errors[key]
+            assert 0 < se < 0.01 * abs(BASE[key])  # a confident value, not a vague one
+            inside += abs(res.summary.values[key] - truth_value(key, change)) <= 2 * se
+            total += 1
+    assert inside >= 0.9 * total
+
+
+def test_what_the_data_cannot_see_is_named_not_identifiable():
+    """λ and ρ enter the heat balance only as their product λρ: one of them is invisible
+    given the other, and the selection says so instead of giving it a value."""
+    run = load_run(run_scenario(scenario(noise=True)), source="confounded")
+    among = ["H", "latent_heat_J_per_kg", "density_kg_per_m3"]
+    res = calibrate_actuator([run], BASE, among=among, switches=())
+    assert "H" in res.summary.values
+    dropped = set(res.summary.not_identifiable)
+    assert len(dropped & {"latent_heat_J_per_kg", "density_kg_per_m3"}) >= 1
+    assert not dropped & set(res.summary.values)
+    # freed explicitly, the pair gets standard errors larger than the values themselves
+    # (the finite differences leave the columns collinear to about 1e-6), never confident
+    both = calibrate_actuator([run], BASE, free=among, switches=())
+    se, v = both.summary.std_errors, both.summary.values
+    for key in ("latent_heat_J_per_kg", "density_kg_per_m3"):
+        assert se[key] > 10 * abs(v[key]), key
+    assert se["H"] < 0.01 * v["H"]
+
+
+def test_identifiability_on_a_linear_model():
+    """y = a x + b x + c z: a and b are exactly confounded; c is determined."""
+    rng = np.random.default_rng(0)
+    x, z = rng.standard_normal(200), rng.standard_normal(200)
+    jac = np.column_stack([x, x, z])
+    res = rng.standard_normal(200)
+    a = analyse(["a", "b", "c"], jac, res)
+    assert np.isinf(a.sd_u[:2]).all() and np.isfinite(a.sd_u[2])
+    # the standard error of c is the least-squares one given the direction of x: z's part
+    # orthogonal to x carries the information, sqrt(s² / |z - P_x z|²)
+    z_perp = z - x * (x @ z) / (x @ x)
+    assert a.sd_u[2] == pytest.approx(math.sqrt(a.reduced_chi2 / (z_perp @ z_perp)), rel=1e-9)
+    kept, dropped = select_identifiable(["a", "b", "c"], jac, res)
+    assert "c" in kept and len(dropped) == 1 and set(kept) | set(dropped) == {"a", "b", "c"}
+
+
+@pytest.mark.parametrize("kind", ["factor", "offset", "log"])
+def test_fit_coordinates_invert_and_differentiate(kind):
+    p = FreeParameter("H", kind, 0.1)
+    for u in (-2.0, 0.3, 1.7):
+        v = p.value(0.034, u)
+        assert p.u_of(0.034, v) == pytest.approx(u, rel=1e-12)
+        h = 1e-6
+        fd = (p.value(0.034, u + h) - p.value(0.034, u - h)) / (2 * h)
+        assert p.slope(0.034, u) == pytest.approx(fd, rel=1e-7)
+
+
+# -- the command line ----------------------------------------------------------------------
+def _cli(capsys, *args):
+    from smasense.cli import main
+
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+@pytest.fixture(scope="module")
+def calibration_files(tmp_path_factory):
+    from smasense.experiments import write_run
+
+    folder = tmp_path_factory.mktemp("calibrate")
+    run = run_scenario(scenario(noise=True, seed=5))
+    path = write_run(run, folder / "laser_run.csv")
+    forced = dataclasses.replace(case_scenario("PC-L-II-high"), truth_overrides=TRUTH)
+    return folder, path, write_run(run_scenario(forced), folder / "forced.csv")
+
+
+def test_cli_calibrate_writes_a_preset_that_estimate_carries(calibration_files, capsys):
+    import json
+
+    from smasense.experiments.runfile import read_estimate
+
+    folder, laser_run, forced = calibration_files
+    out, report = folder / "mywire.toml", folder / "report"
+    code, text, err = _cli(capsys, "calibrate", laser_run, "--free", ",".join(FREE),
+                           "--forms", "none", "--out", out, "--report", report)
+    assert code == 0, err
+    assert "± " in text and "mywire.toml" in text
+    mine = load_preset(out)
+    for key, change in TRUTH:
+        assert mine[key] == pytest.approx(truth_value(key, change), rel=2e-3), key
+    assert mine["E_A_Pa"] == BASE["E_A_Pa"]  # what was not fitted comes from the base
+    assert mine.calibration["base"] == "wire-table4.3"
+    assert mine.calibration["runs"] == [str(laser_run)]
+    assert set(mine.calibration["std_error"]) == set(FREE)
+    assert 0 < mine["stroke_tolerance"] < 0.01
+    assert {p.name for p in report.iterdir()} >= {"summary.md", "correlation.png",
+                                                   "identifiability.png"}
+    assert "| H |" in (report / "summary.md").read_text()
+    code, text, _ = _cli(capsys, "params", "show", out)
+    assert code == 0 and "calibrated from wire-table4.3" in text and "± " in text
+    # the estimators carry the calibrated wire, and the estimate says so
+    est = folder / "estimate.csv"
+    code, text, err = _cli(capsys, "estimate", forced, "--estimator", "ekf", "--preset", out,
+                           "--out", est, "--json")
+    assert code == 0, err
+    meta = read_estimate(est).meta["estimator"]
+    assert meta["preset"] == "mywire" and meta["preset_file"] == str(out)
+    assert meta["stroke_tolerance"] == mine["stroke_tolerance"]
+    nominal = folder / "nominal.csv"
+    code, text2, _ = _cli(capsys, "estimate", forced, "--estimator", "ekf", "--out", nominal,
+                          "--json")
+    assert json.loads(text)["rms_pct"] < json.loads(text2)["rms_pct"]
+
+
+def _edited(folder, name, run, frame):
+    from smasense.experiments import RunData, write_run
+
+    return write_run(RunData(frame, run.meta), folder / name)
+
+
+@pytest.mark.parametrize("bad", ["no-laser", "short", "still", "free-unknown", "free-switch",
+                                 "out-not-toml"])
+def test_cli_calibrate_refuses_bad_runs_in_one_line(calibration_files, capsys, bad):
+    from smasense.experiments import read_run
+
+    folder, laser_run, _ = calibration_files
+    run = read_run(laser_run)
+    f = run.frame
+    args, expect = [], ""
+    if bad == "no-laser":
+        path, expect = _edited(folder, "nolaser.csv", run, f.drop(columns=["measured_delta_m",
+                                                                          "v_laser_V"])), \
+            "measured_delta_m"
+    elif bad == "short":
+        path, expect = _edited(folder, "short.csv", run, f.iloc[:150].copy()), "too short"
+    elif bad == "still":
+        g = f.copy()
+        g["measured_delta_m"] = np.random.default_rng(0).normal(0, 1e-5, len(g))
+        path, expect = _edited(folder, "still.csv", run, g), "no transformation"
+    elif bad == "free-unknown":
+        path, args, expect = laser_run, ["--free", "H,E_Q_Pa"], "E_Q_Pa"
+    elif bad == "free-switch":
+        path, args, expect = laser_run, ["--free", "hardening"], "cannot be fitted"
+    else:
+        path, args, expect = laser_run, [], "must end in .toml"
+    out = laser_run if bad == "out-not-toml" else folder / f"out_{bad}.toml"
+    before = laser_run.read_bytes()
+    code, _, err = _cli(capsys, "calibrate", path, *args, "--out", out)
+    assert code == 2
+    assert err.count("\n") == 1 and expect in err and "Traceback" not in err
+    assert laser_run.read_bytes() == before
+    if bad != "out-not-toml":
+        assert not out.exists()
