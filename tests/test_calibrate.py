@@ -201,3 +201,94 @@ def test_cli_calibrate_refuses_bad_runs_in_one_line(calibration_files, capsys, b
     assert laser_run.read_bytes() == before
     if bad != "out-not-toml":
         assert not out.exists()
+
+
+# -- material tests ------------------------------------------------------------------------
+def test_calibrate_material_reproduces_the_shipped_flexinol_preset(tmp_path, capsys):
+    """tools/fit_flexinol.py is a call of calibrate-material; from the shipped values it
+    returns them (a fixed point of the fit, within its standard errors) and their RMS."""
+    import importlib.util
+    from pathlib import Path
+
+    from smasense.material import Material
+    from smasense.reproduce.flexinol import compare, load_isobaric
+
+    spec = importlib.util.spec_from_file_location(
+        "fit_flexinol", Path(__file__).parents[1] / "tools" / "fit_flexinol.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    out = tmp_path / "flexinol-fit.toml"
+    code, _, err = _cli(capsys, *tool.arguments(out=str(out)))
+    assert code == 0, err
+    fitted, shipped = load_preset(out), load_preset("flexinol-isobaric")
+    se = fitted.calibration["std_error"]
+    for key in tool.FREE:
+        assert abs(fitted[key] - shipped[key]) <= 2 * se[key], key
+    assert fitted["alpha_M_per_K"] == fitted["alpha_A_per_K"]  # one shared expansion
+    cycles = load_isobaric()
+    a = compare(Material.from_preset(fitted, "modified"), cycles).rms_strain_error
+    b = compare(Material.from_preset(shipped, "modified"), cycles).rms_strain_error
+    assert np.allclose(a, b, rtol=0.02) and (b < 0.0009).all()
+
+
+def _pseudoelastic_file(path, preset, noise, seed=0):
+    import pandas as pd
+
+    from smasense.material import Material
+    from smasense.material import kernels as K
+
+    temp = 370.0
+    eps = np.concatenate([np.linspace(0.002, 0.045, 300), np.linspace(0.045, 0.002, 300)])
+    m = Material.from_preset(preset, "modified")
+    s0 = m.initial_state(temp, xi=0.0, strain=float(eps[0]))
+    states, _, _, done = K.run_path(m.p, s0, eps[1:].copy(), np.full(eps.size - 1, temp), True)
+    assert done == eps.size
+    sigma = states[:, K.S_SIG] + np.random.default_rng(seed).normal(0, noise, eps.size)
+    pd.DataFrame({"temperature_K": temp, "strain": eps, "stress_Pa": sigma}).to_csv(
+        path, index=False)
+    return path
+
+
+PSEUDO = {"A_f_K": 2.0, "M_s_K": -2.0, "H": 1.04, "C_A_Pa_per_K": 0.95}
+
+
+def test_calibrate_material_pseudoelastic_recovers_known_parameters(tmp_path):
+    from smasense.calibration.material import calibrate_material, load_material_test
+
+    change = {k: BASE[k] + v if k.endswith("_K") else BASE[k] * v for k, v in PSEUDO.items()}
+    truth = BASE.with_overrides(change)
+    clean = load_material_test(_pseudoelastic_file(tmp_path / "clean.csv", truth, 0.0),
+                               "pseudoelastic")
+    res = calibrate_material([clean], BASE, free=list(PSEUDO))
+    for key in PSEUDO:
+        assert res.summary.values[key] == pytest.approx(truth[key], rel=1e-3), key
+    inside = 0
+    for seed in (1, 2, 3):
+        noisy = load_material_test(_pseudoelastic_file(tmp_path / f"n{seed}.csv", truth, 2e5,
+                                                       seed), "pseudoelastic")
+        res = calibrate_material([noisy], BASE, free=list(PSEUDO))
+        for key in PSEUDO:
+            inside += abs(res.summary.values[key] - truth[key]) <= 2 * res.summary.std_errors[key]
+    assert inside >= 11  # of 12
+
+
+@pytest.mark.parametrize("bad", ["no-stress", "flat-temperature", "not-isothermal"])
+def test_calibrate_material_refuses_bad_data_in_one_line(tmp_path, capsys, bad):
+    import pandas as pd
+
+    path = tmp_path / f"{bad}.csv"
+    n = 100
+    frame = pd.DataFrame({"temperature_K": np.linspace(300, 380, n),
+                          "strain": np.linspace(0, 0.04, n), "stress_Pa": np.full(n, 1e8)})
+    kind, expect = "isobaric", ""
+    if bad == "no-stress":
+        frame, expect = frame.drop(columns=["stress_Pa"]), "stress_Pa, stress_MPa"
+    elif bad == "flat-temperature":
+        frame["temperature_K"], expect = 330.0, "must cycle"
+    else:
+        kind, expect = "pseudoelastic", "isothermal"
+    frame.to_csv(path, index=False)
+    out = tmp_path / "m.toml"
+    code, _, err = _cli(capsys, "calibrate-material", path, "--kind", kind, "--base",
+                        "wire-table4.3", "--out", out)
+    assert code == 2 and err.count("\n") == 1 and expect in err and not out.exists()

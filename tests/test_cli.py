@@ -135,7 +135,7 @@ def test_reproduce_flexinol(tmp_path, capsys):
     assert code == 0, err
     table = pd.read_csv(tmp_path / "flexinol_rms.csv")
     assert list(table.stress_MPa) == [50, 100, 200]
-    assert (table.rms_strain_error < 0.0015).all()  # below 0.15 % strain at every stress
+    assert (table.rms_strain_error < 0.0009).all()  # below 0.09 % strain at every stress
 
 
 def test_reproduce_flexinol_missing_data(tmp_path, capsys):

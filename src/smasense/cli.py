@@ -568,11 +568,7 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
                              "one: name the preset to start from")
         base_name = recorded
     base = load_preset(base_name)
-    free_keys = None
-    if free is not None:
-        free_keys = [k.strip() for k in free.split(",") if k.strip()]
-        if not free_keys:
-            raise InputError("--free", free, "name at least one preset key")
+    free_keys = _free_keys(free)
     switches = () if forms.strip().lower() == "none" else tuple(
         k.strip() for k in forms.split(",") if k.strip())
     from .parameters import SCHEMA
@@ -596,6 +592,26 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
     written = [write_preset(result, base_name, out, command)]
     if report_dir is not None:
         written += write_report(result, report_dir, out, command)
+    _print_fit(result, out, as_json,
+               f"calibrated {base.name} on {len(runs)} run(s) in {result.seconds:.1f} s "
+               f"({result.summary.evaluations} simulations) -> {out}",
+               [f"{row['run']}: output RMS {row['rms_pct']:.3f} % of its span, R RMS "
+                f"{row['rms_r_ohm']:.3g} Ω" for row in result.metrics["runs"]]
+               + ([f"report: {report_dir}/summary.md"] if report_dir is not None else []))
+
+
+def _free_keys(free: str | None) -> list[str] | None:
+    """``--free KEY,...`` as a list (None: not given)."""
+    if free is None:
+        return None
+    keys = [k.strip() for k in free.split(",") if k.strip()]
+    if not keys:
+        raise InputError("--free", free, "name at least one preset key")
+    return keys
+
+
+def _print_fit(result, out: Path, as_json: bool, headline: str, lines: list[str]) -> None:
+    """A calibration's result: one JSON object, or the values with their standard errors."""
     s = result.summary
     if as_json:
         click.echo(dumps_json({"preset": str(out), "values": s.values,
@@ -603,18 +619,70 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
                                "not_identifiable": list(s.not_identifiable),
                                "model_forms": result.forms, "metrics": result.metrics}))
         return
-    click.echo(f"calibrated {base.name} on {len(runs)} run(s) in {result.seconds:.1f} s "
-               f"({s.evaluations} simulations) -> {out}")
+    click.echo(headline)
     for key, value in s.values.items():
         click.echo(f"  {key:<28} {value:<14.6g} ± {s.std_errors[key]:.2g}")
     if s.not_identifiable:
         click.echo("  not identifiable (kept at the base value): "
                    + ", ".join(s.not_identifiable))
-    for row in result.metrics["runs"]:
-        click.echo(f"  {row['run']}: output RMS {row['rms_pct']:.3f} % of its span, "
-                   f"R RMS {row['rms_r_ohm']:.3g} Ω")
+    for line in lines:
+        click.echo(f"  {line}")
+
+
+@cli.command("calibrate-material")
+@click.argument("data", metavar="DATA...", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--kind", required=True, type=click.Choice(["isobaric", "pseudoelastic"]),
+              help="isobaric: strain-temperature cycles at constant stress; pseudoelastic: "
+                   "isothermal stress-strain loops.")
+@click.option("--base", "base_name", required=True, metavar="PRESET",
+              help="The preset to start from and extend.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The fitted preset (.toml).")
+@click.option("--free", "free", default=None, metavar="KEY,...",
+              help="Fit exactly these keys (default: the candidates the data identify).")
+@click.option("--sd-limit", type=float, default=0.3, show_default=True,
+              help="Identifiable: the standard error is below this many tolerances.")
+@click.option("--report", "report_dir", default=None,
+              type=click.Path(file_okay=False, path_type=Path),
+              help="Also write figures and a Markdown summary of the fit here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the fit as one JSON object.")
+def calibrate_material_command(data, kind, base_name, out, free, sd_limit, report_dir,
+                               as_json) -> None:
+    """Fit the material of a preset to material tests (.txt as the SMA databases write
+    them: temperature [°C], strain, stress [MPa]; or .csv/.parquet with temperature_K,
+    strain, stress_Pa)."""
+    from .calibration.material import calibrate_material, load_material_test
+    from .calibration.presetfile import write_preset
+    from .calibration.report import write_material_report
+    from .parameters import load_preset
+    from .progress import epoch_bar
+
+    check_output(out, "--out", data, suffixes=(".toml",))
     if report_dir is not None:
-        click.echo(f"  report: {report_dir}/summary.md")
+        check_output(report_dir, "--report", data, folder=True)
+    if not (math.isfinite(sd_limit) and 1e-6 <= sd_limit <= 1e3):
+        raise InputError("--sd-limit", None, f"must be 1e-06 to 1000, got {sd_limit:g}")
+    tests = [load_material_test(path, kind) for path in data]
+    base = load_preset(base_name)
+    free_keys = _free_keys(free)
+    if free_keys is not None:
+        from .calibration.material import material_parameters
+
+        material_parameters(free_keys, base, "--free")
+    command = "smasense " + " ".join(sys.argv[1:])
+    with epoch_bar(3000, "calibrating", enabled=not as_json) as bar:
+        result = calibrate_material(tests, base, free_keys, sd_limit=sd_limit,
+                                    progress=lambda n, status: bar.update(
+                                        min(n, 2999), f"{status}, {n} simulations"))
+    write_preset(result, base_name, out, command)
+    if report_dir is not None:
+        write_material_report(result, report_dir, out, command)
+    _print_fit(result, out, as_json,
+               f"calibrated the material of {base.name} on {len(tests)} {kind} test(s) in "
+               f"{result.seconds:.1f} s -> {out}",
+               [f"{row['test']}: RMS {row['rms']:.3g}, max {row['max']:.3g}"
+                for row in result.metrics["tests"]])
 
 
 @cli.command("calibrate-map")

@@ -44,6 +44,7 @@ class FreeParameter:
     lo: float = -3.0
     hi: float = 3.0
     unit: str = "K"  # of an offset's scale
+    tied: tuple[str, ...] = ()  # keys that take the same value (one shared expansion)
 
     def value(self, base: float, u: float) -> float:
         if self.kind == "offset":

@@ -56,15 +56,18 @@ def preset_document(result, base_name: str, out: Path, command: str = "") -> dic
     base = result.base
     tables: dict[str, dict] = {}
     changed = dict(s.values)
+    for key in s.extra.get("tied", {}):
+        changed[key] = result.preset[key]
     for key in ("delta_cv_in_theta", "stroke_tolerance"):
         if key in result.preset and result.preset.get(key) != base.get(key):
             changed[key] = result.preset[key]
     for key, value in changed.items():
         group = SCHEMA[key].group
         if isinstance(value, float):
-            value = _significant(value, s.std_errors.get(key))
+            tied_to = s.extra.get("tied", {}).get(key, key)
+            value = _significant(value, s.std_errors.get(tied_to))
         tables.setdefault(group, {})[key] = value
-    runs = [r.source for r in result.runs]
+    runs = [r.source for r in getattr(result, "runs", None) or result.tests]
     fitted = ", ".join(f"{k} = {result.preset[k]:.6g} ± {s.std_errors[k]:.2g}"
                        for k in s.values)
     notes = [f"Fitted by smasense calibrate to {', '.join(runs)} (1 standard error): "
@@ -86,14 +89,17 @@ def preset_document(result, base_name: str, out: Path, command: str = "") -> dic
                              for k, v in s.not_identifiable.items()},
         "fixed_at_base": {k: v for k, v in s.fixed.items()},
         "model_forms": result.forms,
+        "tied": dict(s.extra.get("tied", {})),
         "correlation": {"keys": keys, "matrix": corr},
         "singular_values": [float(f"{v:.4g}") for v in s.singular_values],
-        "metrics": {k: v for k, v in result.metrics.items() if k != "runs"},
-        "run_metrics": result.metrics.get("runs", []),
+        "metrics": {k: v for k, v in result.metrics.items() if k not in ("runs", "tests")},
+        "run_metrics": result.metrics.get("runs") or result.metrics.get("tests", []),
     }
     name = out.stem
+    tool = "smasense calibrate-material" if hasattr(result, "tests") else "smasense calibrate"
+    notes[0] = notes[0].replace("smasense calibrate", tool, 1)
     return {"preset": {"name": name, "extends": _extends(base, base_name, out),
-                       "source": "smasense calibrate",
+                       "source": tool,
                        "description": f"{base.name} fitted to {', '.join(runs)}",
                        "notes": notes},
             **tables, "calibration": toml_safe(calibration)}

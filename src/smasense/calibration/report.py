@@ -142,3 +142,69 @@ def write_report(result, out_dir: str | Path, out_preset: Path | None = None,
     write_text_atomic(target, summary_markdown(result, out_preset, command))
     written.append(target)
     return written
+
+
+def _material_figure(result, target: Path) -> Path:
+    tests = result.tests
+    fig, axes = plt.subplots(1, len(tests), figsize=(4.5 * len(tests), 4), squeeze=False)
+    for ax, test in zip(axes[0], tests, strict=True):
+        model = result.problem.predict(result.preset, test)
+        if test.kind == "isobaric":
+            x, scale, ylabel = test.temperature_K, 100.0, "strain [%] (minimum = 0)"
+            ax.set_xlabel("temperature [K]")
+            title = f"{test.level / 1e6:.0f} MPa"
+        else:
+            x, scale, ylabel = test.strain * 100, 1e-6, "stress [MPa]"
+            ax.set_xlabel("strain [%]")
+            title = f"{test.level:.1f} K"
+        ax.plot(x, test.measured * scale, ".", ms=2, color="0.5", label="measured")
+        ax.plot(x, model * scale, "-", color="tab:red", lw=1.2, label="fitted model")
+        err = model - test.measured
+        rms = np.sqrt(np.mean(err ** 2)) * scale
+        ax.set_title(f"{Path(test.source).name}: {title}, RMS {rms:.3g}", fontsize=8)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    save_figure(fig, target)
+    return target
+
+
+def material_summary(result, out_preset: Path | None, command: str = "") -> str:
+    s, base = result.summary, result.base
+    lines = [f"# Material calibration of {base.name} ({result.metrics['kind']} tests)", ""]
+    if command:
+        lines += [f"Command: `{command}`", ""]
+    lines += [f"Preset written: `{out_preset}`." if out_preset else "", "",
+              f"Fit: {s.evaluations} model evaluations in {result.seconds:.1f} s; reduced "
+              f"chi-square {s.reduced_chi2:.3g} (1 when the misfit is the data's noise; above, "
+              "model error, which widens the standard errors).", "",
+              "| parameter | unit | base | fitted | std. error |",
+              "| --- | --- | --- | --- | --- |"]
+    for k, v in s.values.items():
+        lines.append(f"| {k} | {SCHEMA[k].unit} | {base[k]:.6g} | {v:.6g} | "
+                     f"{s.std_errors[k]:.2g} |")
+    for k, source in s.extra.get("tied", {}).items():
+        lines.append(f"| {k} | {SCHEMA[k].unit} | {base[k]:.6g} | {result.preset[k]:.6g} | "
+                     f"(= {source}) |")
+    lines.append("")
+    if s.not_identifiable:
+        lines += ["Not identifiable (kept at the base value): "
+                  + ", ".join(s.not_identifiable), ""]
+    lines += ["| test | held at | rows | RMS | max |", "| --- | --- | --- | --- | --- |"]
+    for r in result.metrics["tests"]:
+        lines.append(f"| {r['test']} | {r['level']:.6g} | {r['rows']} | {r['rms']:.3g} | "
+                     f"{r['max']:.3g} |")
+    lines += ["", "Figures: `fit.png`, `correlation.png`, `identifiability.png`.", ""]
+    return "\n".join(lines)
+
+
+def write_material_report(result, out_dir: str | Path, out_preset: Path | None = None,
+                          command: str = "") -> list[Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [_material_figure(result, out / "fit.png"),
+               _correlation_figure(result, out / "correlation.png"),
+               _identifiability_figure(result, out / "identifiability.png")]
+    target = out / "summary.md"
+    write_text_atomic(target, material_summary(result, out_preset, command))
+    return [*written, target]
