@@ -1,14 +1,16 @@
-"""Speed of the particle filters on a forced-cooling case, one core.
+"""Speed of the particle filters on a forced-cooling case, on 1 and on all cores.
 
 Run:  python benchmarks/bench_particle.py [--case PC-L-III-high] [--particles 20,200,1000,5000]
-      [--estimator pf-h] [--repeat 2] [--json]
+      [--threads 1,2] [--estimator pf-h] [--repeat 2] [--json]
 
-Reported for each N:
+Reported for each N and thread count:
 - the whole filter (online, one ``step`` per sample: propagation, weights, resampling, the
   estimate, the companion EKF of PF-h): seconds, particle-steps per second and the real-time
   factor at the run's sample rate (run duration / compute time);
 - the compiled propagation kernel alone (material update, heat balance, equilibrium and
   likelihood of every particle) in particle-steps per second;
+- the fixed cost per sample: the whole filter at N = 20 per sample, and the companion EKF
+  alone per sample;
 - linearity: the cost per particle-step relative to the largest N, and the cost of the
   first half of the run against the whole;
 - the EKF, UKF, EKF-h and UKF-h on the same run: microseconds per step;
@@ -20,17 +22,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 import tracemalloc
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+import numba
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from smasense.estimators import FilterModel, make_estimator  # noqa: E402
-from smasense.estimators.particle import propagate_particles  # noqa: E402
-from smasense.experiments import RunData, case_scenario, run_scenario  # noqa: E402
+from smasense.estimators import FilterModel, make_estimator
+from smasense.estimators.particle import (
+    SM_R,
+    SM_V_SMA,
+    SM_VAR_R,
+    propagate_particles,
+    propagate_particles_parallel,
+)
+from smasense.experiments import RunData, case_scenario, run_scenario
 
 
 def time_filter(est, run: RunData) -> float:
@@ -41,26 +47,45 @@ def time_filter(est, run: RunData) -> float:
 
 
 def time_kernel(est, run: RunData, steps: int = 200) -> float:
-    """Particle-steps per second of the propagation kernel alone, along the run's first
-    ``steps`` transforming samples (the filter's own cloud, resampled as it goes)."""
+    """Particle-steps per second of the propagation kernel alone (serial, or parallel on the
+    filter's threads), along the run's first ``steps`` transforming samples (the filter's own
+    cloud, kept on the data by its own steps)."""
     f = run.without_truth().frame
     v, r = f.v_sma_V.to_numpy(), f.r_sma_ohm.to_numpy()
     est.reset()
     m = est.model
     n = est.n_particles
+    kernel = propagate_particles if est.threads == 1 else propagate_particles_parallel
+    numba.set_num_threads(est.threads)
     start = int(np.argmax(v > 2.0))  # from the first heating: transforming steps included
     spent = 0.0
+    out_states, out_pars, loglik = (np.empty_like(est.states), np.empty_like(est.pars),
+                                    np.empty(n))
     for k in range(start, min(start + steps, len(v))):
-        noise = est.rng.standard_normal((n, 4))
+        noise = est.rng.standard_normal(est._noise.shape)
         uniforms = est.rng.random((n, 2))
+        sample = est._sample.copy()
+        sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v[k], r[k], 0.05
         t0 = time.perf_counter()
-        propagate_particles(m.p, m.q, est.states, est.hs, est.regimes, est.kas,
-                            est.estimates_h, est._prior, v[k], m.dt, noise, uniforms,
-                            est.q_std, r[k], 0.05, est._out_states, est._out_hs,
-                            est._out_regimes, est._loglik)
+        kernel(m.p, m.q, est.states, est.pars, est._prior, sample, noise, uniforms, est.q_std,
+               out_states, out_pars, loglik)
         spent += time.perf_counter() - t0
         est.step(v[k], r[k])  # keep the cloud on the data
     return n * (min(start + steps, len(v)) - start) / spent
+
+
+def companion_cost(model, run: RunData) -> float:
+    """Seconds per sample of PF-h's companion EKF alone (its share of the fixed cost)."""
+    from smasense.estimators.kalman import EKF
+
+    ekf = EKF(model, estimate_h=False, calibrate=False)
+    f = run.without_truth().frame
+    v, r = f.v_sma_V.to_numpy(), f.r_sma_ohm.to_numpy()
+    ekf.reset()
+    t0 = time.perf_counter()
+    for k in range(1, len(v)):
+        ekf.update(v[k], r[k], 0.05)
+    return (time.perf_counter() - t0) / (len(v) - 1)
 
 
 def online_memory(est, run: RunData) -> dict:
@@ -87,31 +112,39 @@ def online_memory(est, run: RunData) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", default="PC-L-III-high")
-    ap.add_argument("--estimator", default="pf-h", choices=["pf", "pf-h"])
+    ap.add_argument("--estimator", default="pf-h", choices=["pf", "pf-h", "pf-h-wire"])
     ap.add_argument("--particles", default="20,200,1000,5000")
+    ap.add_argument("--threads", default=f"1,{numba.config.NUMBA_NUM_THREADS}")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--json", action="store_true", help="one JSON object instead of text")
     args = ap.parse_args()
     counts = [int(x) for x in args.particles.split(",")]
+    thread_counts = list(dict.fromkeys(int(x) for x in args.threads.split(",")))
     run = run_scenario(case_scenario(args.case))
     half = RunData(run.frame.iloc[: len(run.frame) // 2].reset_index(drop=True), run.meta)
     model = FilterModel.from_rig(run.rig)
     samples = len(run.frame) - 1
     duration = float(run.frame.time_s.iloc[-1] - run.frame.time_s.iloc[0])
-    make_estimator(args.estimator, model, particles=20).run(half)  # compile and warm up
+    for th in thread_counts:  # compile and warm up both kernels
+        make_estimator(args.estimator, model, particles=200, threads=th).run(half)
     rows = []
     for n in counts:
-        est = make_estimator(args.estimator, model, particles=n, seed=1)
-        best = min(time_filter(est, run) for _ in range(args.repeat))
-        best_half = min(time_filter(est, half) for _ in range(args.repeat))
-        rows.append({"particles": n, "seconds": best,
-                     "particle_steps_per_s": n * samples / best,
-                     "real_time_factor": duration / best,
-                     "kernel_particle_steps_per_s": time_kernel(est, run),
-                     "half_run_cost_ratio": best_half / best})
-    per = [r["seconds"] / r["particles"] for r in rows]
-    for r, c in zip(rows, per, strict=True):
-        r["cost_per_particle_vs_largest_N"] = c / per[-1]
+        for th in thread_counts:
+            est = make_estimator(args.estimator, model, particles=n, seed=1, threads=th)
+            best = min(time_filter(est, run) for _ in range(args.repeat))
+            best_half = min(time_filter(est, half) for _ in range(args.repeat))
+            rows.append({"particles": n, "threads": est.threads, "seconds": best,
+                         "particle_steps_per_s": n * samples / best,
+                         "real_time_factor": duration / best,
+                         "us_per_sample": best / samples * 1e6,
+                         "kernel_particle_steps_per_s": time_kernel(est, run),
+                         "half_run_cost_ratio": best_half / best})
+    companion_us = companion_cost(model, run) * 1e6
+    for th in thread_counts:
+        mine = [r for r in rows if r["threads"] == min(th, numba.config.NUMBA_NUM_THREADS)]
+        for r in mine:
+            r["cost_per_particle_vs_largest_N"] = (r["seconds"] / r["particles"]) / (
+                mine[-1]["seconds"] / mine[-1]["particles"])
     est = make_estimator(args.estimator, model, particles=counts[min(2, len(counts) - 1)],
                          seed=1)
     mem = online_memory(est, run)
@@ -124,19 +157,26 @@ def main() -> None:
     if args.json:
         print(json.dumps({"case": args.case, "estimator": args.estimator, "samples": samples,
                           "duration_s": duration, "rows": rows, "memory": mem,
+                          "companion_ekf_us_per_sample": companion_us,
                           "gaussian": gaussian}))
         return
     print(f"{args.estimator} on {args.case}: {samples} samples, {duration:.0f} s of data "
           f"at {samples / duration:.0f} Hz")
-    print(f"{'N':>6} {'seconds':>8} {'particle-steps/s':>17} {'real time x':>12} "
+    print(f"{'N':>6} {'threads':>7} {'seconds':>8} {'particle-steps/s':>17} {'real time x':>12} "
           f"{'kernel steps/s':>15} {'cost/N rel.':>11} {'half/whole':>10}")
     for r in rows:
-        print(f"{r['particles']:>6} {r['seconds']:>8.2f} {r['particle_steps_per_s']:>17.3g} "
+        print(f"{r['particles']:>6} {r['threads']:>7} {r['seconds']:>8.2f} "
+              f"{r['particle_steps_per_s']:>17.3g} "
               f"{r['real_time_factor']:>12.1f} {r['kernel_particle_steps_per_s']:>15.3g} "
               f"{r['cost_per_particle_vs_largest_N']:>11.2f} {r['half_run_cost_ratio']:>10.2f}")
     print(f"online memory (N = {est.n_particles}): {mem['quarter_run_bytes'] / 1e3:.1f} kB "
           f"held after a quarter of the run, {mem['whole_run_bytes'] / 1e3:.1f} kB after all "
           f"of it (peak {mem['peak_bytes'] / 1e3:.1f} kB)")
+    fixed = [r for r in rows if r["particles"] == min(counts) and r["threads"] == 1]
+    if fixed:
+        print(f"fixed cost per sample: {fixed[0]['us_per_sample']:.0f} us at N = "
+              f"{fixed[0]['particles']} on one core, of which the companion EKF "
+              f"{companion_us:.0f} us")
     print("Gaussian filters on the same run: " + ", ".join(
         f"{g['estimator']} {g['us_per_step']:.0f} us/step ({g['real_time_factor']:.0f}x real "
         "time)" for g in gaussian))

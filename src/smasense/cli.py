@@ -448,12 +448,15 @@ def plot(run_file, out, estimates) -> None:
 @click.option("--preset", "preset_name", default=None, metavar="PRESET",
               help="Carry this preset (a shipped name, or your wire's file from smasense "
                    "calibrate) instead of the one the run records.")
+@click.option("--threads", type=int, default=None,
+              help="Cores the particle filters propagate on (default: all); the estimates "
+                   "are the same for any number.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Estimate file (.csv or .parquet).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the errors and compute time as one JSON object.")
-def estimate(run_file, name, particles, resampling, seed, model_file, preset_name, out,
-             as_json) -> None:
+def estimate(run_file, name, particles, resampling, seed, model_file, preset_name, threads,
+             out, as_json) -> None:
     """Estimate displacement or angle, stress, temperature (and h) from V_SMA and R_sma."""
     from .estimators import FilterModel, errors_against_truth, estimator_spec, make_estimator
     from .estimators.resampling import get_resampler
@@ -464,7 +467,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
 
     check_run_output(out, [run_file, model_file]
                      + ([Path(preset_name)] if preset_name else []))
-    _at_least(("--particles", particles, 2), ("--seed", seed, 0))
+    _at_least(("--particles", particles, 2), ("--seed", seed, 0), ("--threads", threads, 1))
     preset = None
     if preset_name is not None:
         from .parameters import load_preset
@@ -479,7 +482,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
     run = read_run(run_file)
     model = FilterModel.from_rig(run.rig, str(run_file), preset=preset)
     est = make_estimator(name, model, particles=particles, resampling=resampling, seed=seed,
-                         model_file=model_file)
+                         model_file=model_file, threads=threads)
     result = est.run(run)
     system = model.system
     metrics = errors_against_truth(result, run)

@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..errors import InputError, SmasenseError
 from ..material import kernels as K
@@ -159,7 +159,35 @@ NSM = 5
 @njit(cache=True)
 def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
                         out_pars, loglik):
-    """Step every particle, add process noise, rebuild its state and weigh it by R_sma.
+    """Step every particle on one core (:func:`propagate_block` over all of them)."""
+    return propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
+                           out_states, out_pars, loglik, 0, states.shape[0])
+
+
+BLOCK = 32  # particles per parallel task: enough work to hide the scheduling
+
+
+@njit(cache=True, parallel=True)
+def propagate_particles_parallel(p, q, states, pars, prior, sample, noise, uniforms, q_std,
+                                 out_states, out_pars, loglik):
+    """Step every particle on every core numba is allowed (``numba.set_num_threads``), in
+    blocks of ``BLOCK``. Each particle reads only its own row of the draws, which the
+    filter's generator made before the call: the result is the same, bit for bit, for any
+    number of threads."""
+    n = states.shape[0]
+    n_blocks = (n + BLOCK - 1) // BLOCK
+    failed = np.zeros(n_blocks, dtype=np.int64)
+    for b in prange(n_blocks):
+        failed[b] = propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
+                                    out_states, out_pars, loglik, b * BLOCK,
+                                    min(n, (b + 1) * BLOCK))
+    return failed.sum()
+
+
+@njit(cache=True)
+def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
+                    out_pars, loglik, lo, hi):
+    """Step particles lo..hi-1, add process noise, rebuild their states and weigh them by R_sma.
 
     ``states`` (N, NW) and ``pars`` (N, NPP) in, ``out_states``/``out_pars`` out; ``noise``
     (N, 6) standard normals (T, σ, c, k_A, c_n, shift), ``uniforms`` (N, 2) (a fan switch,
@@ -168,7 +196,6 @@ def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_st
     each branch (the transformation at T + s of the shifted wire is that at T of the
     preset's, D28). Returns the number of particles whose step failed (their
     log-likelihood is -inf)."""
-    n = states.shape[0]
     tmp = np.empty(W.NW)
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
@@ -179,7 +206,7 @@ def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_st
     walk_h = sample[SM_WALK_H] != 0.0
     log_var = math.log(var_r) + LOG_2PI
     failed = 0
-    for i in range(n):
+    for i in range(lo, hi):
         c_h = math.nan
         correction = 0.0
         out_pars[i, PP_C] = pars[i, PP_C]
@@ -322,9 +349,17 @@ class ParticleFilter(Estimator):
                  q_ka: float = 1e-4, estimate_austenite_scale: bool = True,
                  calibrate: bool = True, model_noise_ohm: float | None = 0.2,
                  p0_natural: float = 0.0, q_natural: float = 0.0,
-                 p0_shift_K: float = 0.0, q_shift_K: float = 0.0, p_delta_cv: float = 0.0):
+                 p0_shift_K: float = 0.0, q_shift_K: float = 0.0, p_delta_cv: float = 0.0,
+                 threads: int | None = None):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
+        import numba
+
+        cores = numba.config.NUMBA_NUM_THREADS
+        if threads is not None and not 1 <= int(threads) <= 1024:
+            raise InputError("threads", None, f"must be 1 or more, got {threads}")
+        # the cores the propagation runs on (D30): the estimates are the same for any count
+        self.threads = cores if threads is None else min(int(threads), cores)
         self.name = "pf-h" if estimate_h else "pf"
         self.estimates_h = estimate_h
         self.n_particles = int(n_particles)
@@ -494,9 +529,17 @@ class ParticleFilter(Estimator):
         self.rng.random(out=self._uniforms)
         sample = self._sample
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
-        propagate_particles(m.p, m.q, self.states, self.pars, self._prior, sample, self._noise,
-                            self._uniforms, self.q_std, self._out_states, self._out_pars,
-                            self._loglik)
+        if self.threads > 1 and n >= 2 * BLOCK:
+            import numba
+
+            numba.set_num_threads(self.threads)
+            propagate_particles_parallel(m.p, m.q, self.states, self.pars, self._prior, sample,
+                                         self._noise, self._uniforms, self.q_std,
+                                         self._out_states, self._out_pars, self._loglik)
+        else:
+            propagate_particles(m.p, m.q, self.states, self.pars, self._prior, sample,
+                                self._noise, self._uniforms, self.q_std, self._out_states,
+                                self._out_pars, self._loglik)
         self.states, self._out_states = self._out_states, self.states
         self.pars, self._out_pars = self._out_pars, self.pars
         self.logw, inc, ess, recovered = reweight(self.logw, self._loglik)
@@ -525,7 +568,8 @@ class ParticleFilter(Estimator):
 
     def describe(self) -> dict:
         out = super().describe()
-        out.update(particles=self.n_particles, resampling=self.resampling,
+        out.update(particles=self.n_particles, threads=self.threads,
+                   resampling=self.resampling,
                    ess_threshold=self.ess_threshold, seed=self.seed,
                    recoveries=self.recoveries, resamplings=self.resamplings,
                    injection_rate=self.injection_rate, injections=self.injections,

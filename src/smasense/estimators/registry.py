@@ -69,8 +69,12 @@ def estimator_spec(name: str) -> EstimatorSpec:
 
 def make_estimator(name: str, model, particles: int = 1000, resampling: str = "systematic",
                    seed: int = 0, **options):
-    """An estimator by name (the CLI's ``--estimator``) for a filter model."""
+    """An estimator by name (the CLI's ``--estimator``) for a filter model. ``threads``: the
+    cores a particle filter propagates on (default all; the others run on one)."""
     spec = estimator_spec(name)
+    threads = options.pop("threads", None)
+    if threads is not None and spec.samples:  # the particle filters' cores (others: one)
+        options["threads"] = threads
     model_file = options.pop("model_file", None)
     trained = options.pop("trained", None)
     if spec.model_file:

@@ -1,0 +1,58 @@
+"""The particle filters on every core (D30): the same estimates, bit for bit, whatever the
+number of threads -- the draws are made by the filter's generator before the propagation,
+each particle reads only its own row."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+
+from smasense.estimators import FilterModel, make_estimator
+from smasense.experiments import case_scenario, run_scenario
+
+
+@pytest.fixture(scope="module")
+def short_forced_run():
+    from smasense.experiments import RunData
+
+    run = run_scenario(case_scenario("PC-L-II-high"))
+    return RunData(run.frame.iloc[:900].reset_index(drop=True), run.meta)
+
+
+@pytest.mark.parametrize("name", ["pf-h", "pf-h-wire"])
+def test_estimates_do_not_depend_on_the_thread_count(short_forced_run, name):
+    model = FilterModel.from_rig(short_forced_run.rig)
+    frames = []
+    for threads in (1, 2):
+        est = make_estimator(name, model, particles=200, seed=4, threads=threads)
+        frames.append(est.run(short_forced_run).frame)
+        assert est.describe()["threads"] == min(threads, numba.config.NUMBA_NUM_THREADS)
+    for col in ("delta_m", "delta_m_std", "temperature_K", "stress_Pa", "h_W_m2K", "ess"):
+        assert np.array_equal(frames[0][col].to_numpy(), frames[1][col].to_numpy()), col
+
+
+def test_parallel_kernel_equals_the_serial_one(short_forced_run):
+    from smasense.estimators.particle import (
+        BLOCK,
+        propagate_particles,
+        propagate_particles_parallel,
+    )
+
+    model = FilterModel.from_rig(short_forced_run.rig)
+    pf = make_estimator("pf-h", model, particles=5 * BLOCK + 7, seed=2, threads=1)
+    pf.run(short_forced_run)  # a cloud that has been through heating and a fan
+    m = pf.model
+    rng = np.random.default_rng(9)
+    n = pf.n_particles
+    noise, uniforms = rng.standard_normal((n, 4)), rng.random((n, 2))
+    outs = []
+    for kernel in (propagate_particles, propagate_particles_parallel):
+        states, pars, loglik = np.empty_like(pf.states), np.empty_like(pf.pars), np.empty(n)
+        failed = kernel(m.p, m.q, pf.states, pf.pars, pf._prior, pf._sample, noise, uniforms,
+                        pf.q_std, states, pars, loglik)
+        outs.append((failed, states, pars, loglik))
+    assert outs[0][0] == outs[1][0]
+    for a, b in zip(outs[0][1:], outs[1][1:], strict=True):
+        assert np.array_equal(a, b)
+    assert np.isfinite(outs[0][3]).sum() > n // 2  # a real step, not all failures
