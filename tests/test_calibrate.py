@@ -292,3 +292,33 @@ def test_calibrate_material_refuses_bad_data_in_one_line(tmp_path, capsys, bad):
     code, _, err = _cli(capsys, "calibrate-material", path, "--kind", kind, "--base",
                         "wire-table4.3", "--out", out)
     assert code == 2 and err.count("\n") == 1 and expect in err and not out.exists()
+
+
+def test_a_convert_mapping_names_the_calibrated_preset(calibration_files, capsys):
+    """``[rig] preset = "mywire.toml"``: a converted run records the calibrated values, so
+    every estimator on it carries the wire's preset without --preset."""
+    import pandas as pd
+
+    from smasense.estimators import FilterModel
+    from smasense.experiments import read_run
+
+    folder, laser_run, forced = calibration_files
+    wire = folder / "wire_for_mapping.toml"
+    code, _, err = _cli(capsys, "calibrate", laser_run, "--free", "H,A_s_K", "--forms", "none",
+                        "--out", wire)
+    assert code == 0, err
+    f = read_run(forced).frame
+    raw = folder / "daq.csv"
+    pd.DataFrame({"Time": f.time_s, "Vt": f.v_total_V, "Vr": f.v_r0_V}).to_csv(raw, index=False)
+    mapping = folder / "daq.toml"
+    mapping.write_text('[columns]\ntime = { name = "Time", unit = "s" }\n'
+                       'v_total = { name = "Vt", unit = "V" }\nv_r0 = { name = "Vr", unit = "V" }\n'
+                       '[rig]\npreset = "wire_for_mapping.toml"\nambient_temperature_K = 296.68\n')
+    out = folder / "converted.parquet"
+    code, _, err = _cli(capsys, "convert", raw, "--mapping", mapping, "--out", out)
+    assert code == 0, err
+    rig = read_run(out).rig
+    mine = load_preset(wire)
+    assert rig["preset"] == "wire_for_mapping" and rig["preset_values"]["H"] == mine["H"]
+    model = FilterModel.from_rig(rig)
+    assert model.stroke_tolerance == mine["stroke_tolerance"]
