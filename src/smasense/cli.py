@@ -451,13 +451,29 @@ def plot(run_file, out, estimates) -> None:
 @click.option("--threads", type=int, default=None,
               help="Cores the particle filters propagate on (default: all); the estimates "
                    "are the same for any number.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Estimate file (.csv or .parquet).")
+@click.option("--out", default=None, type=click.Path(dir_okay=False, path_type=Path),
+              help="Estimate file (.csv or .parquet); not with --follow.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the errors and compute time as one JSON object.")
+@click.option("--follow", is_flag=True,
+              help="Live: RUN is '-' (standard input) or --listen; CSV lines of time_s, "
+                   "v_total_V, v_r0_V in, one estimate line per sample out (flushed, with "
+                   "its latency).")
+@click.option("--rig", "rig_file", default=None, type=click.Path(dir_okay=False, path_type=Path),
+              help="With --follow: the rig file (TOML [rig]: system, preset, "
+                   "sample_rate_Hz, series_resistor_ohm, ambient_temperature_K, ...).")
+@click.option("--listen", default=None, metavar="HOST:PORT",
+              help="With --follow: read the samples from one TCP connection instead.")
 def estimate(run_file, name, particles, resampling, seed, model_file, preset_name, threads,
-             out, as_json) -> None:
+             out, as_json, follow, rig_file, listen) -> None:
     """Estimate displacement or angle, stress, temperature (and h) from V_SMA and R_sma."""
+    if follow or listen or str(run_file) == "-":
+        return _estimate_live(run_file, name, particles, resampling, seed, model_file,
+                              preset_name, threads, out, as_json, follow, rig_file, listen)
+    if rig_file is not None:
+        raise InputError("--rig", None, "only with --follow (a run file carries its rig)")
+    if out is None:
+        raise InputError("--out", None, "missing: the estimate file (.csv or .parquet)")
     from .estimators import FilterModel, errors_against_truth, estimator_spec, make_estimator
     from .estimators.resampling import get_resampler
     from .experiments import RunData, read_run, write_run
@@ -518,6 +534,65 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
     if metrics.get("coverage_2sigma") is not None:
         share = 100 * metrics["coverage_2sigma"]
         click.echo(f"  its ±2σ band holds the reference in {share:.1f} % of the samples")
+
+
+def _estimate_live(run_file, name, particles, resampling, seed, model_file, preset_name,
+                   threads, out, as_json, follow, rig_file, listen) -> None:
+    """``estimate - --follow --rig RIG.toml``: the live loop (estimators.live)."""
+    from .estimators import FilterModel, make_estimator
+    from .estimators.live import LiveSession, stream
+    from .estimators.resampling import get_resampler
+    from .experiments.runfile import load_rig
+    from .limits import check_particles
+
+    if not follow:
+        raise InputError("--follow", None, "reading '-' or --listen is live: add --follow")
+    if str(run_file) != "-" and listen is None:
+        raise InputError("RUN", str(run_file), "with --follow, RUN is '-' (standard input) "
+                         "or give --listen HOST:PORT")
+    if out is not None or as_json:
+        raise InputError("--out" if out is not None else "--json", None, "not with --follow: "
+                         "the estimates go to standard output, one line per sample")
+    if rig_file is None:
+        raise InputError("--rig", None, "missing: --follow needs the rig file (its [rig] "
+                         "table: system, preset, sample_rate_Hz, ...)")
+    _at_least(("--particles", particles, 2), ("--seed", seed, 0), ("--threads", threads, 1))
+    check_particles(particles)
+    get_resampler(resampling)
+    address = None
+    if listen is not None:
+        host, sep, port = listen.rpartition(":")
+        if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+            raise InputError("--listen", listen, "expected HOST:PORT (e.g. 127.0.0.1:9750)")
+        address = (host or "127.0.0.1", int(port))
+    rig = load_rig(rig_file)
+    preset = None
+    if preset_name is not None:
+        from .parameters import load_preset
+
+        preset = load_preset(preset_name)
+    model = FilterModel.from_rig(rig, str(rig_file), preset=preset)
+    est = make_estimator(name, model, particles=particles, resampling=resampling, seed=seed,
+                         model_file=model_file, threads=threads)
+    session = LiveSession(est)
+
+    def write(text):
+        sys.stdout.write(text)
+        sys.stdout.flush()
+
+    def warn(text):
+        click.echo(f"smasense: warning: {text}", err=True)
+
+    if address is None:
+        stream(sys.stdin, session, write, warn)
+        return
+    import socket
+
+    with socket.create_server(address) as server:
+        click.echo(f"smasense: listening on {address[0]}:{address[1]}", err=True)
+        conn, _ = server.accept()
+        with conn, conn.makefile("r", encoding="utf-8", newline="\n") as lines:
+            stream(lines, session, write, warn)
 
 
 @cli.command("calibrate")

@@ -407,18 +407,59 @@ def mapping_spec() -> S.Table:
         "columns": S.table(S.Table({role: _column_spec(quantity, required)
                                     for role, quantity, required in mapped_columns().values()}),
                            required=True),
-        "rig": S.table(S.Table({
-            "system": S.Field("string", default="v-wire", check=check_system),
-            "preset": S.string(),
-            "model": S.string(MODELS),
-            "hardening": S.string(HARDENING_KINDS),
-            "yield": S.string(YIELD_KINDS),
-            "series_resistor_ohm": S.number(1e-3, 1e6, default=5.0),
-            "ambient_temperature_K": S.number(200.0, 450.0),
-            "v_total_noise_V": S.number(0.0, 10.0),
-            "v_r0_noise_V": S.number(0.0, 10.0),
-        }), default={}),
+        "rig": S.table(S.Table(_rig_fields()), default={}),
     })
+
+
+def _rig_fields() -> dict:
+    """What a user says of the rig (a mapping's ``[rig]``, a live rig file)."""
+    return {
+        "system": S.Field("string", default="v-wire", check=check_system),
+        "preset": S.string(),
+        "model": S.string(MODELS),
+        "hardening": S.string(HARDENING_KINDS),
+        "yield": S.string(YIELD_KINDS),
+        "series_resistor_ohm": S.number(1e-3, 1e6, default=5.0),
+        "ambient_temperature_K": S.number(200.0, 450.0),
+        "v_total_noise_V": S.number(0.0, 10.0),
+        "v_r0_noise_V": S.number(0.0, 10.0),
+    }
+
+
+def _resolve_preset(rig: dict, folder: Path, src: str) -> None:
+    """A named preset resolved now (a shipped name, or a path relative to ``folder``): the
+    rig records its values, as a run file does."""
+    if "preset" not in rig:
+        return
+    from ..parameters import load_preset, shipped_preset_names
+
+    name = rig["preset"]
+    if name not in shipped_preset_names() and not Path(name).is_absolute():
+        name = str(folder / name)
+    try:
+        preset = load_preset(name)
+    except InputError as exc:  # name the file where the preset was named
+        text = str(exc).removeprefix("preset: ")
+        raise InputError(src, "rig.preset", text) from None
+    rig["preset_values"] = dict(preset.values)
+    rig["preset_source"] = name
+    rig["preset"] = preset.name
+
+
+def load_rig(path: str | Path) -> dict[str, Any]:
+    """A live rig file (``estimate - --follow --rig RIG.toml``): its ``[rig]`` table as the
+    rig metadata of a run (system, preset values, R0, ambient, sample rate, noise)."""
+    path = Path(path)
+    src = str(path)
+    spec = S.Table({"rig": S.table(S.Table({
+        **_rig_fields(), "sample_rate_Hz": S.number(MIN_RATE_HZ, MAX_RATE_HZ,
+                                                    required=True)}), required=True)})
+    rig = spec.read(S.read_toml(path, "rig file"), src)["rig"]
+    rig["system"] = system_spec(rig["system"]).name
+    if "preset" not in rig:
+        rig["preset"] = system_spec(rig["system"]).default_preset
+    _resolve_preset(rig, path.parent, src)
+    return rig
 
 
 MAPPING_TABLES = ("source", "columns", "rig")
@@ -448,20 +489,7 @@ def load_mapping(path: str | Path) -> dict[str, Any]:
         if role not in roles:
             raise InputError(src, f"columns.{role}", f"the {rig['system']} rig has no such "
                              f"channel; valid: {', '.join(sorted(roles))}")
-    if "preset" in rig:
-        from ..parameters import load_preset, shipped_preset_names
-
-        name = rig["preset"]
-        if name not in shipped_preset_names() and not Path(name).is_absolute():
-            name = str(path.parent / name)
-        try:
-            preset = load_preset(name)
-        except InputError as exc:  # name the mapping, where the preset was named
-            text = str(exc).removeprefix("preset: ")
-            raise InputError(src, "rig.preset", text) from None
-        rig["preset_values"] = dict(preset.values)
-        rig["preset_source"] = name
-        rig["preset"] = preset.name
+    _resolve_preset(rig, path.parent, src)
     data["_source"] = src
     return data
 
