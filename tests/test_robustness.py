@@ -158,6 +158,14 @@ ROBUSTNESS_QUICK_RMS_PCT = {
     ("W02/PC-L-II-high", "ekf"): 8.64, ("W02/PC-L-II-high", "ekf-h"): 5.97,
     ("W02/PC-L-II-high", "pf-h"): 8.395, ("W02/PC-L-II-high", "ukf-h"): 6.171,
     ("W02/PC-L-II-high", "brinson-ekf"): 32.32, ("W02/PC-L-II-high", "poly-map"): 9.325,
+    # with each wire's own calibrated preset (smasense calibrate on its PH-L-natural run, the
+    # base's model form in --quick)
+    ("W01/PH-L-natural", "pf-h (calibrated)"): 0.249, ("W01/PH-L-natural", "ekf (calibrated)"):
+        0.277, ("W01/PC-L-II-high", "pf-h (calibrated)"): 1.326,
+    ("W01/PC-L-II-high", "ekf (calibrated)"): 2.516,
+    ("W02/PH-L-natural", "pf-h (calibrated)"): 0.207, ("W02/PH-L-natural", "ekf (calibrated)"):
+        0.148, ("W02/PC-L-II-high", "pf-h (calibrated)"): 0.837,
+    ("W02/PC-L-II-high", "ekf (calibrated)"): 5.814,
 }
 
 
@@ -169,6 +177,8 @@ ROBUSTNESS_QUICK_COVERAGE_PCT = {
     ("W02/PH-L-natural", "pf-h"): 81.5, ("W02/PC-L-II-high", "pf-h"): 75.8,
     ("W01/PH-L-natural", "ukf-h"): 75.6, ("W02/PC-L-II-high", "ukf-h"): 96.9,
     ("W01/PC-L-II-high", "poly-map"): 98.2, ("W02/PH-L-natural", "poly-map"): 89.6,
+    ("W01/PC-L-II-high", "pf-h (calibrated)"): 98.6, ("W02/PC-L-II-high", "ekf (calibrated)"):
+        96.6,
 }
 
 
@@ -177,7 +187,7 @@ def test_reproduce_robustness_quick(tmp_path):
 
     rep = reproduce_robustness(tmp_path, quick=True, workers=1)
     table = pd.read_csv(tmp_path / "table_all.csv")
-    assert len(table) == 2 * 2 * 8 and not (tmp_path / "failed_tasks.csv").exists()
+    assert len(table) == 2 * 2 * (8 + 2) and not (tmp_path / "failed_tasks.csv").exists()
     steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
     assert_rms_within_bands(steady, ROBUSTNESS_QUICK_RMS_PCT)
     coverage = pd.read_csv(tmp_path / "coverage_all.csv")
@@ -190,4 +200,5 @@ def test_reproduce_robustness_quick(tmp_path):
     assert set(groups.estimator) == set(table.estimator) and (groups.runs == 4).all()
     assert (tmp_path / "worst_L.png").stat().st_size > 10_000
     assert (tmp_path / "maps" / "poly-map_L_W02.toml").is_file()  # each wire's own map
+    assert (tmp_path / "presets" / "calibrated_L_W02.toml").is_file()  # and its own preset
     assert any("PF-h-wire" in line for line in rep.lines())

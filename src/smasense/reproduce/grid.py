@@ -39,15 +39,17 @@ class EstimationJob:
     particles: int = PF_PARTICLES
     seed: int = 1
     model_file: str | None = None  # the trained model of an lstm or poly-map job
+    preset: str | None = None  # a preset file the estimator carries (a calibrated wire's)
 
     @property
     def key(self) -> str:
         n = f"-N{self.particles}" if self.estimator.startswith("pf") else ""
         m = ""
-        if self.model_file:  # the file's contents: a refitted model is a new task
-            path = Path(self.model_file)
-            digest = zlib.crc32(path.read_bytes()) if path.is_file() else 0
-            m = f"-{path.stem}-{digest:08x}"
+        for name in (self.model_file, self.preset):
+            if name:  # the file's contents: a refitted model is a new task
+                path = Path(name)
+                digest = zlib.crc32(path.read_bytes()) if path.is_file() else 0
+                m += f"-{path.stem}-{digest:08x}"
         case = self.case.replace("/", "+")  # a population wire W07/<case>: one file name
         return f"{case}__{self.estimator}{n}{m}__seed{self.seed}"
 
@@ -74,10 +76,14 @@ def run_estimation(job: EstimationJob) -> EstimationResult:
     try:
         from ..estimators import FilterModel, errors_against_truth, make_estimator
         from ..experiments import case_scenario, run_scenario
+        from ..parameters import load_preset
 
         run = run_scenario(case_scenario(job.case))
-        est = make_estimator(job.estimator, FilterModel.from_rig(run.rig),
-                             particles=job.particles, seed=job.seed, model_file=job.model_file)
+        preset = load_preset(job.preset) if job.preset else None
+        # one core per task: the grid runs a task per core (D30)
+        est = make_estimator(job.estimator, FilterModel.from_rig(run.rig, preset=preset),
+                             particles=job.particles, seed=job.seed, model_file=job.model_file,
+                             threads=1)
         result = est.run(run)
         keep = [c for c in ("time_s", "delta_m", "delta_m_std", "theta_rad", "theta_rad_std",
                             "temperature_K", "stress_Pa", "stress_Pa_std", "h_W_m2K",

@@ -34,6 +34,9 @@ ESTIMATORS = {
     "manipulator": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "poly-map"),
 }
 QUICK = {"wires": 2, "cases": {"v-wire": ("PH-L-natural", "PC-L-II-high")}, "particles": 200}
+# the estimators that also run with each wire's own calibrated preset (issue 14, D29)
+CALIBRATED = ("pf-h", "ekf")
+CALIBRATED_LABEL = "(calibrated)"
 TAGS = {"v-wire": "L", "manipulator": "NL"}
 
 
@@ -57,6 +60,48 @@ def wire_map(out_dir: Path, system: str, wire: int) -> Path:
     return pmap.save(Path(out_dir) / "maps" / f"poly-map_{TAGS[system]}_{wire_name(wire)}.toml")
 
 
+def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False) -> Path:
+    """The preset of ``smasense calibrate`` fitted on the wire's own natural partial-heating
+    run with its laser (encoder): the user's one run with the sensor. ``quick``: the base's
+    model form kept (one search instead of two)."""
+    from ..calibration import calibrate_actuator, load_run
+    from ..calibration.presetfile import write_preset
+    from ..parameters import load_preset
+
+    name = f"{wire_name(wire)}/PH-{TAGS[system]}-natural"
+    run = run_scenario(case_scenario(name))
+    base_name = run.rig["preset"]
+    kwargs = {"switches": ()} if quick else {}
+    result = calibrate_actuator([load_run(run, source=name)], load_preset(base_name),
+                                **kwargs)
+    target = Path(out_dir) / "presets" / f"calibrated_{TAGS[system]}_{wire_name(wire)}.toml"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    return write_preset(result, base_name, target,
+                        f"smasense calibrate {name} (in reproduce robustness)")
+
+
+def _calibrate_one(args) -> tuple:
+    out_dir, system, wire, quick = args
+    return (system, wire), wire_preset(out_dir, system, wire, quick)
+
+
+def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None) -> dict:
+    """Every wire's calibrated preset, fitted in parallel (one process per fit)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ..progress import track
+    from .grid import default_workers
+
+    tasks = [(out_dir, system, wire, quick) for system, (wires, _, _) in plan(quick).items()
+             for wire in range(1, wires + 1)]
+    n = max(1, min(workers or default_workers(), len(tasks)))
+    if n == 1:
+        return dict(_calibrate_one(t) for t in track(tasks, "calibrating wires"))
+    with ProcessPoolExecutor(n) as pool:
+        return dict(track(pool.map(_calibrate_one, tasks), "calibrating wires",
+                          total=len(tasks)))
+
+
 def plan(quick: bool = False) -> dict:
     """(system -> (wires, cases, estimators)) of the full or the quick grid."""
     if quick:
@@ -65,17 +110,21 @@ def plan(quick: bool = False) -> dict:
 
 
 def label(job: EstimationJob) -> str:
-    """The table's name of a job's estimator: an LSTM by its network's file."""
+    """The table's name of a job's estimator: an LSTM by its network's file, a filter with
+    the wire's calibrated preset as such."""
     if job.estimator == "lstm" and job.model_file:
         return f"lstm ({Path(job.model_file).stem})"
+    if job.preset:
+        return f"{job.estimator} {CALIBRATED_LABEL}"
     return job.estimator
 
 
 def jobs(quick: bool = False, particles: int | None = None,
          maps: dict | None = None, lstm_models: tuple = (),
-         only: tuple[str, ...] = ()) -> list[EstimationJob]:
+         only: tuple[str, ...] = (), presets: dict | None = None) -> list[EstimationJob]:
     """Every (wire, case, estimator); the maps' jobs only with their files (:func:`wire_map`,
-    by (system, wire)); each trained network of ``lstm_models`` on its system's runs."""
+    by (system, wire)); each trained network of ``lstm_models`` on its system's runs; the
+    ``CALIBRATED`` filters again with each wire's calibrated preset (``presets``)."""
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
     networks = {}
     if lstm_models:
@@ -97,6 +146,10 @@ def jobs(quick: bool = False, particles: int | None = None,
                                                  model_file=str(maps[(system, wire)])))
                     else:
                         out.append(EstimationJob(f"{wire_name(wire)}/{case}", est, n_part))
+                if presets is not None:
+                    out += [EstimationJob(f"{wire_name(wire)}/{case}", est, n_part,
+                                          preset=str(presets[(system, wire)]))
+                            for est in CALIBRATED if not only or est in only]
                 for path in networks.get(system, ()):
                     out.append(EstimationJob(f"{wire_name(wire)}/{case}", "lstm", n_part,
                                              model_file=path))
@@ -166,9 +219,11 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     out.mkdir(parents=True, exist_ok=True)
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
     maps = all_maps(out, quick) if not only or "poly-map" in only else None
+    presets = (all_presets(out, quick, workers)
+               if not only or set(only) & set(CALIBRATED) else None)
     results = {(r.job.case, label(r.job)): r
-               for r in run_grid(jobs(quick, particles, maps, lstm_models, only), workers,
-                                 "population runs")}
+               for r in run_grid(jobs(quick, particles, maps, lstm_models, only, presets),
+                                 workers, "population runs")}
     rows = []
     for (case, name), r in results.items():
         system = "manipulator" if "-NL-" in case else "v-wire"
@@ -182,7 +237,9 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
             f"{POPULATION_SEED}, docs/populations.md); every filter has the nominal preset. "
             "RMS: true root mean square in % of δ_max (θ_span); coverage: share of samples "
             "whose truth lies inside the estimate's ±2σ band (– : no band). poly-map is fitted "
-            f"on each wire's own calibration run. Command: {cmd} ({n_part} particles).")
+            "on each wire's own calibration run; '(calibrated)': the filter carries the preset "
+            "smasense calibrate fitted on the wire's own PH-natural run with its laser "
+            f"(encoder). Command: {cmd} ({n_part} particles).")
     cols = ["system", "case", "estimator", "rms_pct", "max_pct", "coverage_pct", "seconds",
             "error"]
     ok = table[table.error.fillna("") == ""]
