@@ -595,6 +595,78 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
             stream(lines, session, write, warn)
 
 
+@cli.command()
+@click.argument("scenario", metavar="[CASE|SCENARIO.toml]", required=False)
+@click.option("--reference", "reference_name", default="staircase", show_default=True,
+              help="staircase | ramp | sine, or a .csv of time_s and delta_ref_m "
+                   "(theta_ref_rad), relative to rest.")
+@click.option("--feedback", default="pf-h", show_default=True,
+              help="laser | pf-h | ekf | ekf-h | pf-h-wire | lstm | open-loop")
+@click.option("--controller", default="pi", show_default=True, help="pi")
+@click.option("--system", default="v-wire", show_default=True,
+              help="The default scenario's system (v-wire | manipulator).")
+@click.option("--wire", default=None, metavar="Wnn",
+              help="The truth: wire Wnn of the system's population (seed 0).")
+@click.option("--preset", "preset_name", default=None, metavar="PRESET",
+              help="The filter's and the feedforward's model (your calibrated wire); "
+                   "default: the scenario's nominal preset.")
+@click.option("--particles", type=int, default=1000, show_default=True)
+@click.option("--seed", type=int, default=1, show_default=True)
+@click.option("--model", "model_file", default=None,
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="The trained network of --feedback lstm.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The closed-loop run (.csv or .parquet): smasense plot draws it.")
+@click.option("--json", "as_json", is_flag=True, help="Print the tracking metrics as JSON.")
+def control(scenario, reference_name, feedback, controller, system, wire, preset_name,
+            particles, seed, model_file, out, as_json) -> None:
+    """Close the loop on the virtual rig: track a reference with the supply voltage, on the
+    laser, on an estimator's output (sensorless), or open loop."""
+    from .control import control_scenario, reference, run_control
+    from .control.loop import FEEDBACKS
+    from .experiments import write_run
+    from .experiments.runfile import check_run_output
+    from .limits import check_particles
+    from .systems import system_spec
+
+    check_run_output(out, [model_file] + ([Path(preset_name)] if preset_name else []))
+    _at_least(("--particles", particles, 2), ("--seed", seed, 0))
+    check_particles(particles)
+    if feedback not in FEEDBACKS:
+        raise InputError("--feedback", feedback, f"unknown feedback; valid: "
+                         f"{', '.join(FEEDBACKS)}")
+    if controller != "pi":
+        raise InputError("--controller", controller, "valid: pi (an MPC is not built yet)")
+    if feedback == "lstm" and model_file is None:
+        raise InputError("--model", None, "--feedback lstm needs --model MODEL.pt "
+                         "(smasense train-lstm)")
+    system = system_spec(system).name
+    if wire is not None:
+        from .experiments.populations import parse_wire
+
+        parse_wire(wire, "--wire")
+    sc = control_scenario(scenario, system, wire)
+    ref = reference(reference_name, sc.system)
+    preset = None
+    if preset_name is not None:
+        from .parameters import load_preset
+
+        preset = load_preset(preset_name)
+    result = run_control(sc, ref, feedback, controller, particles=particles, seed=seed,
+                         preset=preset, model_file=model_file,
+                         command="smasense " + " ".join(sys.argv[1:]))
+    write_run(result.run, out)
+    m = result.metrics
+    if as_json:
+        click.echo(dumps_json({**m, "steps": result.steps}))
+        return
+    coord = system_spec(sc.system).coordinate
+    d = coord.display_unit
+    click.echo(f"{feedback} feedback, {controller}, {ref.name} on {sc.name} -> {out}")
+    click.echo(f"  tracking error (truth): RMS {m[f'rms_{d}']:.3f} {d}, max {m[f'max_{d}']:.3f} "
+               f"{d}; energy {m['energy_J']:.0f} J; {m['real_time_factor']:.0f}x real time")
+
+
 @cli.command("calibrate")
 @click.argument("run_files", metavar="RUN...", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, path_type=Path))
@@ -962,6 +1034,18 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only) -> N
                 tasks=len(jobs(quick, particles)))
     for line in run(out, quick=quick, workers=workers, particles=particles,
                     lstm_models=tuple(lstm_models), only=only).lines():
+        click.echo(line)
+
+
+@reproduce.command("control")
+@_grid_options("2 wires, laser / PF-h / open loop, 200 particles, for CI.")
+def reproduce_control(out, quick, workers, particles) -> None:
+    """Sensorless position control on 20 population wires: the staircase with two fan gusts,
+    the PI on the laser, on PF-h (nominal and calibrated preset), on the EKF and open loop."""
+    from .reproduce.control import reproduce_control as run
+
+    _check_grid(out, workers, particles, tasks=10)
+    for line in run(out, quick=quick, workers=workers, particles=particles).lines():
         click.echo(line)
 
 

@@ -69,6 +69,13 @@ def plot_run(run: RunData, path: str | Path, title: str | None = None,
     for name, est in (estimates or {}).items():
         if col in est:
             ax.plot(est["time_s"], np.asarray(est[col]) * scale, lw=1.2, label=name)
+    ref_col = f"{coord.symbol}_ref_{coord.unit}"
+    if ref_col in f:  # a closed-loop run (smasense control): the reference and the feedback
+        ax.plot(t, f[ref_col] * scale, color="tab:green", lw=1.0, ls="--", label="reference")
+        if f"feedback_{col}" in f:
+            fb = run.meta.get("control", {}).get("feedback", "feedback")
+            ax.plot(t, f[f"feedback_{col}"] * scale, color="tab:red", lw=0.8,
+                    label=f"feedback ({fb})")
     ax.set_ylabel(label)
     ax = axes[3]
     if "measured_temperature_K" in f:

@@ -104,6 +104,29 @@ def simulate_truth(scenario: Scenario, actuator: Actuator | None = None) -> Trut
     return Truth(times, states, v_total, air, level)
 
 
+def rig_metadata(scenario: Scenario, nominal=None, nominal_q=None) -> dict:
+    """What a run of the scenario records of its rig: all an estimator may use."""
+    nominal = nominal or load_preset(scenario.preset)
+    if nominal_q is None:
+        nominal_q = build_actuator(scenario, truth=False).q
+    return {
+        "system": scenario.system,
+        "preset": nominal.name,
+        "preset_values": dict(nominal.values),
+        "model": scenario.model,
+        "hardening": scenario.hardening,
+        "yield": scenario.yield_function,
+        "series_resistor_ohm": scenario.rig.series_resistor_ohm,
+        "ambient_temperature_K": float(nominal_q[W.Q_TA]),
+        "sample_rate_Hz": scenario.sample_rate_Hz,
+        "v_total_noise_V": scenario.rig.v_total_noise_V,
+        "v_r0_noise_V": scenario.rig.v_r0_noise_V,
+        "adc_bits": scenario.rig.adc_bits,
+        "v_total_range_V": scenario.rig.v_total_range_V,
+        "v_r0_range_V": scenario.rig.v_r0_range_V,
+    }
+
+
 def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "") -> RunData:
     """Simulate the truth and sample it through the measurement chain."""
     scenario = scenario.with_seed(seed)
@@ -145,22 +168,7 @@ def run_scenario(scenario: Scenario, seed: int | None = None, command: str = "")
     frame["true_power_W"] = s[idx, W.W_POWER]
     frame["true_air_speed_m_per_s"] = truth.air_speed[idx]
     frame["fan_level"] = truth.fan_level[idx]
-    rig = {
-        "system": scenario.system,
-        "preset": nominal.name,
-        "preset_values": dict(nominal.values),
-        "model": scenario.model,
-        "hardening": scenario.hardening,
-        "yield": scenario.yield_function,
-        "series_resistor_ohm": scenario.rig.series_resistor_ohm,
-        "ambient_temperature_K": float(nominal_q[W.Q_TA]),
-        "sample_rate_Hz": scenario.sample_rate_Hz,
-        "v_total_noise_V": scenario.rig.v_total_noise_V,
-        "v_r0_noise_V": scenario.rig.v_r0_noise_V,
-        "adc_bits": scenario.rig.adc_bits,
-        "v_total_range_V": scenario.rig.v_total_range_V,
-        "v_r0_range_V": scenario.rig.v_r0_range_V,
-    }
+    rig = rig_metadata(scenario, nominal, nominal_q)
     meta = {
         "format": FORMAT,
         "rig": rig,

@@ -28,7 +28,7 @@ from .. import __version__
 from ..errors import InputError
 from ..fileio import atomic_path, write_text_atomic
 from ..progress import track
-from . import ch2, ch3, ch4, ch5, ch6, flexinol, robustness
+from . import ch2, ch3, ch4, ch5, ch6, control, flexinol, robustness
 from .common import Reproduction
 from .grid import TaskStore, default_workers, grid_backend, run_grid
 
@@ -40,6 +40,7 @@ CHAPTER_TITLES = {
     "ch5": "Chapter 5: the rotary manipulator (Fig. 5.13, Table 5.4, Fig. 5.32)",
     "ch6": "Chapter 6: the LSTM network against PF-h (Figs 6.4-6.13)",
     "robustness": "Beyond the study: every estimator on wires drawn from tolerance bands",
+    "control": "Beyond the study: sensorless position control on population wires",
     "flexinol": "Real data: Flexinol isobaric cycles",
 }
 
@@ -143,6 +144,8 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                 "flexinol": lambda: flexinol.reproduce_flexinol(data_dir, out / "flexinol"),
                 "robustness": lambda: robustness.reproduce_robustness(
                     out / "robustness", quick=quick, workers=workers, particles=particles),
+                "control": lambda: control.reproduce_control(
+                    out / "control", quick=quick, workers=workers, particles=particles),
             }
             for name in names:
                 outcome = ChapterOutcome(name)

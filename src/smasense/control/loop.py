@@ -1,0 +1,283 @@
+"""The closed loop on the virtual rig, one sample at a time (docs/control.md):
+
+1. the truth steps one sample period (the scenario's 0.01 s steps) with the commanded supply
+   and the fan's air speed;
+2. the rig measures it: the divider's two channels with their noise, the laser (encoder);
+3. the feedback: the laser's reading, an estimator's output on the divider channels alone
+   (through :class:`~smasense.estimators.live.LiveSession`, as on a real rig), or none;
+4. the controller sets the next sample's supply: a feedforward from the filter's model (the
+   steady-state voltage that holds the reference, on the heating or the cooling branch)
+   plus a PI on the feedback's error with anti-windup, within 0.5-20 V.
+
+The estimator never sees the truth; the controller sees only the feedback.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..errors import InputError
+from ..estimators import FilterModel, make_estimator
+from ..estimators.live import LiveSession
+from ..experiments import RunData, case_scenario
+from ..experiments.scenario import FanEvent, Scenario
+from ..experiments.simulate import build_actuator, fan_schedule, rig_metadata
+from ..material import kernels as K
+from ..sensors import measure_divider
+from ..systems import coupled as W
+from ..systems import system_spec
+from .references import REST_S, STROKE, Reference
+
+V_MIN, V_MAX = 0.5, 20.0  # the supply: above 0.5 V the resistance stays measurable (D20)
+V_REST = 1.0  # the study's rest level
+# PI gains on the error in units of the full stroke (8 mm, 24°), tuned once on the laser
+# loop of the nominal wire (docs/control.md): V per stroke, V per stroke-second
+KP, KI = 100.0, 50.0
+FEEDBACKS = ("laser", "pf-h", "ekf", "ekf-h", "pf-h-wire", "lstm", "open-loop")
+GUSTS_S = (45.0, 85.0)  # two fan gusts of 3 s at medium, in the middle of two steps
+
+
+def control_scenario(spec: str | None, system: str = "v-wire", wire: str | None = None
+                     ) -> Scenario:
+    """The loop's rig: a case or scenario file (its preset, rig, fan events, truth), or by
+    default the system's natural case with two 3 s medium gusts; ``wire``: a population
+    wire (``W07``) as the truth."""
+    from ..cli import _scenario_from_arg
+
+    if spec is None:
+        tag = system_spec(system).case_tag
+        name = f"PH-{tag}-natural" if wire is None else f"{wire}/PH-{tag}-natural"
+        base = case_scenario(name)
+        fans = tuple(FanEvent(t, 3.0, "medium") for t in GUSTS_S)
+        return replace(base, name=f"control {name}", fan=fans)
+    if wire is not None:
+        raise InputError("--wire", wire, "give either a scenario or --wire (the default "
+                         "scenario's truth)")
+    return _scenario_from_arg(spec)
+
+
+class Feedforward:
+    """The supply that holds a coordinate at steady state, on the heating and on the
+    cooling branch of the model's major loop (quasi-static: each level held until settled)."""
+
+    def __init__(self, model: FilterModel, levels: np.ndarray | None = None,
+                 hold_s: float = 6.0):
+        levels = np.arange(V_REST, V_MAX + 1e-9, 0.25) if levels is None else levels
+        act = model.actuator
+        dt = model.dt
+        steps = int(round(hold_s / dt))
+        x0 = float(act.initial_state[W.W_X])
+        up = np.repeat(levels, steps)
+        states = act.simulate(np.concatenate([up, up[::-1]]), dt, mode=W.INPUT_TOTAL)
+        ends = np.arange(1, 2 * levels.size + 1) * steps
+        x = states[ends, W.W_X] - x0
+        self.levels = levels
+        self.heating = np.maximum.accumulate(x[: levels.size])
+        self.cooling = np.maximum.accumulate(x[levels.size:][::-1])  # low V -> high V
+
+    def __call__(self, target: float, rising: bool) -> float:
+        branch = self.heating if rising else self.cooling
+        if target <= branch[0]:
+            return float(self.levels[0])
+        return float(np.interp(target, branch, self.levels))
+
+
+@dataclass
+class PI:
+    """PI on the error in strokes with conditional integration (no wind-up in saturation)."""
+
+    stroke: float
+    feedforward: Feedforward | None
+    dt: float
+    kp: float = KP
+    ki: float = KI
+    integral: float = 0.0
+
+    def update(self, ref: float, y: float | None, rising: bool) -> float:
+        ff = self.feedforward(ref, rising) if self.feedforward is not None else V_REST
+        if y is None:  # open loop, or no estimate yet
+            return min(max(ff, V_MIN), V_MAX)
+        e = (ref - y) / self.stroke
+        u = ff + self.kp * e + self.ki * (self.integral + e * self.dt)
+        if V_MIN < u < V_MAX or (u >= V_MAX and e < 0) or (u <= V_MIN and e > 0):
+            self.integral += e * self.dt
+        return min(max(ff + self.kp * e + self.ki * self.integral, V_MIN), V_MAX)
+
+
+@dataclass
+class ControlResult:
+    run: RunData
+    metrics: dict
+    steps: list = field(default_factory=list)
+
+
+def _sensor_sd(system: str, rig) -> float:
+    if system == "v-wire":
+        return rig.laser_noise_V * rig.laser_gain_mm_per_V * 1e-3
+    return math.radians(rig.encoder_noise_V * rig.encoder_gain_deg_per_V)
+
+
+def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
+                controller: str = "pi", particles: int = 1000, seed: int = 1,
+                preset=None, model_file=None, threads: int | None = 1,
+                command: str = "", gains: tuple[float, float] | None = None) -> ControlResult:
+    """Close the loop over the reference; ``preset``: the filter's and the feedforward's
+    model (default: the scenario's nominal preset, never the truth's)."""
+    if feedback not in FEEDBACKS:
+        raise InputError("--feedback", feedback, f"unknown feedback; valid: "
+                         f"{', '.join(FEEDBACKS)}")
+    if controller != "pi":
+        raise InputError("--controller", controller, "valid: pi (mpc: not yet, see "
+                         "docs/control.md)")
+    spec = system_spec(scenario.system)
+    rig_meta = rig_metadata(scenario)
+    model = FilterModel.from_rig(rig_meta, "control rig", preset=preset)
+    truth = build_actuator(scenario, truth=True)
+    dt, m = 1.0 / scenario.sample_rate_Hz, scenario.steps_per_sample
+    n = int(round(ref.duration_s / dt)) + 1
+    fine = np.arange((n - 1) * m + 1) * scenario.time_step_s
+    air, level = fan_schedule(scenario, fine)
+    session = None
+    if feedback not in ("laser", "open-loop"):
+        est = make_estimator(feedback, model, particles=particles, seed=seed,
+                             model_file=model_file, threads=threads)
+        session = LiveSession(est)
+    ff = Feedforward(model)
+    stroke = STROKE[spec.name]
+    kp, ki = gains or (KP, KI)
+    pi = PI(stroke, ff, dt, kp, ki)
+    rng = np.random.default_rng(scenario.seed)
+    sensor_sd = _sensor_sd(spec.name, scenario.rig)
+    state = np.array(truth.initial_state)
+    x0 = float(state[W.W_X])
+    cols = {c: np.empty(n) for c in ("time_s", "v_total_V", "v_r0_V", "v_sma_V", "r_sma_ohm",
+                                     "measured", "ref", "feedback", "command_V", "true_x",
+                                     "true_T", "true_sigma", "true_xi", "true_h", "true_r",
+                                     "power", "air", "fan", "compute_s")}
+    u = V_REST
+    last = None
+    filled = 0
+    cols["feedback"][:] = math.nan
+    for k in range(n):
+        t = k * dt
+        if k > 0:  # the truth through one sample period at the held command
+            seg = slice((k - 1) * m + 1, k * m + 1)
+            states = truth.simulate(np.full(m, u), scenario.time_step_s, air_speed=air[seg],
+                                    initial_state=state)
+            state = states[-1]
+        ch = measure_divider(scenario.rig, rng, np.array([u]), np.array([state[W.W_R]]))
+        v_t, v_r = float(ch["v_total_V"][0]), float(ch["v_r0_V"][0])
+        measured = state[W.W_X] - x0 + sensor_sd * float(rng.standard_normal())
+        t0 = time.perf_counter()
+        if feedback == "laser":
+            last = measured
+            cols["feedback"][k] = measured
+        elif session is not None:
+            # each sample's estimate in the file (the held rest ones when they come); the
+            # controller has the latest
+            for e in session.push(t, v_t, v_r):
+                last = e.output - x0
+                cols["feedback"][filled] = last
+                filled += 1
+        r_next = float(ref(t + dt))
+        rising = r_next >= float(ref(t)) if ref.kind == "steps" else (
+            float(ref(t + 1.0)) >= r_next)
+        if t + dt < REST_S:
+            u_next = V_REST
+        else:
+            u_next = pi.update(r_next, None if feedback == "open-loop" else last, rising)
+        compute = time.perf_counter() - t0
+        for c, v in (("time_s", t), ("v_total_V", v_t), ("v_r0_V", v_r),
+                     ("v_sma_V", float(ch["v_sma_V"][0])), ("r_sma_ohm",
+                                                            float(ch["r_sma_ohm"][0])),
+                     ("measured", measured), ("ref", float(ref(t))), ("command_V", u),
+                     ("true_x", state[W.W_X]), ("true_T", state[K.S_T]),
+                     ("true_sigma", state[K.S_SIG]), ("true_xi", state[K.S_XI]),
+                     ("true_h", state[W.W_H]), ("true_r", state[W.W_R]),
+                     ("power", state[W.W_POWER]), ("air", air[k * m]),
+                     ("fan", level[k * m]), ("compute_s", compute)):
+            cols[c][k] = v
+        u = u_next
+    return _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt,
+                   command, particles, (kp, ki))
+
+
+def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
+    """Per step of a staircase: overshoot (% of the step) and settling time (within 5 % of
+    the step or 0.1 mm / 0.3°, whichever is larger, to the end of the step)."""
+    out = []
+    steps = ref.step_times()
+    if not steps:
+        return out
+    ends = [s[0] for s in steps[1:]] + [ref.duration_s]
+    for (t_s, a, b), t_e in zip(steps, ends, strict=True):
+        sel = (t >= t_s) & (t < t_e)
+        size = b - a
+        band = max(0.05 * abs(size), 1e-4 if abs(size) < 0.05 else math.radians(0.3))
+        over = float(np.max((x[sel] - b) * np.sign(size))) / abs(size) * 100
+        outside = np.flatnonzero(np.abs(x[sel] - b) > band)
+        settle = (float(t[sel][outside[-1]] - t_s + (t[1] - t[0])) if outside.size
+                  else 0.0)
+        if outside.size and outside[-1] == sel.sum() - 1:
+            settle = math.nan  # never settled within the step
+        out.append({"time_s": t_s, "from": a, "to": b, "overshoot_pct": max(over, 0.0),
+                    "settling_s": settle})
+    return out
+
+
+def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, command,
+            particles, gains) -> ControlResult:
+    kp, ki = gains
+    spec = system_spec(scenario.system)
+    coord = spec.coordinate
+    name = coord.symbol
+    t = cols["time_s"]
+    x_rel = cols["true_x"] - x0
+    active = t >= REST_S
+    e = x_rel[active] - cols["ref"][active]
+    r_total = cols["true_r"] + scenario.rig.series_resistor_ohm
+    energy = float(np.sum(cols["command_V"] ** 2 / r_total) * dt)
+    steps = step_metrics(ref, t, x_rel)
+    compute = cols["compute_s"]
+    scale = coord.display_scale
+    metrics = {
+        "feedback": feedback, "controller": controller, "reference": ref.name,
+        f"rms_{coord.display_unit}": float(np.sqrt(np.mean(e ** 2))) * scale,
+        f"max_{coord.display_unit}": float(np.max(np.abs(e))) * scale,
+        "energy_J": energy,
+        "overshoot_pct_max": max((s["overshoot_pct"] for s in steps), default=None),
+        "settling_s_max": max((s["settling_s"] for s in steps), default=None),
+        "compute_us_per_sample_mean": float(np.mean(compute)) * 1e6,
+        "compute_us_per_sample_max": float(np.max(compute)) * 1e6,
+        "real_time_factor": float(dt / max(np.mean(compute), 1e-12)),
+        "particles": particles if feedback.startswith("pf") else None,
+    }
+    frame = pd.DataFrame({
+        "time_s": t, "v_total_V": cols["v_total_V"], "v_r0_V": cols["v_r0_V"],
+        "v_sma_V": cols["v_sma_V"], "r_sma_ohm": cols["r_sma_ohm"],
+        coord.sensor_column: cols["measured"] + (0.0 if name == "delta" else x0),
+        f"{name}_ref_{coord.unit}": cols["ref"] + (0.0 if name == "delta" else x0),
+        "command_V": cols["command_V"],
+        coord.truth_column: cols["true_x"],
+        "true_temperature_K": cols["true_T"], "true_stress_Pa": cols["true_sigma"],
+        "true_xi": cols["true_xi"], "true_h_W_m2K": cols["true_h"],
+        "true_r_sma_ohm": cols["true_r"], "true_power_W": cols["power"],
+        "true_air_speed_m_per_s": cols["air"], "fan_level": cols["fan"].astype(int),
+    })
+    if feedback != "open-loop":
+        frame.insert(7, f"feedback_{coord.column}",
+                     cols["feedback"] + (0.0 if name == "delta" else x0))
+    meta = {"format": "smasense-run/1", "rig": rig_meta,
+            "truth": {"scenario": scenario.to_dict(), "seed": scenario.seed,
+                      "truth_overrides": dict(scenario.truth_overrides),
+                      "wire": scenario.wire},
+            "control": {**metrics, "steps": steps, "kp": kp, "ki": ki,
+                        "v_range": [V_MIN, V_MAX], "model_preset": model.preset_name},
+            "provenance": {"smasense": __version__, "command": command}}
+    return ControlResult(RunData(frame, meta), metrics, steps)

@@ -1,0 +1,84 @@
+"""Sensorless position control on the virtual rig (``smasense control``, docs/control.md)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from smasense.control import control_scenario, reference, run_control
+from smasense.control.loop import KI, KP, PI, V_MAX, V_MIN, Feedforward
+from smasense.control.references import STROKE
+from smasense.estimators import FilterModel
+from smasense.experiments.simulate import rig_metadata
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return control_scenario(None)
+
+
+def test_feedforward_branches_are_monotone_and_hysteretic(nominal):
+    ff = Feedforward(FilterModel.from_rig(rig_metadata(nominal)))
+    assert np.all(np.diff(ff.heating) >= 0) and np.all(np.diff(ff.cooling) >= 0)
+    assert ff.heating[-1] > 0.9 * STROKE["v-wire"]  # the full stroke within 20 V
+    # holding 4 mm needs more supply on the way up than on the way down (the hysteresis)
+    assert ff(4e-3, rising=True) > ff(4e-3, rising=False) + 0.5
+
+
+def test_pi_saturates_without_winding_up():
+    pi = PI(STROKE["v-wire"], None, 0.05, KP, KI)
+    for _ in range(400):  # the wire never moves: the error stays one stroke
+        u = pi.update(STROKE["v-wire"], 0.0, rising=True)
+    assert u == V_MAX
+    held = pi.integral
+    for _ in range(100):
+        pi.update(STROKE["v-wire"], 0.0, rising=True)
+    assert pi.integral == held  # no integration while saturated the same way
+    u = pi.update(0.0, STROKE["v-wire"], rising=False)  # overshoot: comes off at once
+    assert u < V_MAX and u >= V_MIN
+
+
+def test_the_laser_loop_tracks_and_open_loop_does_not(nominal):
+    ref = reference("staircase", "v-wire")
+    laser = run_control(nominal, ref, "laser").metrics
+    open_loop = run_control(nominal, ref, "open-loop").metrics
+    assert laser["rms_mm"] < 0.35  # docs/control.md: 0.29 mm, step transients included
+    assert open_loop["rms_mm"] > 3 * laser["rms_mm"]
+
+
+def test_cli_control_writes_a_run_that_plot_draws(tmp_path, capsys):
+    from smasense.cli import main
+    from smasense.experiments import read_run
+
+    out = tmp_path / "loop.csv"
+    code = main(["control", "--feedback", "ekf", "--reference", "ramp", "--out", str(out),
+                 "--json"])
+    text = capsys.readouterr().out
+    assert code == 0
+    metrics = json.loads(text)
+    assert metrics["feedback"] == "ekf" and metrics["rms_mm"] < 1.5  # blind to the gusts
+    run = read_run(out)
+    f = run.frame
+    assert {"delta_ref_m", "feedback_delta_m", "command_V", "true_delta_m"} <= set(f.columns)
+    assert f.command_V.between(V_MIN, V_MAX).all()
+    assert run.meta["control"]["kp"] == KP
+    assert main(["plot", str(out), "--out", str(tmp_path / "loop.png")]) == 0
+    assert (tmp_path / "loop.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["--feedback", "sonar"], "unknown feedback"),
+    (["--reference", "zigzag"], "unknown reference"),
+    (["--controller", "mpc"], "valid: pi"),
+    (["--feedback", "lstm"], "--model"),
+    (["--wire", "X7"], "W01"),
+])
+def test_cli_control_refuses_in_one_line(tmp_path, capsys, args, expect):
+    from smasense.cli import main
+
+    out = tmp_path / "x.csv"
+    code = main(["control", *args, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and expect in err and err.count("\n") == 1 and not out.exists()
