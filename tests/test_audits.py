@@ -384,3 +384,28 @@ def test_the_laser_reads_the_displacement_through_its_gain():
     err = delta - f.true_delta_m.to_numpy()
     assert np.max(np.abs(err)) < 0.1e-3 and f.true_delta_m.max() > 9e-3
     assert np.allclose(f.measured_delta_m, delta, atol=0.05e-3)
+
+
+def test_measurement_variance_is_the_divider_noise_plus_the_floor():
+    """Var(R_sma) by first-order propagation through R = R0 (V_t - V_r) / V_r, checked
+    against a Monte Carlo of the two channels, plus the estimator's model-error floor; without
+    the channels, V_t and V_r follow from V_SMA and R (the current through R0)."""
+    from smasense.estimators import FilterModel, make_estimator
+    from smasense.experiments import case_scenario, run_scenario
+
+    run = run_scenario(case_scenario("PH-L-natural"))
+    model = FilterModel.from_rig(run.rig)
+    est = make_estimator("ekf", model)
+    r0, sd_t, sd_r = model.r0, model.v_total_noise, model.v_r0_noise
+    v_t, r = 12.0, 44.0
+    v_r = v_t * r0 / (r0 + r)
+    rng = np.random.default_rng(0)
+    a = v_t + sd_t * rng.standard_normal(400_000)
+    b = v_r + sd_r * rng.standard_normal(400_000)
+    mc = np.var(r0 * (a - b) / b)
+    floor = est.model_noise_ohm ** 2
+    got = est.measurement_variance(v_t - v_r, r, v_t, v_r)
+    assert got - floor == pytest.approx(mc, rel=0.01)
+    assert got - floor == pytest.approx((r0 / v_r * sd_t) ** 2
+                                        + (r0 * v_t / v_r ** 2 * sd_r) ** 2, rel=1e-12)
+    assert est.measurement_variance(v_t - v_r, r) == pytest.approx(got, rel=1e-12)
