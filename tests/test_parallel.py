@@ -56,3 +56,12 @@ def test_parallel_kernel_equals_the_serial_one(short_forced_run):
     for a, b in zip(outs[0][1:], outs[1][1:], strict=True):
         assert np.array_equal(a, b)
     assert np.isfinite(outs[0][3]).sum() > n // 2  # a real step, not all failures
+
+
+def test_the_kernels_cache_is_found_once_compiled(short_forced_run):
+    """The first-run notice (D31) looks for numba's cache of the actuator kernels: once a
+    kernel has run, it is there."""
+    from smasense.cli import _kernels_cached
+
+    make_estimator("ekf", FilterModel.from_rig(short_forced_run.rig)).run(short_forced_run)
+    assert _kernels_cached()

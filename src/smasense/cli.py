@@ -116,10 +116,32 @@ def _grid_options(quick_help: str):
     return wrap
 
 
+# the commands that run the compiled kernels (the first run compiles them, D31)
+COMPILING = {"demo", "simulate", "estimate", "material", "calibrate", "calibrate-material",
+             "calibrate-map", "control", "reproduce", "train-lstm"}
+
+
+def _kernels_cached() -> bool:
+    """Whether numba's cache of the actuator kernels exists (next to the package's sources,
+    or numba's user-wide cache when they are read-only)."""
+    from importlib import resources
+
+    folder = Path(str(resources.files("smasense.systems"))) / "__pycache__"
+    if any(folder.glob("coupled.*.nbi")):
+        return True
+    cache_dir = os.environ.get("NUMBA_CACHE_DIR")
+    return bool(cache_dir) and any(Path(cache_dir).rglob("coupled.*.nbi"))
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="smasense")
-def cli() -> None:
+@click.pass_context
+def cli(ctx) -> None:
     """Model and self-sense shape-memory-alloy wire actuators."""
+    if (ctx.invoked_subcommand in COMPILING and sys.stderr.isatty()
+            and not _kernels_cached()):  # (a pipe or a log gets only the output)
+        click.echo("smasense: first run: compiling the numba kernels once (about a minute on "
+                   "2 cores); every later run uses the cache", err=True)
 
 
 # -- params -----------------------------------------------------------------------------
