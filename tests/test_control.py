@@ -82,3 +82,15 @@ def test_cli_control_refuses_in_one_line(tmp_path, capsys, args, expect):
     code = main(["control", *args, "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 2 and expect in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_reproduce_control_quick(tmp_path):
+    from smasense.reproduce.control import reproduce_control
+
+    rep = reproduce_control(tmp_path, quick=True, workers=1)
+    groups = rep.tables["groups"].set_index("feedback")
+    assert set(groups.index) == {"laser", "pf-h", "open-loop"} and (groups.wires == 2).all()
+    assert groups.loc["laser", "rms_mm_mean"] < 0.35
+    assert groups.loc["open-loop", "rms_mm_mean"] > 3 * groups.loc["laser", "rms_mm_mean"]
+    assert (tmp_path / "table_control.md").is_file()
+    assert (tmp_path / "control_staircase.png").stat().st_size > 10_000
