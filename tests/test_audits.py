@@ -311,13 +311,14 @@ def test_a_daq_loop_gets_the_batch_estimates(heating_run):
 
 
 def _estimators():
-    """Every registered estimator (the LSTM where torch is installed)."""
-    names = list(estimator_names())
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        names.remove("lstm")
-    return names
+    """Every registered estimator; the LSTM is skipped, with the reason in the summary,
+    where torch is not installed (CI installs it: nothing is skipped there)."""
+    import importlib.util
+
+    no_torch = importlib.util.find_spec("torch") is None
+    return [pytest.param(n, marks=pytest.mark.skipif(no_torch and n == "lstm",
+                                                     reason="the LSTM needs torch"))
+            for n in estimator_names()]
 
 
 @pytest.mark.parametrize("name", _estimators())
