@@ -71,7 +71,7 @@ def test_cli_control_writes_a_run_that_plot_draws(tmp_path, capsys):
 @pytest.mark.parametrize("args,expect", [
     (["--feedback", "sonar"], "unknown feedback"),
     (["--reference", "zigzag"], "unknown reference"),
-    (["--controller", "mpc"], "valid: pi"),
+    (["--controller", "lqr"], "valid: pi, mpc"),
     (["--feedback", "lstm"], "--model"),
     (["--wire", "X7"], "W01"),
 ])
@@ -94,3 +94,14 @@ def test_reproduce_control_quick(tmp_path):
     assert groups.loc["open-loop", "rms_mm_mean"] > 3 * groups.loc["laser", "rms_mm_mean"]
     assert (tmp_path / "table_control.md").is_file()
     assert (tmp_path / "control_staircase.png").stat().st_size > 10_000
+
+
+def test_mpc_tracks_on_the_filter_model(nominal):
+    """The predictive controller on the laser: within the supply's range, far better than
+    open loop (docs/control.md: 0.48 mm against the PI's 0.29 mm on this wire)."""
+    ref = reference("staircase", "v-wire")
+    mpc = run_control(nominal, ref, "laser", "mpc")
+    u = mpc.run.frame.command_V
+    assert u.between(V_MIN, V_MAX).all() and mpc.metrics["controller"] == "mpc"
+    assert mpc.metrics["rms_mm"] < 0.6
+    assert mpc.metrics["rms_mm"] < 0.3 * run_control(nominal, ref, "open-loop").metrics["rms_mm"]

@@ -624,7 +624,9 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
                    "(theta_ref_rad), relative to rest.")
 @click.option("--feedback", default="pf-h", show_default=True,
               help="laser | pf-h | ekf | ekf-h | pf-h-wire | lstm | open-loop")
-@click.option("--controller", default="pi", show_default=True, help="pi")
+@click.option("--controller", default="pi", show_default=True,
+              help="pi (PI with a model feedforward) | mpc (short-horizon predictive, on the "
+                   "filter's model)")
 @click.option("--system", default="v-wire", show_default=True,
               help="The default scenario's system (v-wire | manipulator).")
 @click.option("--wire", default=None, metavar="Wnn",
@@ -657,8 +659,11 @@ def control(scenario, reference_name, feedback, controller, system, wire, preset
     if feedback not in FEEDBACKS:
         raise InputError("--feedback", feedback, f"unknown feedback; valid: "
                          f"{', '.join(FEEDBACKS)}")
-    if controller != "pi":
-        raise InputError("--controller", controller, "valid: pi (an MPC is not built yet)")
+    from .control.loop import CONTROLLERS
+
+    if controller not in CONTROLLERS:
+        raise InputError("--controller", controller, f"unknown controller; valid: "
+                         f"{', '.join(CONTROLLERS)}")
     if feedback == "lstm" and model_file is None:
         raise InputError("--model", None, "--feedback lstm needs --model MODEL.pt "
                          "(smasense train-lstm)")

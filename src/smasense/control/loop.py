@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..errors import InputError
+from ..errors import InputError, ReturnMappingError
 from ..estimators import FilterModel, make_estimator
 from ..estimators.live import LiveSession
 from ..experiments import RunData, case_scenario
@@ -40,6 +40,7 @@ V_REST = 1.0  # the study's rest level
 # loop of the nominal wire (docs/control.md): V per stroke, V per stroke-second
 KP, KI = 100.0, 50.0
 FEEDBACKS = ("laser", "pf-h", "ekf", "ekf-h", "pf-h-wire", "lstm", "open-loop")
+CONTROLLERS = ("pi", "mpc")
 GUSTS_S = (45.0, 85.0)  # two fan gusts of 3 s at medium, in the middle of two steps
 
 
@@ -110,6 +111,58 @@ class PI:
         return min(max(ff + self.kp * e + self.ki * self.integral, V_MIN), V_MAX)
 
 
+class MPC:
+    """A short-horizon model predictive controller on the filter's model: a shadow of the
+    actuator driven by the applied supply, its output corrected by a filtered output
+    disturbance d (the feedback minus the shadow's output: offset-free tracking of a wire
+    that is not the model); each sample, the supply held over the horizon that minimises the
+    squared predicted error to the coming reference plus a move penalty, searched on a 1 V
+    grid, then 0.2 V and 0.05 V around the best (the cost is not convex in u: hysteresis)."""
+
+    def __init__(self, model: FilterModel, ref: Reference, stroke: float,
+                 horizon_s: float = 1.5, move_weight: float = 0.05, gain: float = 0.3):
+        self.act = model.actuator
+        self.dt = model.dt
+        self.ref = ref
+        self.stroke = stroke
+        self.horizon = max(1, int(round(horizon_s / self.dt)))
+        self.move_weight = move_weight
+        self.gain = gain
+        self.state = np.array(self.act.initial_state)
+        self.x0 = float(self.state[W.W_X])
+        self.d = 0.0
+        self.u_prev = V_REST
+
+    def advance(self, u: float) -> None:
+        """The shadow through the sample just applied."""
+        self.state = self.act.simulate(np.array([u]), self.dt, initial_state=self.state,
+                                       mode=W.INPUT_TOTAL)[-1]
+
+    def _cost(self, u: float, target: np.ndarray) -> float:
+        try:
+            states = self.act.simulate(np.full(self.horizon, u), self.dt,
+                                       initial_state=self.state, mode=W.INPUT_TOTAL)
+        except ReturnMappingError:
+            return math.inf
+        pred = states[1:, W.W_X] - self.x0 + self.d
+        e = (pred - target) / self.stroke
+        return float(np.mean(e * e)) + self.move_weight * ((u - self.u_prev) / V_MAX) ** 2
+
+    def update(self, t: float, y: float | None) -> float:
+        if y is not None:
+            self.d += self.gain * (y - (self.state[W.W_X] - self.x0) - self.d)
+        target = self.ref(t + self.dt * np.arange(1, self.horizon + 1))
+        coarse = np.arange(1.0, V_MAX + 1e-9, 1.0)
+        costs = [self._cost(u, target) for u in coarse]
+        best = float(coarse[int(np.argmin(costs))])
+        for step in (0.2, 0.05):  # then 0.2 V and 0.05 V around the best
+            fine = np.clip(best + step * np.arange(-4, 5), V_MIN, V_MAX)
+            costs = [self._cost(u, target) for u in fine]
+            best = float(fine[int(np.argmin(costs))])
+        self.u_prev = best
+        return best
+
+
 @dataclass
 class ControlResult:
     run: RunData
@@ -132,9 +185,9 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
     if feedback not in FEEDBACKS:
         raise InputError("--feedback", feedback, f"unknown feedback; valid: "
                          f"{', '.join(FEEDBACKS)}")
-    if controller != "pi":
-        raise InputError("--controller", controller, "valid: pi (mpc: not yet, see "
-                         "docs/control.md)")
+    if controller not in CONTROLLERS:
+        raise InputError("--controller", controller, f"unknown controller; valid: "
+                         f"{', '.join(CONTROLLERS)}")
     spec = system_spec(scenario.system)
     rig_meta = rig_metadata(scenario)
     model = FilterModel.from_rig(rig_meta, "control rig", preset=preset)
@@ -152,6 +205,7 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
     stroke = STROKE[spec.name]
     kp, ki = gains or (KP, KI)
     pi = PI(stroke, ff, dt, kp, ki)
+    mpc = MPC(model, ref, stroke) if controller == "mpc" else None
     rng = np.random.default_rng(scenario.seed)
     sensor_sd = _sensor_sd(spec.name, scenario.rig)
     state = np.array(truth.initial_state)
@@ -188,10 +242,15 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
         r_next = float(ref(t + dt))
         rising = r_next >= float(ref(t)) if ref.kind == "steps" else (
             float(ref(t + 1.0)) >= r_next)
+        y = None if feedback == "open-loop" else last
+        if mpc is not None and k > 0:
+            mpc.advance(u)
         if t + dt < REST_S:
             u_next = V_REST
+        elif mpc is not None:
+            u_next = mpc.update(t, y)
         else:
-            u_next = pi.update(r_next, None if feedback == "open-loop" else last, rising)
+            u_next = pi.update(r_next, y, rising)
         compute = time.perf_counter() - t0
         for c, v in (("time_s", t), ("v_total_V", v_t), ("v_r0_V", v_r),
                      ("v_sma_V", float(ch["v_sma_V"][0])), ("r_sma_ohm",
