@@ -647,7 +647,7 @@ def control(scenario, reference_name, feedback, controller, system, wire, preset
     """Close the loop on the virtual rig: track a reference with the supply voltage, on the
     laser, on an estimator's output (sensorless), or open loop."""
     from .control import control_scenario, reference, run_control
-    from .control.loop import FEEDBACKS
+    from .control.loop import check_choices
     from .experiments import write_run
     from .experiments.runfile import check_run_output
     from .limits import check_particles
@@ -656,14 +656,7 @@ def control(scenario, reference_name, feedback, controller, system, wire, preset
     check_run_output(out, [model_file] + ([Path(preset_name)] if preset_name else []))
     _at_least(("--particles", particles, 2), ("--seed", seed, 0))
     check_particles(particles)
-    if feedback not in FEEDBACKS:
-        raise InputError("--feedback", feedback, f"unknown feedback; valid: "
-                         f"{', '.join(FEEDBACKS)}")
-    from .control.loop import CONTROLLERS
-
-    if controller not in CONTROLLERS:
-        raise InputError("--controller", controller, f"unknown controller; valid: "
-                         f"{', '.join(CONTROLLERS)}")
+    check_choices(feedback, controller)
     if feedback == "lstm" and model_file is None:
         raise InputError("--model", None, "--feedback lstm needs --model MODEL.pt "
                          "(smasense train-lstm)")
@@ -694,6 +687,21 @@ def control(scenario, reference_name, feedback, controller, system, wire, preset
                f"{d}; energy {m['energy_J']:.0f} J; {m['real_time_factor']:.0f}x real time")
 
 
+def _fit_options(command):
+    """The options every calibration shares: the identifiability limit, the report, JSON."""
+    for option in reversed((
+            click.option("--sd-limit", type=float, default=0.3, show_default=True,
+                         help="Identifiable: the standard error is below this many "
+                              "tolerances."),
+            click.option("--report", "report_dir", default=None,
+                         type=click.Path(file_okay=False, path_type=Path),
+                         help="Also write figures and a Markdown summary of the fit here."),
+            click.option("--json", "as_json", is_flag=True,
+                         help="Print the fit as one JSON object."))):
+        command = option(command)
+    return command
+
+
 @cli.command("calibrate")
 @click.argument("run_files", metavar="RUN...", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, path_type=Path))
@@ -713,12 +721,7 @@ def control(scenario, reference_name, feedback, controller, system, wire, preset
                    "samples).")
 @click.option("--thermocouple-tau-s", type=float, default=0.1, show_default=True,
               help="Time constant of the thermocouple's lag.")
-@click.option("--sd-limit", type=float, default=0.3, show_default=True,
-              help="Identifiable: the standard error is below this many tolerances.")
-@click.option("--report", "report_dir", default=None,
-              type=click.Path(file_okay=False, path_type=Path),
-              help="Also write figures and a Markdown summary of the fit here.")
-@click.option("--json", "as_json", is_flag=True, help="Print the fit as one JSON object.")
+@_fit_options
 def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
               thermocouple_tau_s, sd_limit, report_dir, as_json) -> None:
     """Fit the model to your wire from runs with the laser (encoder): a preset that
@@ -818,12 +821,7 @@ def _print_fit(result, out: Path, as_json: bool, headline: str, lines: list[str]
               help="The fitted preset (.toml).")
 @click.option("--free", "free", default=None, metavar="KEY,...",
               help="Fit exactly these keys (default: the candidates the data identify).")
-@click.option("--sd-limit", type=float, default=0.3, show_default=True,
-              help="Identifiable: the standard error is below this many tolerances.")
-@click.option("--report", "report_dir", default=None,
-              type=click.Path(file_okay=False, path_type=Path),
-              help="Also write figures and a Markdown summary of the fit here.")
-@click.option("--json", "as_json", is_flag=True, help="Print the fit as one JSON object.")
+@_fit_options
 def calibrate_material_command(data, kind, base_name, out, free, sd_limit, report_dir,
                                as_json) -> None:
     """Fit the material of a preset to material tests (.txt as the SMA databases write

@@ -44,6 +44,16 @@ CONTROLLERS = ("pi", "mpc")
 GUSTS_S = (45.0, 85.0)  # two fan gusts of 3 s at medium, in the middle of two steps
 
 
+def check_choices(feedback: str, controller: str) -> None:
+    """One error naming an unknown feedback or controller, with the valid ones."""
+    if feedback not in FEEDBACKS:
+        raise InputError("--feedback", feedback, f"unknown feedback; valid: "
+                         f"{', '.join(FEEDBACKS)}")
+    if controller not in CONTROLLERS:
+        raise InputError("--controller", controller, f"unknown controller; valid: "
+                         f"{', '.join(CONTROLLERS)}")
+
+
 def control_scenario(spec: str | None, system: str = "v-wire", wire: str | None = None
                      ) -> Scenario:
     """The loop's rig: a case or scenario file (its preset, rig, fan events, truth), or by
@@ -182,12 +192,7 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                 command: str = "", gains: tuple[float, float] | None = None) -> ControlResult:
     """Close the loop over the reference; ``preset``: the filter's and the feedforward's
     model (default: the scenario's nominal preset, never the truth's)."""
-    if feedback not in FEEDBACKS:
-        raise InputError("--feedback", feedback, f"unknown feedback; valid: "
-                         f"{', '.join(FEEDBACKS)}")
-    if controller not in CONTROLLERS:
-        raise InputError("--controller", controller, f"unknown controller; valid: "
-                         f"{', '.join(CONTROLLERS)}")
+    check_choices(feedback, controller)
     spec = system_spec(scenario.system)
     rig_meta = rig_metadata(scenario)
     model = FilterModel.from_rig(rig_meta, "control rig", preset=preset)
