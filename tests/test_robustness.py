@@ -185,7 +185,7 @@ ROBUSTNESS_QUICK_COVERAGE_PCT = {
 def test_reproduce_robustness_quick(tmp_path):
     from smasense.reproduce.robustness import reproduce_robustness
 
-    rep = reproduce_robustness(tmp_path, quick=True, workers=1)
+    rep = reproduce_robustness(tmp_path, quick=True, workers=2)
     table = pd.read_csv(tmp_path / "table_all.csv")
     assert len(table) == 2 * 2 * (8 + 2) and not (tmp_path / "failed_tasks.csv").exists()
     steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
