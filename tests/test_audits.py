@@ -410,3 +410,24 @@ def test_measurement_variance_is_the_divider_noise_plus_the_floor():
     assert got - floor == pytest.approx((r0 / v_r * sd_t) ** 2
                                         + (r0 * v_t / v_r ** 2 * sd_r) ** 2, rel=1e-12)
     assert est.measurement_variance(v_t - v_r, r) == pytest.approx(got, rel=1e-12)
+
+
+def test_unscented_update_equals_the_kalman_update_for_two_measurements():
+    """On a linear measurement the unscented update is the Kalman update exactly, also for a
+    measurement vector (the p > 1 branch the actuator's scalar R never takes)."""
+    from smasense.estimators.gaussian import sigma_points, unscented_correct
+
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((3, 3))
+    P = a @ a.T + 3 * np.eye(3)
+    m = rng.standard_normal(3)
+    H = rng.standard_normal((2, 3))
+    R = np.diag([0.3, 0.7])
+    y = rng.standard_normal(2)
+    X, wm, wc = sigma_points(m, P)
+    mean, cov, innov, S = unscented_correct(m, P, X, X @ H.T, wm, wc, R, y)
+    S_kf = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S_kf)
+    assert np.allclose(S, S_kf, rtol=1e-10, atol=1e-12)
+    assert np.allclose(mean, m + K @ (y - H @ m), rtol=1e-10, atol=1e-12)
+    assert np.allclose(cov, P - K @ S_kf @ K.T, rtol=1e-10, atol=1e-12)
