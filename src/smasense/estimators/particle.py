@@ -34,7 +34,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import config as numba_config
+from numba import njit, prange, set_num_threads
 
 from ..errors import InputError, SmasenseError
 from ..material import kernels as K
@@ -353,9 +354,7 @@ class ParticleFilter(Estimator):
                  threads: int | None = None):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
-        import numba
-
-        cores = numba.config.NUMBA_NUM_THREADS
+        cores = numba_config.NUMBA_NUM_THREADS
         if threads is not None and not 1 <= int(threads) <= 1024:
             raise InputError("threads", None, f"must be 1 or more, got {threads}")
         # the cores the propagation runs on (D30): the estimates are the same for any count
@@ -530,9 +529,7 @@ class ParticleFilter(Estimator):
         sample = self._sample
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
         if self.threads > 1 and n >= 2 * BLOCK:
-            import numba
-
-            numba.set_num_threads(self.threads)
+            set_num_threads(self.threads)
             propagate_particles_parallel(m.p, m.q, self.states, self.pars, self._prior, sample,
                                          self._noise, self._uniforms, self.q_std,
                                          self._out_states, self._out_pars, self._loglik)
