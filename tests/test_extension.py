@@ -171,7 +171,7 @@ def test_a_toy_estimator_registers_and_runs(tmp_path):
 
 
 def test_a_failing_companion_is_counted_and_reported(monkeypatch):
-    """PF-h drives its companion EKF through the public ``update``; a failure of it stops the
+    """PF-h drives its companion EKF through its public ``advance``; a failure of it stops the
     injections, is counted, and ``describe()`` says when and why (issue 12)."""
     from smasense.errors import SmasenseError
     from smasense.estimators.kalman import EKF
@@ -179,15 +179,15 @@ def test_a_failing_companion_is_counted_and_reported(monkeypatch):
 
     run = run_scenario(case_scenario("PH-L-natural"))
     calls = {"n": 0}
-    original = EKF.update
+    original = EKF.advance
 
-    def failing(self, v_sma, r_sma, var_r=0.0):
+    def failing(self, v_sma, r_sma, var_r):
         calls["n"] += 1
         if calls["n"] == 40:
             raise SmasenseError("planted failure")
         return original(self, v_sma, r_sma, var_r)
 
-    monkeypatch.setattr(EKF, "update", failing)
+    monkeypatch.setattr(EKF, "advance", failing)
     pf = make_estimator("pf-h", FilterModel.from_rig(run.rig), particles=30, seed=2)
     result = pf.run(run)
     info = pf.describe()

@@ -111,13 +111,13 @@ PLANTED = [
             "P = P_pred - 0.5 * np.outer(gain, gain) * s",
             ("tests/test_audits.py", "tests/test_estimators.py")),
     Planted("the EKF's dR/dsigma Jacobian halved", "estimators/kalman.py",
-            "hm[0, IS] = (r[2] - r[0]) / self.fd[1]",
-            "hm[0, IS] = 0.5 * (r[2] - r[0]) / self.fd[1]",
+            "hm[IS] = (r[2] - r[0]) / fd[1]",
+            "hm[IS] = 0.5 * (r[2] - r[0]) / fd[1]",
             ("tests/test_audits.py", "tests/test_estimators.py")),
     Planted("a per-step memory leak in the particle filter", "estimators/particle.py",
-            "        w = self._weights()\n        resampled = False",
-            "        w = self._weights()\n        self.__dict__.setdefault('_trace', []).append("
-            "w.copy())\n        resampled = False",
+            "        resampled = False\n        if ess < self.ess_threshold * n:",
+            "        self.__dict__.setdefault('_trace', []).append(w.copy())\n"
+            "        resampled = False\n        if ess < self.ess_threshold * n:",
             ("tests/test_audits.py", "tests/test_estimators.py")),
     Planted("Newmark beta = 1/6 instead of 1/4", "systems/coupled.py",
             "NEWMARK_BETA = 0.25", "NEWMARK_BETA = 1.0 / 6.0",
@@ -138,8 +138,8 @@ PLANTED = [
             "self.injection_rate = (0.0 if estimate_h else 0.0)",
             ("tests/test_estimators.py",)),
     Planted("the online step skips the divider channels' noise model", "estimators/base.py",
-            "return float(self.model.channel_variance(np.float64(v_t), np.float64(v_r))\n"
-            "                     + self.model_noise_ohm**2)",
+            "return sample_resistance_variance(m.r0, float(v_t), float(v_r), m.v_total_noise,\n"
+            "                                          m.v_r0_noise) + self.model_noise_ohm**2",
             "return float(self.model_noise_ohm**2)",
             ("tests/test_estimators.py", "tests/test_audits.py")),
 ]
@@ -269,10 +269,11 @@ class Worker:
     @classmethod
     def make(cls, base: Path, k: int) -> Worker:
         root = base / f"w{k}"
-        if not root.exists():
-            shutil.copytree(ROOT, root, ignore=shutil.ignore_patterns(
-                ".venv", ".git", "__pycache__", ".hypothesis", ".pytest_cache", "*.egg-info",
-                "benchmarks"))
+        # refreshed on every run (a worker left by an earlier run holds old sources); its
+        # numba cache stays, and numba itself drops the entries of a changed file
+        shutil.copytree(ROOT, root, dirs_exist_ok=True, ignore=shutil.ignore_patterns(
+            ".venv", ".git", "__pycache__", ".hypothesis", ".pytest_cache", "*.egg-info",
+            "benchmarks"))
         return cls(root)
 
     def env(self) -> dict:

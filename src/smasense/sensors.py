@@ -15,6 +15,8 @@ force sensor) are in that system's module. ``rig`` is any object with the fields
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -79,6 +81,17 @@ def resistance_variance(r0: float, v_t, v_r, sd_total: float, sd_r0: float):
         a = r0 / v_r * sd_total
         b = r0 * v_t / v_r**2 * sd_r0
         return a * a + b * b
+
+
+def sample_resistance_variance(r0: float, v_t: float, v_r: float, sd_total: float,
+                               sd_r0: float) -> float:
+    """:func:`resistance_variance` of one sample in plain floats, the same arithmetic (an
+    estimator's per-sample path, where numpy's scalar machinery costs more than the sum)."""
+    v_r = max(abs(v_r), 1e-12)
+    a = r0 / v_r * sd_total
+    # (a float's ** raises on overflow where numpy's gives inf)
+    b = r0 * v_t / (v_r**2 if v_r < 1e150 else math.inf) * sd_r0
+    return a * a + b * b
 
 
 def resistance_noise_std(rig, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:

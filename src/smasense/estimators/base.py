@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ..experiments.runfile import RunData
+from ..sensors import sample_resistance_variance
 from ..systems.coupled import W_X
 from .model import FilterModel, check_inputs
 
@@ -152,8 +153,9 @@ class Estimator(ABC):
             i = v_sma / r_sma
             v_r = i * self.model.r0
             v_t = v_sma + v_r
-        return float(self.model.channel_variance(np.float64(v_t), np.float64(v_r))
-                     + self.model_noise_ohm**2)
+        m = self.model
+        return sample_resistance_variance(m.r0, float(v_t), float(v_r), m.v_total_noise,
+                                          m.v_r0_noise) + self.model_noise_ohm**2
 
     def update(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
         """Advance one sample period with a measurement of known variance (what ``step``

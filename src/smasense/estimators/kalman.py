@@ -21,7 +21,7 @@ from ..errors import SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as W
 from .base import Estimator, StepEstimate
-from .gaussian import LOG_2PI, joseph_update, sigma_points, unscented_correct, unscented_predict
+from .gaussian import LOG_2PI, sigma_points, unscented_correct, unscented_predict
 from .model import PRECISE_TOLERANCES, FilterModel, measured_resistance, reconstruct, step_state
 
 # The factor c of h = c (h0 + h1 T²) stays in [C_MIN, C_MAX]: a draught or a fan only adds
@@ -80,7 +80,9 @@ class _GaussianEstimator(Estimator):
         super().__init__(model.with_tolerances(PRECISE_TOLERANCES), calibrate, model_noise_ohm)
 
     def reset(self) -> None:
-        s0 = self.model.initial_state
+        m = self.model
+        self._p, self._q, self._dt = m.p, m.q, m.dt  # for the per-sample calls
+        s0 = m.initial_state
         self.s = np.array(s0, dtype=float)
         x = [s0[K.S_T], s0[K.S_SIG]] + ([1.0, 1.0] if self.estimates_h else [])
         self.x = np.array(x)
@@ -144,53 +146,171 @@ class EKF(_GaussianEstimator):
         differences (3.47) in T, σ and c (k_A does not enter the process), s_pred the
         propagated full state of the mean."""
         m = self.model
-        n_proc = 3 if self.estimates_h else 2
-        pts = np.tile(self.x, (n_proc + 1, 1))
-        for i in range(n_proc):
-            pts[i + 1, i] += self.fd[i]
-        out = np.empty((n_proc + 1, W.NW))
-        status = np.empty(n_proc + 1, dtype=np.int64)
-        propagate_points(m.p, m.q, self.s, pts, v_sma, m.dt, self.ic, out, status)
-        if status.min() < 0:
+        x_pred, jac, s_pred = np.empty(self.n), np.empty((self.n, self.n)), np.empty(W.NW)
+        if ekf_time_update(m.p, m.q, self.s, self.x, self.fd, self.h_reversion, self.ic, v_sma,
+                           m.dt, x_pred, jac, s_pred) < 0:
             self._fail("in the time update")
-        fx = self._propagate_parameters(pts)
-        fx[:, IT] = out[:, K.S_T]
-        fx[:, IS] = out[:, K.S_SIG]
-        jac = np.eye(self.n)
-        jac[:, :n_proc] = ((fx[1:] - fx[0]) / self.fd[:n_proc, None]).T
-        return fx[0].copy(), jac, out[0]
+        return x_pred, jac, s_pred
 
     def linearise_measurement(self, x_pred: np.ndarray, s_pred: np.ndarray
                               ) -> tuple[float, np.ndarray]:
         """The predicted resistance at ``x_pred`` (its internal state rebuilt on the
         history ``s_pred``) and its forward differences (3.49) in T, σ and k_A."""
         m = self.model
-        mpts = np.tile(x_pred, (3 + (1 if self.estimates_h else 0), 1))
-        mpts[1, IT] += self.fd[0]
-        mpts[2, IS] += self.fd[1]
-        if self.estimates_h:
-            mpts[3, self.ik] += self.fd[3]
-        r = np.empty(mpts.shape[0])
-        tmp = np.empty((mpts.shape[0], W.NW))
-        resistance_points(m.p, m.q, s_pred, mpts, self.ik, r, tmp)
-        hm = np.zeros((1, self.n))
-        hm[0, IT] = (r[1] - r[0]) / self.fd[0]
-        hm[0, IS] = (r[2] - r[0]) / self.fd[1]
-        if self.estimates_h:
-            hm[0, self.ik] = (r[3] - r[0]) / self.fd[3]
-        return float(r[0]), hm
+        hm = np.empty(self.n)
+        r = ekf_measurement(m.p, m.q, s_pred, x_pred, self.fd, self.ik, hm)
+        return r, hm[None, :]
+
+    def advance(self, v_sma: float, r_sma: float, var_r: float) -> tuple[float, float]:
+        """One step of the state and covariance only (the companion of PF-h needs no
+        estimate); returns (the log-likelihood of the measurement, the a-priori output).
+
+        The whole step runs in compiled code (issue 15), with the arithmetic of the
+        linearisations above and of ``joseph_update``."""
+        self._ensure_ready()
+        x, P, s = np.empty(self.n), np.empty((self.n, self.n)), np.empty(W.NW)
+        status, loglik, prior = ekf_step(self._p, self._q, self.s, self.x, self.P, self.fd,
+                                         self.q_diag, self.h_reversion, self.ic, self.ik,
+                                         v_sma, self._dt, r_sma, var_r, x, P, s)
+        if status < 0:
+            self._fail("in the time update")
+        self.x, self.P, self.s = x, P, s
+        return loglik, prior
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
-        x_pred, jac, s_pred = self.linearise_process(v_sma)
-        P_pred = jac @ self.P @ jac.T + np.diag(self.q_diag)
-        r_pred, hm = self.linearise_measurement(x_pred, s_pred)
-        innov = np.array([r_sma - r_pred])
-        x_new, P_new, _, S = joseph_update(x_pred, P_pred, innov, hm, np.array([[var_r]]))
-        s_var = float(S[0, 0])
-        loglik = -0.5 * (innov[0] ** 2 / s_var + math.log(s_var) + LOG_2PI)
-        est = self._finish(x_new, P_new, s_pred, loglik)
-        est.output_prior = float(s_pred[W.W_X])
+        loglik, prior = self.advance(v_sma, r_sma, var_r)
+        est = self._estimate(loglik)
+        est.output_prior = prior
         return est
+
+
+@njit(cache=True)
+def ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred):
+    """(3.47) from the mean ``x`` on its history ``s``: fills ``x_pred``, the forward
+    differences ``jac`` in T, σ and c (column ``ic``, if >= 0: it returns to 1 at the rate
+    ``h_reversion``; k_A does not enter the process), and the propagated mean state
+    ``s_pred``. Returns -1 if the model failed for a point, else 0."""
+    n = x.size
+    n_proc = 3 if ic >= 0 else 2
+    pts = np.empty((n_proc + 1, n))
+    for j in range(n_proc + 1):
+        for i in range(n):
+            pts[j, i] = x[i]
+    for i in range(n_proc):
+        pts[i + 1, i] += fd[i]
+    out = np.empty((n_proc + 1, W.NW))
+    status = np.empty(n_proc + 1, dtype=np.int64)
+    propagate_points(p, q, s, pts, v_sma, dt, ic, out, status)
+    for j in range(n_proc + 1):
+        if status[j] < 0:
+            return -1
+    fx = pts.copy()
+    for j in range(n_proc + 1):
+        if ic >= 0:
+            fx[j, ic] = 1.0 + h_reversion * (pts[j, ic] - 1.0)
+        fx[j, IT] = out[j, K.S_T]
+        fx[j, IS] = out[j, K.S_SIG]
+    for i in range(n):
+        for c in range(n):
+            jac[i, c] = 1.0 if i == c else 0.0
+        for c in range(n_proc):
+            jac[i, c] = (fx[c + 1, i] - fx[0, i]) / fd[c]
+        x_pred[i] = fx[0, i]
+    for i in range(W.NW):
+        s_pred[i] = out[0, i]
+    return 0
+
+
+@njit(cache=True)
+def ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm):
+    """(3.49): the predicted resistance at ``x_pred`` rebuilt on ``s_pred``; fills ``hm``
+    with its forward differences in T, σ and k_A (column ``ik``, if >= 0)."""
+    n = x_pred.size
+    rows = 4 if ik >= 0 else 3
+    mpts = np.empty((rows, n))
+    for j in range(rows):
+        for i in range(n):
+            mpts[j, i] = x_pred[i]
+    mpts[1, IT] += fd[0]
+    mpts[2, IS] += fd[1]
+    if ik >= 0:
+        mpts[3, ik] += fd[3]
+    r = np.empty(rows)
+    tmp = np.empty((rows, W.NW))
+    resistance_points(p, q, s_pred, mpts, ik, r, tmp)
+    for i in range(n):
+        hm[i] = 0.0
+    hm[IT] = (r[1] - r[0]) / fd[0]
+    hm[IS] = (r[2] - r[0]) / fd[1]
+    if ik >= 0:
+        hm[ik] = (r[3] - r[0]) / fd[3]
+    return r[0]
+
+
+@njit(cache=True)
+def _sandwich(a, b):
+    """a b a' of small square matrices (loops: no BLAS call for a 4 x 4)."""
+    n = a.shape[0]
+    ab = np.zeros((n, n))
+    for i in range(n):
+        for k in range(n):
+            for j in range(n):
+                ab[i, j] += a[i, k] * b[k, j]
+    out = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            for k in range(n):
+                out[i, j] += ab[i, k] * a[j, k]
+    return out
+
+
+@njit(cache=True)
+def ekf_step(p, q, s, x, P, fd, q_diag, h_reversion, ic, ik, v_sma, dt, r_meas, var_r,
+             x_new, P_new, s_new):
+    """One EKF step (Sec. 3.6) of the actuator: the time update (3.47), the measurement
+    (3.49) and the Joseph-form update of :func:`~smasense.estimators.gaussian.joseph_update`
+    with a scalar R_sma; c and k_A are clipped to their bounds and the mean state rebuilt
+    from the updated (T, σ) on the predicted history into ``s_new``. Returns (status, the
+    log-likelihood of the measurement, the a-priori output)."""
+    n = x.size
+    x_pred, jac, s_pred = np.empty(n), np.empty((n, n)), np.empty(W.NW)
+    if ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred) < 0:
+        return -1, 0.0, 0.0
+    P_pred = _sandwich(jac, P)  # F P F' + Q
+    for i in range(n):
+        P_pred[i, i] += q_diag[i]
+    hm = np.empty(n)
+    r_pred = ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm)
+    innov = r_meas - r_pred
+    ph = np.zeros(n)  # P H'
+    for i in range(n):
+        for j in range(n):
+            ph[i] += P_pred[i, j] * hm[j]
+    s_var = var_r
+    for i in range(n):
+        s_var += hm[i] * ph[i]
+    gain = ph / s_var
+    ikh = np.empty((n, n))  # I - K H
+    for i in range(n):
+        x_new[i] = x_pred[i] + gain[i] * innov
+        for j in range(n):
+            ikh[i, j] = (1.0 if i == j else 0.0) - gain[i] * hm[j]
+    joseph = _sandwich(ikh, P_pred)
+    for i in range(n):
+        for j in range(n):
+            joseph[i, j] += var_r * gain[i] * gain[j]
+    for i in range(n):
+        for j in range(n):
+            P_new[i, j] = 0.5 * (joseph[i, j] + joseph[j, i])
+    if ic >= 0:
+        x_new[ic] = min(max(x_new[ic], C_MIN), C_MAX)
+    if ik >= 0:
+        x_new[ik] = min(max(x_new[ik], KA_BOUNDS[0]), KA_BOUNDS[1])
+    reconstruct(p, q, s_pred, x_new[IT], x_new[IS], s_new, 0.0)
+    # the reconstruction may clip ξ and move σ: keep the mean consistent with it
+    x_new[IT], x_new[IS] = s_new[K.S_T], s_new[K.S_SIG]
+    loglik = -0.5 * (innov * innov / s_var + math.log(s_var) + LOG_2PI)
+    return 0, loglik, s_pred[W.W_X]
 
 
 class UKF(_GaussianEstimator):

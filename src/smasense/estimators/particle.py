@@ -43,7 +43,7 @@ from ..systems import coupled as W
 from .base import Estimator, StepEstimate
 from .gaussian import LOG_2PI
 from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
-from .model import FilterModel, measured_resistance, reconstruct, step_state
+from .model import PURE_SNAP, FilterModel, measured_resistance, reconstruct, step_state
 from .resampling import get_resampler
 
 # layout of the packed cooling prior (CoolingPrior.packed), read by the compiled walk
@@ -161,8 +161,9 @@ NSM = 5
 def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
                         out_pars, loglik):
     """Step every particle on one core (:func:`propagate_block` over all of them)."""
+    lo = np.int64(0)  # a variable, as the parallel blocks': one compiled propagate_block
     return propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
-                           out_states, out_pars, loglik, 0, states.shape[0])
+                           out_states, out_pars, loglik, lo, states.shape[0])
 
 
 BLOCK = 32  # particles per parallel task: enough work to hide the scheduling
@@ -243,7 +244,7 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
             continue
         t_new = tmp[K.S_T] + q_std[0] * noise[i, 0]
         s_new = tmp[K.S_SIG] + q_std[1] * noise[i, 1]
-        reconstruct(p_i, q, tmp, t_new, s_new, out_states[i])
+        reconstruct(p_i, q, tmp, t_new, s_new, out_states[i], PURE_SNAP)
         if q_std[3] > 0.0:
             out_pars[i, PP_KA] = _reflect(pars[i, PP_KA] + q_std[3] * noise[i, 3], KA_BOUNDS[0],
                                           KA_BOUNDS[1])
@@ -254,17 +255,85 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
 
 
 @njit(cache=True)
-def rebuild_particles(p, q, s_ref, draws, idx, states):
-    """Rebuild the particles ``idx`` at the (T, σ) of ``draws`` on the history ``s_ref``."""
+def inject_particles(p, q, s_ref, t_mean, s_mean, l11, l21, l22, z, idx, u, w, states, pars,
+                     logw):
+    """Defensive injection: the particles ``idx`` are rebuilt at (T, σ) drawn from the
+    companion's posterior -- the mean plus its Cholesky factor (l11, l21, l22) times the
+    standard normals ``z`` -- on its history ``s_ref``, with the fan off (c = 1), the wire
+    parameters (k_A, c_n, the shift, the ΔC_v form) of donors drawn from the weights ``w``
+    by the uniforms ``u``, and the mean weight of the set before they replace anything."""
+    n = w.size
+    cdf = np.empty(n)
+    total = 0.0
+    for i in range(n):
+        total += w[i]
+        cdf[i] = total
+    for i in range(n):
+        cdf[i] /= total
+    donors = np.searchsorted(cdf, u, side="right")
+    mean_logw = _logsumexp_compiled(logw) - math.log(logw.size)
+    given = np.empty((idx.shape[0], NPP))  # the donors' values before any is replaced
     for j in range(idx.shape[0]):
-        reconstruct(p, q, s_ref, draws[j, 0], draws[j, 1], states[idx[j]])
+        for col in range(NPP):
+            given[j, col] = pars[donors[j], col]
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        for col in (PP_KA, PP_CN, PP_TS, PP_DCV):
+            pars[i, col] = given[j, col]
+        sigma = s_mean + (z[j, 0] * l21 + z[j, 1] * l22)
+        reconstruct(p, q, s_ref, t_mean + z[j, 0] * l11, sigma, states[i], PURE_SNAP)
+        pars[i, PP_C] = 1.0
+        pars[i, PP_REGIME] = 0.0
+    for j in range(idx.shape[0]):
+        logw[idx[j]] = mean_logw
 
 
-def _logsumexp(a: np.ndarray) -> float:
-    m = np.max(a)
-    if not np.isfinite(m):
+@njit(cache=True)
+def _logsumexp_compiled(a):
+    m = -math.inf
+    for v in a:
+        if v > m:
+            m = v
+    if not math.isfinite(m):
         return m
-    return float(m + np.log(np.sum(np.exp(a - m))))
+    total = 0.0
+    for v in a:
+        total += math.exp(v - m)
+    return m + math.log(total)
+
+
+@njit(cache=True)
+def weigh(logw, loglik, w):
+    """Bayes' rule on log-weights, in place: ``logw`` becomes the normalised posterior
+    log-weights (max 0), ``w`` the normalised weights. Returns (the log-likelihood
+    increment of the measurement, the effective sample size, recovered): see
+    :func:`reweight`."""
+    n = logw.size
+    lse_prior = _logsumexp_compiled(logw)
+    top = -math.inf
+    for i in range(n):
+        v = logw[i] + loglik[i]
+        if math.isnan(v):
+            v = -math.inf
+        w[i] = v  # the posterior log-weight, for now
+        if v > top:
+            top = v
+    if not math.isfinite(top):
+        for i in range(n):
+            logw[i] = 0.0
+            w[i] = 1.0 / n
+        return -math.inf, float(n), True
+    total = 0.0
+    for i in range(n):
+        logw[i] = w[i] - top
+        w[i] = math.exp(logw[i])
+        total += w[i]
+    inc = top + math.log(total) - lse_prior
+    sq = 0.0
+    for i in range(n):
+        w[i] /= total
+        sq += w[i] * w[i]
+    return inc, 1.0 / sq, False
 
 
 def reweight(logw: np.ndarray, loglik: np.ndarray):
@@ -275,16 +344,38 @@ def reweight(logw: np.ndarray, loglik: np.ndarray):
     underflowed to -inf), the weights are reset to equal, ``recovered`` is True and the
     increment is -inf; nothing becomes NaN.
     """
-    n = logw.size
-    post = logw + loglik
-    post = np.where(np.isnan(post), -np.inf, post)
-    if not np.isfinite(np.max(post)):
-        return np.zeros(n), -math.inf, float(n), True
-    inc = _logsumexp(post) - _logsumexp(logw)
-    post = post - np.max(post)
-    w = np.exp(post)
-    w /= w.sum()
-    return post, inc, float(1.0 / np.sum(w * w)), False
+    post = np.array(logw, dtype=float)
+    inc, ess, recovered = weigh(post, np.asarray(loglik, dtype=float), np.empty(post.size))
+    return post, inc, ess, recovered
+
+
+@njit(cache=True)
+def weighted_moments(w, states, cols, out):
+    """The weighted mean and standard deviation of the state columns ``cols``: row j of
+    ``out`` is (mean, std) of column cols[j]."""
+    n = w.size
+    for j in range(cols.size):
+        c = cols[j]
+        mu = 0.0
+        for i in range(n):
+            mu += w[i] * states[i, c]
+        var = 0.0
+        for i in range(n):
+            d = states[i, c] - mu
+            var += w[i] * d * d
+        out[j, 0] = mu
+        out[j, 1] = math.sqrt(max(var, 0.0))
+
+
+@njit(cache=True)
+def gather_particles(idx, states, pars, out_states, out_pars):
+    """Rows ``idx`` of the particle set into the spare buffers (a resampling)."""
+    for i in range(idx.size):
+        k = idx[i]
+        for j in range(states.shape[1]):
+            out_states[i, j] = states[k, j]
+        for j in range(pars.shape[1]):
+            out_pars[i, j] = pars[k, j]
 
 
 def normalised(logw: np.ndarray) -> np.ndarray:
@@ -395,15 +486,16 @@ class ParticleFilter(Estimator):
     def reset(self) -> None:
         m = self.model
         n = self.n_particles
+        self._p, self._q = m.p, m.q  # the model's packed arrays, for the per-sample calls
         self.rng = np.random.default_rng(self.seed)
-        s0 = m.initial_state
+        s0 = np.array(m.initial_state)  # (writable, as every other state the kernels see)
         # Algorithm 1: X_i = X_0 + sqrt(Q) randn, Q = 1e-6 diag(T_i, σ_i) (4.15)
         sd = np.sqrt(1e-6 * np.array([s0[K.S_T], s0[K.S_SIG]]))
         z = self.rng.standard_normal((n, 2))
         self.states = np.empty((n, W.NW))
         for i in range(n):
-            reconstruct(m.p, m.q, s0, s0[K.S_T] + sd[0] * z[i, 0], s0[K.S_SIG] + sd[1] * z[i, 1],
-                        self.states[i])
+            reconstruct(self._p, self._q, s0, s0[K.S_T] + sd[0] * z[i, 0],
+                        s0[K.S_SIG] + sd[1] * z[i, 1], self.states[i], PURE_SNAP)
         self.pars = np.zeros((n, NPP))  # c, the regime (no fan), k_A of each particle
         self.pars[:, PP_C] = 1.0
         if self.estimates_h:
@@ -437,6 +529,11 @@ class ParticleFilter(Estimator):
         self._sample[SM_DT] = m.dt
         self._sample[SM_WALK_H] = 1.0 if self.estimates_h else 0.0
         self._loglik = np.empty(n)
+        self._w = np.empty(n)
+        # the columns the estimate reports: δ (θ), T, σ and, for PF-h, h
+        self._moment_cols = np.array([W.W_X, K.S_T, K.S_SIG] + ([W.W_H] if self.estimates_h
+                                                               else []), dtype=np.int64)
+        self._moments = np.empty((self._moment_cols.size, 2))
         self.recoveries = 0
         self.resamplings = 0
         self.injections = 0
@@ -465,20 +562,14 @@ class ParticleFilter(Estimator):
     def _estimate(self, loglik=0.0, ess=None, resampled=False, recovered=False,
                   w=None) -> StepEstimate:
         w = self._weights() if w is None else w
-        s = self.states
-
-        def mean_std(col):
-            mu = float(w @ col)
-            return mu, math.sqrt(max(float(w @ (col - mu) ** 2), 0.0))
-
-        d, d_sd = mean_std(s[:, W.W_X])
-        t, t_sd = mean_std(s[:, K.S_T])
-        sg, sg_sd = mean_std(s[:, K.S_SIG])
-        est = StepEstimate(self.time, d, d_sd, t, t_sd, sg, sg_sd, loglik=loglik,
+        mom = self._moments
+        weighted_moments(w, self.states, self._moment_cols, mom)
+        est = StepEstimate(self.time, mom[0, 0], mom[0, 1], mom[1, 0], mom[1, 1], mom[2, 0],
+                           mom[2, 1], loglik=loglik,
                            ess=float(1.0 / np.sum(w * w)) if ess is None else ess,
                            resampled=resampled, recovered=recovered)
         if self.estimates_h:
-            est.h_W_m2K, est.h_std = mean_std(s[:, W.W_H])
+            est.h_W_m2K, est.h_std = mom[3, 0], mom[3, 1]
         return est
 
     def _current(self) -> StepEstimate:
@@ -493,31 +584,29 @@ class ParticleFilter(Estimator):
         if k == 0:
             return
         idx = self.rng.choice(n, size=k, replace=False)
-        try:
-            chol = np.linalg.cholesky(ekf.P[:2, :2])
-        except np.linalg.LinAlgError:
+        # the Cholesky factor of the companion's (T, σ) covariance, as LAPACK's dpotrf
+        (a, b), (_, c) = ekf.P[0, :2], ekf.P[1, :2]
+        if not a > 0.0:
             return
-        draws = ekf.x[:2] + self.rng.standard_normal((k, 2)) @ chol.T
-        m = self.model
-        mean_logw = _logsumexp(self.logw) - math.log(n)
-        # the parameter k_A is shared by every hypothesis: take it from the posterior
-        donors = self.rng.choice(n, size=k, p=w)
-        self.pars[idx, PP_KA] = self.pars[donors, PP_KA]
-        self.pars[idx, PP_CN] = self.pars[donors, PP_CN]
-        self.pars[idx, PP_TS] = self.pars[donors, PP_TS]
-        self.pars[idx, PP_DCV] = self.pars[donors, PP_DCV]
-        rebuild_particles(m.p, m.q, ekf.s, draws, idx, self.states)
-        self.pars[idx, PP_C] = 1.0
-        self.pars[idx, PP_REGIME] = 0.0
-        self.logw[idx] = mean_logw
+        l11 = math.sqrt(a)
+        l21 = b / l11
+        d = c - l21 * l21
+        if not d > 0.0:
+            return
+        z = self.rng.standard_normal((k, 2))
+        # the wire's parameters are shared by every hypothesis: donors drawn from the
+        # posterior by inverse CDF (what Generator.choice(n, k, p=w) does with these draws)
+        u = self.rng.random(k)
+        inject_particles(self._p, self._q, ekf.s, ekf.x[0], ekf.x[1], l11, l21, math.sqrt(d),
+                         z, idx, u, w, self.states, self.pars, self.logw)
         self.injections += k
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
-        m = self.model
         n = self.n_particles
         if self._companion is not None:
             try:
-                self._companion.update(v_sma, r_sma, var_r)
+                self._companion.time = self.time
+                self._companion.advance(v_sma, r_sma, var_r)
             except SmasenseError as exc:
                 # the companion's model failed: the PF goes on without injections, and
                 # describe() says when and why
@@ -530,31 +619,30 @@ class ParticleFilter(Estimator):
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
         if self.threads > 1 and n >= 2 * BLOCK:
             set_num_threads(self.threads)
-            propagate_particles_parallel(m.p, m.q, self.states, self.pars, self._prior, sample,
-                                         self._noise, self._uniforms, self.q_std,
+            propagate_particles_parallel(self._p, self._q, self.states, self.pars, self._prior,
+                                         sample, self._noise, self._uniforms, self.q_std,
                                          self._out_states, self._out_pars, self._loglik)
         else:
-            propagate_particles(m.p, m.q, self.states, self.pars, self._prior, sample,
+            propagate_particles(self._p, self._q, self.states, self.pars, self._prior, sample,
                                 self._noise, self._uniforms, self.q_std, self._out_states,
                                 self._out_pars, self._loglik)
         self.states, self._out_states = self._out_states, self.states
         self.pars, self._out_pars = self._out_pars, self.pars
-        self.logw, inc, ess, recovered = reweight(self.logw, self._loglik)
+        w = self._w
+        inc, ess, recovered = weigh(self.logw, self._loglik, w)
         if recovered:
             self.recoveries += 1
-        w = self._weights()
         resampled = False
         if ess < self.ess_threshold * n:
             idx = self._resample(w, self.rng)
             # gather into the spare buffers: no new (N, state) array per resampling
-            np.take(self.states, idx, axis=0, out=self._out_states)
-            np.take(self.pars, idx, axis=0, out=self._out_pars)
+            gather_particles(idx, self.states, self.pars, self._out_states, self._out_pars)
             self.states, self._out_states = self._out_states, self.states
             self.pars, self._out_pars = self._out_pars, self.pars
-            self.logw = np.zeros(n)
+            self.logw[:] = 0.0
+            w[:] = 1.0 / n
             resampled = True
             self.resamplings += 1
-            w = self._weights()
         # a sample no particle can explain has probability 0 under the model: it is
         # recorded at a finite floor and flagged ``recovered`` (files hold no -inf, D20)
         est = self._estimate(inc if math.isfinite(inc) else LOGLIK_FLOOR, ess, resampled,
