@@ -12,7 +12,7 @@ import pytest
 
 from smasense.estimators import EstimateResult, FilterModel, make_estimator
 from smasense.estimators.base import STROKE_TOLERANCE, band_coverage
-from smasense.estimators.model import reconstruct, step_state
+from smasense.estimators.model import PURE_SNAP, reconstruct, step_state
 from smasense.estimators.particle import (
     NPP,
     NSM,
@@ -71,7 +71,7 @@ def test_shift_of_a_particle_is_the_shifted_wire(shift):
         state = out_s[0].copy()
         # the rig is the nominal one (q): the resistivity stays referred to the preset's A_f
         assert step_state(shifted.p, nominal.q, ref, v, math.nan, 0.05, tmp, mat, tan) >= 0
-        reconstruct(shifted.p, nominal.q, tmp, tmp[K.S_T], tmp[K.S_SIG], ref)
+        reconstruct(shifted.p, nominal.q, tmp, tmp[K.S_T], tmp[K.S_SIG], ref, PURE_SNAP)
         assert state[K.S_T] == pytest.approx(ref[K.S_T], abs=1e-6)
         assert state[K.S_XI] == pytest.approx(ref[K.S_XI], abs=1e-7)
         assert state[W.W_X] == pytest.approx(ref[W.W_X], abs=1e-9)

@@ -324,10 +324,12 @@ class UKF(_GaussianEstimator):
 
     def _sigma(self, x, P):
         try:
-            return sigma_points(x, P, self.alpha, self.beta, self.kappa)
+            X, wm, wc = sigma_points(x, P, self.alpha, self.beta, self.kappa)
         except np.linalg.LinAlgError:
             jitter = np.diag(np.maximum(np.diag(P), 1e-12)) * 1e-9
-            return sigma_points(x, P + jitter, self.alpha, self.beta, self.kappa)
+            X, wm, wc = sigma_points(x, P + jitter, self.alpha, self.beta, self.kappa)
+        # C order, as every other point set the kernels see: one compiled version (D32)
+        return np.ascontiguousarray(X), wm, wc
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
         m = self.model

@@ -55,7 +55,7 @@ PRECISE_TOLERANCES = (1e-8, 1e-9, 1.0, 1e-13)
 
 
 @njit(cache=True)
-def reconstruct(p, q, s_ref, temp, sigma, out, snap=PURE_SNAP):
+def reconstruct(p, q, s_ref, temp, sigma, out, snap):
     """A consistent system state at (T, σ) with the history of ``s_ref`` (D16).
 
     ``snap``: how far from a pure phase of ``s_ref`` a new ξ is still snapped to it (the
@@ -127,7 +127,8 @@ def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
     long step from it may fail to converge: the step is then retried as 2, 4, ... 32 equal
     sub-steps with the same input.
     """
-    st = W.system_step(p, q, s, v_sma, INPUT_WIRE, 0.0, h_scale, dt, out, mat, tan)
+    kind = np.int64(INPUT_WIRE)  # a variable, as the simulator's: one compiled system_step
+    st = W.system_step(p, q, s, v_sma, kind, 0.0, h_scale, dt, out, mat, tan)
     if st >= 0:
         return st
     sub = np.empty(W.NW)
@@ -137,7 +138,7 @@ def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
             sub[i] = s[i]
         ok = True
         for _ in range(n):
-            st = W.system_step(p, q, sub, v_sma, INPUT_WIRE, 0.0, h_scale, dt / n, out, mat, tan)
+            st = W.system_step(p, q, sub, v_sma, kind, 0.0, h_scale, dt / n, out, mat, tan)
             if st < 0:
                 ok = False
                 break

@@ -100,9 +100,11 @@ class MaterialConstants:
         return 1.0 / self.E_M - 1.0 / self.E_A
 
     def packed(self) -> np.ndarray:
-        """The flat float64 array that the numba kernels read (layout ``kernels.P_*``)."""
+        """The flat float64 array that the numba kernels read (layout ``kernels.P_*``): a
+        writable copy, so that every kernel sees the one array type its per-particle copies
+        have too (a read-only p would compile the whole model a second time, D32)."""
         if self._packed is not None:
-            return self._packed
+            return self._packed.copy()
         p = np.zeros(K.NP)
         p[K.P_S_A] = 1.0 / self.E_A
         p[K.P_DS] = self.delta_S
@@ -127,7 +129,7 @@ class MaterialConstants:
             p[base + K.B_NB] = b.n_b
         p.setflags(write=False)
         object.__setattr__(self, "_packed", p)
-        return p
+        return p.copy()
 
     # -- phase diagram ----------------------------------------------------------------------
     def phase_diagram(self, temperature: float) -> dict[str, float]:

@@ -135,7 +135,8 @@ class MaterialPath:
                     for _ in range(60):
                         mid = 0.5 * (lo + hi)
                         st = K.material_update(p, self.states[k - 1], x0 + mid * (x1 - x0),
-                                                t0 + mid * (t1 - t0), out, tan, strain_driven)
+                                                t0 + mid * (t1 - t0), out, tan,
+                                                bool(strain_driven), K.ANY)
                         if st == K.ELASTIC:
                             lo = mid
                             start[:] = out

@@ -432,9 +432,14 @@ def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
 
 
 @njit(cache=True)
-def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed=ANY):
+def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     """The material update; ``allowed`` restricts it to one branch (FORWARD, REVERSE) or
-    to no transformation (ELASTIC_ONLY), for system solvers that pick the branch first."""
+    to no transformation (ELASTIC_ONLY), for system solvers that pick the branch first;
+    ANY: either.
+
+    Callers in compiled code pass ``strain_driven`` and ``allowed`` as variables
+    (``np.bool_(True)``, ``np.int64(ANY)``), never as literals: numba compiles one version
+    per literal value, and this is the model's largest function (D32)."""
     for i in range(NS):
         out[i] = s[i]
     if not (math.isfinite(x_in) and math.isfinite(temp)) or temp <= 0.0:
@@ -528,7 +533,7 @@ def update_strain(p, s, eps, temp, out, out_tan):
 
     Tangent: [dσ/dε, dσ/dT, dξ/dε, dξ/dT], consistent with the discrete update.
     """
-    return material_update(p, s, eps, temp, out, out_tan, True)
+    return material_update(p, s, eps, temp, out, out_tan, np.bool_(True), np.int64(ANY))
 
 
 @njit(cache=True)
@@ -537,7 +542,7 @@ def update_stress(p, s, sig, temp, out, out_tan):
 
     Tangent: [dε/dσ, dε/dT, dξ/dσ, dξ/dT].
     """
-    return material_update(p, s, sig, temp, out, out_tan, False)
+    return material_update(p, s, sig, temp, out, out_tan, np.bool_(False), np.int64(ANY))
 
 
 @njit(cache=True)
@@ -571,8 +576,8 @@ def run_path(p, s0, drive, temps, strain_driven):
     states[0, :] = s0
     for k in range(n):
         st = material_update(
-            p, states[k], drive[k], temps[k], states[k + 1], tangents[k + 1], strain_driven
-        )
+            p, states[k], drive[k], temps[k], states[k + 1], tangents[k + 1], strain_driven,
+            np.int64(ANY))
         branch[k + 1] = st
         if st < 0:
             return states, branch, tangents, k + 1
@@ -583,7 +588,8 @@ def run_path(p, s0, drive, temps, strain_driven):
 def update_strain_many(p, states, eps, temps, out, out_tan, status):
     """Vectorised strain-driven update of many independent material points (particles)."""
     for i in range(states.shape[0]):
-        status[i] = material_update(p, states[i], eps[i], temps[i], out[i], out_tan[i], True)
+        status[i] = material_update(p, states[i], eps[i], temps[i], out[i], out_tan[i],
+                                    np.bool_(True), np.int64(ANY))
 
 
 @njit(cache=True)
@@ -594,7 +600,7 @@ def count_cycle_updates(p, s0, drive, temps, strain_driven):
     tan = np.empty(NT)
     errors = 0
     for k in range(drive.shape[0]):
-        st = material_update(p, s, drive[k], temps[k], out, tan, strain_driven)
+        st = material_update(p, s, drive[k], temps[k], out, tan, strain_driven, np.int64(ANY))
         if st < 0:
             errors += 1
         else:

@@ -252,7 +252,7 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
     for _ in range(80):
         out[W_NEWTON] += 1.0
         eps, deps, sig_eq, dsig_eq = kinematics(q, delta, xp, vp, ap, dt)
-        st = K.material_update(p, s, eps, temp, mat, tan, True, allowed)
+        st = K.material_update(p, s, eps, temp, mat, tan, np.bool_(True), allowed)
         if st < 0:
             return st
         sig = mat[K.S_SIG]
