@@ -374,6 +374,43 @@ def test_air_properties_against_tables():
         assert nu == pytest.approx(nu_ref, rel=0.02)
 
 
+def test_forced_convection_is_the_churchill_bernstein_correlation():
+    """Nu_D = 0.3 + 0.62 Re^1/2 Pr^1/3 / [1 + (0.4/Pr)^2/3]^1/4 [1 + (Re/282000)^5/8]^4/5
+    (Churchill & Bernstein 1977; Incropera Eq. 7.54) with the air's properties at the film
+    temperature and Pr = 0.71: h = Nu k / D for the rig's fans on the study's wires."""
+    from smasense.thermal import air_properties, h_forced_cylinder
+
+    pr = 0.71
+    for speed, diameter, wire, ambient in ((0.8, 125e-6, 330.0, 297.0),
+                                           (2.5, 150e-6, 360.0, 295.0),
+                                           (6.0, 250e-6, 400.0, 300.0)):
+        k, nu = air_properties(0.5 * (wire + ambient))
+        re = speed * diameter / nu
+        nusselt = 0.3 + 0.62 * re**0.5 * pr ** (1 / 3) / (1 + (0.4 / pr) ** (2 / 3)) ** 0.25 \
+            * (1 + (re / 282000) ** (5 / 8)) ** (4 / 5)
+        assert h_forced_cylinder(speed, diameter, wire, ambient) == pytest.approx(
+            nusselt * k / diameter, rel=1e-12)
+
+
+def test_mixed_convection_slope_against_finite_differences():
+    """h = (h_nat³ + h_forced³)^1/3 (Nu³ = Nu_nat³ + Nu_forced³) and its dh/dT with h_forced
+    held: central differences of h(T) through h_nat(T) = h0 + h1 (T - T_off)²; the heat
+    balance's Newton iteration uses the slope."""
+    from smasense.thermal import h_mixed, h_natural
+
+    for temp, h_forced in ((300.0, 150.0), (340.0, 400.0), (380.0, 60.0)):
+        h_nat, dh_nat = h_natural(160.0, 0.02, temp, 273.15)
+        total, dh = h_mixed(h_nat, dh_nat, h_forced)
+        assert total**3 == pytest.approx(h_nat**3 + h_forced**3, rel=1e-12)
+        step = 1e-3
+
+        def h_at(t, h_forced=h_forced):
+            return h_mixed(*h_natural(160.0, 0.02, t, 273.15), h_forced)[0]
+
+        assert dh == pytest.approx((h_at(temp + step) - h_at(temp - step)) / (2 * step),
+                                   rel=1e-6)
+
+
 def test_the_laser_reads_the_displacement_through_its_gain():
     """Eq. 3.50: δ = 25 mm/V (V_out - V_i): the laser voltage of a simulated run, converted
     back with the datasheet gain, is the true δ within the channel's noise and quantisation

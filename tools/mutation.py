@@ -57,6 +57,9 @@ GROUPS = {
                   "tests/test_audits.py::test_latent_heat_of_the_reverse_transformation_from_first_principles",
                   "tests/test_audits.py::test_newmark_is_the_average_acceleration_rule",
                   "tests/test_audits.py::test_air_properties_against_tables",
+                  "tests/test_audits.py::"
+                  "test_forced_convection_is_the_churchill_bernstein_correlation",
+                  "tests/test_audits.py::test_mixed_convection_slope_against_finite_differences",
                   "tests/test_audits.py::test_the_laser_reads_the_displacement_through_its_gain"],
     },
     "estimators": {
