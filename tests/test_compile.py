@@ -3,9 +3,9 @@
 numba compiles a function once per argument-type signature, and a literal argument (``True``,
 a module constant) or a read-only array is a type of its own: one such call site compiled
 the whole actuator model a second time, and the first ``smasense demo`` took 136 s instead
-of about 60. The test compiles, in a fresh cache, what the demo runs -- the material paths,
-a simulation, the EKF, UKF-h and PF-h on one and two threads -- and lists every kernel that
-was compiled more than once.
+of about 60. The test compiles, in a fresh cache, what the demo runs -- the warm-up of
+``smasense compile``: the material paths, a simulation, the EKF, UKF-h and PF-h on one and
+two threads -- and lists every kernel that was compiled more than once.
 """
 
 from __future__ import annotations
@@ -18,21 +18,10 @@ import textwrap
 
 FLOW = textwrap.dedent("""
     import importlib, json, pkgutil
-    import numpy as np
     import smasense
-    from smasense.material import Material, run_strain_path, run_stress_path
-    from smasense.experiments import RunData, case_scenario, run_scenario
-    from smasense.estimators import FilterModel, make_estimator
+    from smasense.warmup import compile_kernels
 
-    m = Material.from_preset("wire-table4.3")
-    run_strain_path(m, [0.0, 0.05, 0.0], 340.0, steps_per_segment=50)
-    run_stress_path(m, [150e6, 150e6, 150e6], [300.0, 380.0, 300.0], steps_per_segment=50)
-    full = run_scenario(case_scenario("PH-L-V-medium"))
-    run = RunData(full.frame.iloc[:400].reset_index(drop=True), full.meta)
-    model = FilterModel.from_rig(run.rig)
-    for name, kw in [("ekf", {}), ("ukf-h", {}), ("pf-h", {"particles": 20, "threads": 1}),
-                     ("pf-h", {"particles": 200, "threads": 2})]:
-        make_estimator(name, model, seed=1, **kw).run(run)
+    compile_kernels()
     twice = {}
     for info in pkgutil.walk_packages(smasense.__path__, "smasense."):
         try:
@@ -55,3 +44,13 @@ def test_every_kernel_is_compiled_once(tmp_path):
     twice = json.loads(proc.stdout.strip().splitlines()[-1])
     assert twice == {}, "compiled more than once (a literal or read-only argument?): " + \
         "; ".join(f"{k}: {v}" for k, v in twice.items())
+
+
+def test_the_compile_command_reports_the_kernels_ready():
+    from click.testing import CliRunner
+
+    from smasense.cli import cli
+
+    result = CliRunner().invoke(cli, ["compile"])
+    assert result.exit_code == 0, result.output
+    assert "kernels ready in" in result.output

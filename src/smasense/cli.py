@@ -139,9 +139,31 @@ def _kernels_cached() -> bool:
 def cli(ctx) -> None:
     """Model and self-sense shape-memory-alloy wire actuators."""
     if (ctx.invoked_subcommand in COMPILING and sys.stderr.isatty()
-            and not _kernels_cached()):  # (a pipe or a log gets only the output)
+            and not _kernels_cached() and not {"-h", "--help"} & set(sys.argv)):
+        # (a pipe or a log gets only the output)
         click.echo("smasense: first run: compiling the numba kernels once (about a minute on "
                    "2 cores); every later run uses the cache", err=True)
+        if ctx.invoked_subcommand == "demo":  # nothing to check first: the bar by group
+            _compile_with_bar()
+
+
+def _compile_with_bar() -> None:
+    from .progress import epoch_bar
+    from .warmup import STAGES, compile_kernels
+
+    with epoch_bar(len(STAGES), "compiling the numba kernels") as bar:
+        compile_kernels(lambda done, label: bar.update(done, label))
+
+
+@cli.command("compile")
+def compile_cmd() -> None:
+    """Compile the numba kernels now (once per install; later runs load the cache)."""
+    import time
+
+    t0 = time.perf_counter()
+    _compile_with_bar()
+    click.echo(f"kernels ready in {time.perf_counter() - t0:.1f} s (compiled where the cache "
+               "lacked them, cached for every later run)")
 
 
 # -- params -----------------------------------------------------------------------------
