@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from smasense.estimators import FilterModel, estimator_names, make_estimator
+from smasense.estimators import FilterModel, estimator_names, estimator_spec, make_estimator
 from smasense.estimators.gaussian import ukf_filter
 from smasense.estimators.kalman import IS, IT, propagate_points, resistance_points
 from smasense.estimators.particle import CoolingPrior, cooling_walk
@@ -360,6 +360,23 @@ def test_no_estimator_sees_truth_or_sensors(heating_run, name):
     for other in (RunData(poisoned, meta), RunData(removed, meta)):
         got = estimate(other)
         assert got.equals(clean)
+
+
+@pytest.mark.parametrize("name", [n for n in estimator_names()
+                                  if not estimator_spec(n).model_file])
+def test_every_filter_starts_at_the_known_initial_state(heating_run, name):
+    """The first row of every model-based estimator is the known initial state of the
+    actuator (Algorithm 1: δ_0 = 0, T_i, σ_i), at the run's first time, within what its
+    initial spread allows (particles: 1e-6 of T and σ); a wrong initial state (the Brinson
+    EKF's δ set to 1 m, a mutant that survived) starts the run off by its whole stroke."""
+    run = RunData(heating_run.frame.iloc[:40].copy(), heating_run.meta)
+    model = FilterModel.from_rig(run.rig)
+    first = make_estimator(name, model, particles=40, seed=2).run(run).frame.iloc[0]
+    s0 = model.initial_state
+    assert first.time_s == run.frame.time_s.iloc[0]
+    assert abs(first.delta_m - s0[W.W_X]) < 1e-6, first.delta_m
+    assert first.temperature_K == pytest.approx(s0[K.S_T], abs=0.1)
+    assert first.stress_Pa == pytest.approx(s0[K.S_SIG], rel=1e-3)
 
 
 def test_air_properties_against_tables():
