@@ -171,6 +171,9 @@ def test_particle_filter_recovers_from_an_impossible_measurement(natural_run):
     # a resistance no particle can produce, with sane divider channels: every weight is 0
     est = pf.step(0.9, 1e170, v_t=1.0, v_r=0.1)
     assert est.recovered and np.isfinite(est.output) and np.isfinite(est.temperature_K)
+    # recorded at a finite floor far below any real sample's log-likelihood (D20), so that
+    # a run's total still says the model could not explain it
+    assert est.loglik <= -1e5
     est = pf.step(0.9, float(natural_run.frame.r_sma_ohm[2]))
     assert not est.recovered and np.isfinite(est.loglik)
     assert pf.recoveries == 1
