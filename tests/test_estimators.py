@@ -155,6 +155,17 @@ def test_online_equals_batch_and_seed_determinism(natural_run):
     assert np.allclose([e.output for e in online], a.delta_m, rtol=0, atol=0)
 
 
+def test_an_estimate_reports_the_seconds_it_took(natural_run):
+    """``EstimateResult.seconds`` (the tables' compute time and real-time factor) is the
+    time the run took: positive and within the caller's own clock around it."""
+    import time
+
+    est = make_estimator("ekf", FilterModel.from_rig(natural_run.rig))
+    t0 = time.perf_counter()
+    result = est.run(natural_run)
+    assert 0.0 < result.seconds <= time.perf_counter() - t0
+
+
 def test_online_memory_does_not_grow(natural_run):
     model = FilterModel.from_rig(natural_run.rig)
     pf = make_estimator("pf-h", model, particles=100, seed=1)

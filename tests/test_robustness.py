@@ -142,6 +142,22 @@ def test_pf_h_wire_learns_a_wires_resistivity_ratio():
     assert ka == pytest.approx(1.06 / 1.025, abs=0.012)  # the ratio to the calibrated M
 
 
+def test_pf_h_wire_keeps_its_shift_prior_inside_its_bounds():
+    """The particles' shift of the transformation temperatures starts from its prior (std
+    p0_shift_K = 3 K) and walks, reflected at ±TS_BOUND_K (D28): on a wire whose own shift
+    is 0, after a heating and cooling, the posterior sits within the prior's few kelvin of it,
+    inside the bounds and still spread (a walk clamped to one bound puts every particle at
+    +15 K)."""
+    from smasense.estimators.particle import PP_TS, TS_BOUND_K
+
+    run = run_scenario(replace(case_scenario("PH-L-natural"), duration_s=60.0))
+    wire = make_estimator("pf-h-wire", FilterModel.from_rig(run.rig), particles=200, seed=1)
+    wire.run(run)
+    shift = wire.pars[:, PP_TS]
+    assert np.all(np.abs(shift) <= TS_BOUND_K)
+    assert abs(float(wire._weights() @ shift)) < 5.0 and np.std(shift) > 0.01
+
+
 # `smasense reproduce robustness --quick --workers 1` (2 wires of `tolerance`, seed 0, 200
 # particles): the RMS in % of δ_max of the estimators whose result is not a matter of which
 # mode 200 particles fall into (pf and pf-h-wire need their 1000: docs/robustness.md)
