@@ -65,3 +65,15 @@ def test_the_kernels_cache_is_found_once_compiled(short_forced_run):
 
     make_estimator("ekf", FilterModel.from_rig(short_forced_run.rig)).run(short_forced_run)
     assert _kernels_cached()
+
+
+def test_an_empty_numba_cache_dir_means_a_first_run(monkeypatch, tmp_path):
+    """With NUMBA_CACHE_DIR set numba caches there alone: an empty one is a first run,
+    whatever the package's own folder holds (the notice and the bar then show)."""
+    from smasense.cli import _kernels_cached
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert not _kernels_cached()
+    (tmp_path / "systems_x").mkdir()
+    (tmp_path / "systems_x" / "coupled.system_step-391.py311.nbi").write_bytes(b"")
+    assert _kernels_cached()

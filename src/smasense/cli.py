@@ -122,15 +122,15 @@ COMPILING = {"demo", "simulate", "estimate", "material", "calibrate", "calibrate
 
 
 def _kernels_cached() -> bool:
-    """Whether numba's cache of the actuator kernels exists (next to the package's sources,
-    or numba's user-wide cache when they are read-only)."""
+    """Whether numba's cache of the actuator kernels exists: in ``NUMBA_CACHE_DIR`` when it
+    is set (numba then caches there alone), else next to the package's sources."""
     from importlib import resources
 
-    folder = Path(str(resources.files("smasense.systems"))) / "__pycache__"
-    if any(folder.glob("coupled.*.nbi")):
-        return True
     cache_dir = os.environ.get("NUMBA_CACHE_DIR")
-    return bool(cache_dir) and any(Path(cache_dir).rglob("coupled.*.nbi"))
+    if cache_dir:  # numba then caches there alone
+        return any(Path(cache_dir).rglob("coupled.*.nbi"))
+    folder = Path(str(resources.files("smasense.systems"))) / "__pycache__"
+    return any(folder.glob("coupled.*.nbi"))
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
