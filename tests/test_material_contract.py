@@ -224,3 +224,21 @@ def test_yield_ratio_in_closed_form_for_each_kind():
         assert lin == pytest.approx((1 - xi) / (1 - xi_r), rel=1e-14)
         assert ex == pytest.approx(math.expm1(gamma * (1 - xi)) / math.expm1(gamma * (1 - xi_r)),
                                    rel=1e-14)
+
+
+def test_the_original_model_defaults_to_polynomial_hardening():
+    """Boyd-Lagoudas as published (Ch. 2): polynomial hardening and a constant threshold
+    when no hardening is asked for, whatever form the preset's own model uses."""
+    from smasense.material import Material
+
+    c = Material.from_preset("wire-table4.3", model="boyd-lagoudas").constants
+    assert (c.hardening, c.yield_function) == ("polynomial", "constant")
+
+
+def test_a_path_of_one_step_per_segment():
+    """steps_per_segment = 1 is a valid path: one update per turning point."""
+    from smasense.material import Material, run_strain_path
+
+    path = run_strain_path(Material.from_preset("wire-table4.3"), [0.0, 0.01, 0.0], 300.0,
+                           steps_per_segment=1)
+    assert len(path.states) == 3
