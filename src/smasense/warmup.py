@@ -10,6 +10,7 @@ terminal when the cache is missing) instead of a silent minute.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 
@@ -21,17 +22,14 @@ def _material() -> None:
     run_stress_path(m, [150e6, 150e6, 150e6], [300.0, 380.0, 300.0], steps_per_segment=20)
 
 
-_RUN: list = []  # the short run the estimator groups share
-
-
+@functools.cache
 def _short_run():
-    if not _RUN:
-        from .experiments import RunData, case_scenario, run_scenario
+    """The short run the estimator groups share."""
+    from .experiments import RunData, case_scenario, run_scenario
 
-        full = run_scenario(case_scenario("PH-L-V-medium"))
-        # through the first heating and the fan: every branch of the models is reached
-        _RUN.append(RunData(full.frame.iloc[:400].reset_index(drop=True), full.meta))
-    return _RUN[0]
+    full = run_scenario(case_scenario("PH-L-V-medium"))
+    # through the first heating and the fan: every branch of the models is reached
+    return RunData(full.frame.iloc[:400].reset_index(drop=True), full.meta)
 
 
 def _estimate(name: str, **kw) -> None:
