@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from smasense.control import control_scenario, reference, run_control
-from smasense.control.loop import KI, KP, PI, V_MAX, V_MIN, Feedforward
+from smasense.control.loop import KI, KP, PI, V_MAX, V_MIN, Feedforward, Setpoint
 from smasense.control.references import STROKE
 from smasense.estimators import FilterModel
 from smasense.experiments.simulate import rig_metadata
@@ -40,11 +40,25 @@ def test_pi_saturates_without_winding_up():
     assert u < V_MAX and u >= V_MIN
 
 
+def test_the_setpoint_previews_steps_and_holds_the_branch_of_the_last_one():
+    ref = reference("staircase", "v-wire")  # ... 6 -> 8 at 65 s, 8 -> 4 at 80 s, 4 -> 0 at 95 s
+    sp = Setpoint(ref, lead_rise=0.1, lead_fall=0.3)
+    seen = {t: sp(t) for t in np.arange(0.01, 110.0, 0.02).round(2)}
+    assert seen[64.87] == (0.006, True) and seen[64.91] == (0.008, True)  # the rise 0.1 s early
+    assert seen[79.69][0] == 0.008 and seen[79.71] == (0.004, False)  # the fall 0.3 s early
+    # after the fall the level is held on the cooling branch, until the next rise
+    assert not any(seen[t][1] for t in seen if 79.71 <= t < 110.0)
+    assert all(seen[t][1] for t in seen if 20.0 <= t < 79.69)
+    plain = Setpoint(ref)
+    assert [plain(t)[0] for t in (79.99, 80.01)] == [0.008, 0.004]
+
+
 def test_the_laser_loop_tracks_and_open_loop_does_not(nominal):
     ref = reference("staircase", "v-wire")
     laser = run_control(nominal, ref, "laser").metrics
     open_loop = run_control(nominal, ref, "open-loop").metrics
-    assert laser["rms_mm"] < 0.35  # docs/control.md: 0.29 mm, step transients included
+    # docs/control.md: 0.174 mm, step transients included (0.29 without the preview)
+    assert laser["rms_mm"] < 0.25
     assert open_loop["rms_mm"] > 3 * laser["rms_mm"]
 
 
@@ -74,6 +88,8 @@ def test_cli_control_writes_a_run_that_plot_draws(tmp_path, capsys):
     (["--controller", "lqr"], "valid: pi, mpc"),
     (["--feedback", "lstm"], "--model"),
     (["--wire", "X7"], "W01"),
+    (["--lead-fall", "-1"], "--lead-fall: -1: must be within 0-5 s"),
+    (["--lead-rise", "nan"], "--lead-rise: nan"),
 ])
 def test_cli_control_refuses_in_one_line(tmp_path, capsys, args, expect):
     from smasense.cli import main
@@ -90,18 +106,20 @@ def test_reproduce_control_quick(tmp_path):
     rep = reproduce_control(tmp_path, quick=True, workers=1)
     groups = rep.tables["groups"].set_index("feedback")
     assert set(groups.index) == {"laser", "pf-h", "open-loop"} and (groups.wires == 2).all()
-    assert groups.loc["laser", "rms_mm_mean"] < 0.35
+    assert groups.loc["laser", "rms_mm_mean"] < 0.25
     assert groups.loc["open-loop", "rms_mm_mean"] > 3 * groups.loc["laser", "rms_mm_mean"]
     assert (tmp_path / "table_control.md").is_file()
     assert (tmp_path / "control_staircase.png").stat().st_size > 10_000
 
 
 def test_mpc_tracks_on_the_filter_model(nominal):
-    """The predictive controller on the laser: within the supply's range, far better than
-    open loop (docs/control.md: 0.48 mm against the PI's 0.29 mm on this wire)."""
+    """The predictive controller on the laser (its shadow): within the supply's range, better
+    than open loop (docs/control.md: 0.48 mm against the PI's 0.17 mm on this wire)."""
     ref = reference("staircase", "v-wire")
     mpc = run_control(nominal, ref, "laser", "mpc")
     u = mpc.run.frame.command_V
     assert u.between(V_MIN, V_MAX).all() and mpc.metrics["controller"] == "mpc"
     assert mpc.metrics["rms_mm"] < 0.6
-    assert mpc.metrics["rms_mm"] < 0.3 * run_control(nominal, ref, "open-loop").metrics["rms_mm"]
+    # open loop 1.29 mm on this wire (the nominal preset's feedforward alone)
+    assert mpc.metrics["rms_mm"] < 0.5 * run_control(nominal, ref, "open-loop").metrics["rms_mm"]
+

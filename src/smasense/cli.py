@@ -649,6 +649,11 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
 @click.option("--controller", default="pi", show_default=True,
               help="pi (PI with a model feedforward) | mpc (short-horizon predictive, on the "
                    "filter's model)")
+@click.option("--lead-rise", "lead_rise_s", type=float, default=None, metavar="S",
+              help="The PI's preview of a rising step [s] (default 0.1).")
+@click.option("--lead-fall", "lead_fall_s", type=float, default=None, metavar="S",
+              help="The PI's preview of a falling step [s] (default 0.2; a wire cools "
+                   "slower than it heats).")
 @click.option("--system", default="v-wire", show_default=True,
               help="The default scenario's system (v-wire | manipulator).")
 @click.option("--wire", default=None, metavar="Wnn",
@@ -664,8 +669,8 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="The closed-loop run (.csv or .parquet): smasense plot draws it.")
 @click.option("--json", "as_json", is_flag=True, help="Print the tracking metrics as JSON.")
-def control(scenario, reference_name, feedback, controller, system, wire, preset_name,
-            particles, seed, model_file, out, as_json) -> None:
+def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fall_s, system,
+            wire, preset_name, particles, seed, model_file, out, as_json) -> None:
     """Close the loop on the virtual rig: track a reference with the supply voltage, on the
     laser, on an estimator's output (sensorless), or open loop."""
     from .control import control_scenario, reference, run_control
@@ -679,6 +684,13 @@ def control(scenario, reference_name, feedback, controller, system, wire, preset
     _at_least(("--particles", particles, 2), ("--seed", seed, 0))
     check_particles(particles)
     check_choices(feedback, controller)
+    from .control.loop import LEAD_FALL_S, LEAD_RISE_S
+
+    lead = (LEAD_RISE_S if lead_rise_s is None else lead_rise_s,
+            LEAD_FALL_S if lead_fall_s is None else lead_fall_s)
+    for flag, value in zip(("--lead-rise", "--lead-fall"), lead, strict=True):
+        if not (math.isfinite(value) and 0.0 <= value <= 5.0):
+            raise InputError(flag, f"{value:g}", "must be within 0-5 s")
     if feedback == "lstm" and model_file is None:
         raise InputError("--model", None, "--feedback lstm needs --model MODEL.pt "
                          "(smasense train-lstm)")
@@ -695,7 +707,7 @@ def control(scenario, reference_name, feedback, controller, system, wire, preset
 
         preset = load_preset(preset_name)
     result = run_control(sc, ref, feedback, controller, particles=particles, seed=seed,
-                         preset=preset, model_file=model_file,
+                         preset=preset, model_file=model_file, preview=lead,
                          command="smasense " + " ".join(sys.argv[1:]))
     write_run(result.run, out)
     m = result.metrics

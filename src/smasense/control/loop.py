@@ -39,6 +39,7 @@ V_REST = 1.0  # the study's rest level
 # PI gains on the error in units of the full stroke (8 mm, 24°), tuned once on the laser
 # loop of the nominal wire (docs/control.md): V per stroke, V per stroke-second
 KP, KI = 100.0, 50.0
+LEAD_RISE_S, LEAD_FALL_S = 0.1, 0.2  # the PI's preview of a staircase's steps [s] (D33)
 FEEDBACKS = ("laser", "pf-h", "ekf", "ekf-h", "pf-h-wire", "lstm", "open-loop")
 CONTROLLERS = ("pi", "mpc")
 GUSTS_S = (45.0, 85.0)  # two fan gusts of 3 s at medium, in the middle of two steps
@@ -97,6 +98,29 @@ class Feedforward:
         if target <= branch[0]:
             return float(self.levels[0])
         return float(np.interp(target, branch, self.levels))
+
+
+class Setpoint:
+    """What the PI tracks: the reference with its steps previewed (a fall ``lead_fall``
+    seconds early, a rise ``lead_rise`` early: a wire cools slower than it heats), and the
+    feedforward's branch -- of a staircase, the direction of its last step, held until the
+    next one (after a fall the level is held on the cooling branch); of a continuous
+    reference, whether it rises over the next second."""
+
+    def __init__(self, ref: Reference, lead_rise: float = 0.0, lead_fall: float = 0.0):
+        self.ref, self.lead_rise, self.lead_fall = ref, lead_rise, lead_fall
+        self.held, self.rising = float(ref(0.0)), True
+
+    def __call__(self, t: float) -> tuple[float, bool]:
+        ref = self.ref
+        now = float(ref(t))
+        fall, rise = float(ref(t + self.lead_fall)), float(ref(t + self.lead_rise))
+        target = fall if fall < now else (rise if rise > now else now)
+        if ref.kind != "steps":
+            self.rising = float(ref(t + 1.0)) >= target
+        elif target != self.held:
+            self.rising, self.held = target > self.held, target
+        return target, self.rising
 
 
 @dataclass
@@ -189,7 +213,8 @@ def _sensor_sd(system: str, rig) -> float:
 def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                 controller: str = "pi", particles: int = 1000, seed: int = 1,
                 preset=None, model_file=None, threads: int | None = 1,
-                command: str = "", gains: tuple[float, float] | None = None) -> ControlResult:
+                command: str = "", gains: tuple[float, float] | None = None,
+                preview: tuple[float, float] | None = None) -> ControlResult:
     """Close the loop over the reference; ``preset``: the filter's and the feedforward's
     model (default: the scenario's nominal preset, never the truth's)."""
     check_choices(feedback, controller)
@@ -220,6 +245,8 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                                      "true_T", "true_sigma", "true_xi", "true_h", "true_r",
                                      "power", "air", "fan", "compute_s")}
     u = V_REST
+    lead = preview or (LEAD_RISE_S, LEAD_FALL_S)
+    setpoint = Setpoint(ref, *lead)
     last = None
     filled = 0
     cols["feedback"][:] = math.nan
@@ -244,9 +271,7 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                 last = e.output - x0
                 cols["feedback"][filled] = last
                 filled += 1
-        r_next = float(ref(t + dt))
-        rising = r_next >= float(ref(t)) if ref.kind == "steps" else (
-            float(ref(t + 1.0)) >= r_next)
+        r_next, rising = setpoint(t + dt)
         y = None if feedback == "open-loop" else last
         if mpc is not None and k > 0:
             mpc.advance(u)
@@ -269,7 +294,7 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
             cols[c][k] = v
         u = u_next
     return _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt,
-                   command, particles, (kp, ki))
+                   command, particles, (kp, ki), lead)
 
 
 def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
@@ -296,7 +321,7 @@ def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
 
 
 def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, command,
-            particles, gains) -> ControlResult:
+            particles, gains, lead) -> ControlResult:
     kp, ki = gains
     spec = system_spec(scenario.system)
     coord = spec.coordinate
@@ -342,6 +367,7 @@ def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, 
                       "truth_overrides": dict(scenario.truth_overrides),
                       "wire": scenario.wire},
             "control": {**metrics, "steps": steps, "kp": kp, "ki": ki,
+                        "lead_rise_s": lead[0], "lead_fall_s": lead[1],
                         "v_range": [V_MIN, V_MAX], "model_preset": model.preset_name},
             "provenance": {"smasense": __version__, "command": command}}
     return ControlResult(RunData(frame, meta), metrics, steps)
