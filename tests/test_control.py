@@ -123,3 +123,40 @@ def test_mpc_tracks_on_the_filter_model(nominal):
     # open loop 1.29 mm on this wire (the nominal preset's feedforward alone)
     assert mpc.metrics["rms_mm"] < 0.5 * run_control(nominal, ref, "open-loop").metrics["rms_mm"]
 
+
+def test_a_particle_filter_beliefs_are_its_weighted_particles_and_leave_its_stream(nominal):
+    """The MPC's members (docs/control.md, D33): particles by systematic positions on the
+    weights, without a random draw -- the filter's estimates are those of a filter never
+    asked -- each with its own h scale."""
+    from smasense.estimators import make_estimator
+    from smasense.experiments import run_scenario
+
+    run = run_scenario(nominal)
+    model = FilterModel.from_rig(run.rig)
+    f = run.frame.iloc[:1000]
+    plain = make_estimator("pf-h", model, particles=100, seed=3)
+    asked = make_estimator("pf-h", model, particles=100, seed=3)
+    for v, r in zip(f.v_sma_V, f.r_sma_ohm, strict=True):
+        a = plain.step(v, r)
+        members = asked.beliefs(5)
+        b = asked.step(v, r)
+        assert (a.output, a.output_std) == (b.output, b.output_std)
+    assert len(members) == 5
+    asked.logw[:] = -np.inf
+    asked.logw[17] = 0.0  # one particle holds all the weight: every member is it
+    for p_i, state, c in asked.beliefs(3):
+        np.testing.assert_array_equal(state, asked.states[17])
+        assert c == asked.pars[17, 0] * asked.pars[17, 3]
+        assert p_i.flags.writeable and p_i.shape == model.p.shape
+
+
+def test_mpc_on_the_estimators_state_tracks(nominal):
+    """The predictive controller on the EKF's posterior (its mean's state is the prediction's
+    start, corrected by the measurements each sample): better than open loop
+    (docs/control.md: 0.54 mm on this wire)."""
+    ref = reference("staircase", "v-wire")
+    mpc = run_control(nominal, ref, "ekf", "mpc")
+    assert mpc.run.frame.command_V.between(V_MIN, V_MAX).all()
+    assert mpc.metrics["rms_mm"] < 0.6
+    # open loop 1.29 mm on this wire (the nominal preset's feedforward alone)
+    assert mpc.metrics["rms_mm"] < 0.5 * run_control(nominal, ref, "open-loop").metrics["rms_mm"]

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..errors import InputError, ReturnMappingError
+from ..errors import InputError
 from ..estimators import FilterModel, make_estimator
 from ..estimators.live import LiveSession
 from ..experiments import RunData, case_scenario
@@ -146,15 +146,21 @@ class PI:
 
 
 class MPC:
-    """A short-horizon model predictive controller on the filter's model: a shadow of the
+    """A short-horizon model predictive controller on the filter's model.
+
+    Each sample it picks the supply, held over the horizon, that minimises the squared
+    predicted error to the coming reference (previewed) plus a move penalty, searched on a
+    1 V grid, then 0.2 V and 0.05 V around the best (the cost is not convex in u:
+    hysteresis). The prediction starts from the estimator's posterior where there is one
+    (``Estimator.beliefs``: a few particles of PF-h by systematic positions, each with its
+    own h scale and model form; the EKF's mean), so it is corrected by the measurements
+    each sample (D33). Without one (the laser, open loop) it starts from a shadow of the
     actuator driven by the applied supply, its output corrected by a filtered output
-    disturbance d (the feedback minus the shadow's output: offset-free tracking of a wire
-    that is not the model); each sample, the supply held over the horizon that minimises the
-    squared predicted error to the coming reference plus a move penalty, searched on a 1 V
-    grid, then 0.2 V and 0.05 V around the best (the cost is not convex in u: hysteresis)."""
+    disturbance d (the feedback minus the shadow's output)."""
 
     def __init__(self, model: FilterModel, ref: Reference, stroke: float,
-                 horizon_s: float = 1.5, move_weight: float = 0.05, gain: float = 0.3):
+                 horizon_s: float = 1.5, move_weight: float = 0.05, gain: float = 0.3,
+                 estimator=None, members: int = 4):
         self.act = model.actuator
         self.dt = model.dt
         self.ref = ref
@@ -162,36 +168,63 @@ class MPC:
         self.horizon = max(1, int(round(horizon_s / self.dt)))
         self.move_weight = move_weight
         self.gain = gain
+        self.estimator = estimator
+        self.members = int(members)
         self.state = np.array(self.act.initial_state)
         self.x0 = float(self.state[W.W_X])
         self.d = 0.0
+        self.level = self.x0
         self.u_prev = V_REST
+        self._air = np.zeros(self.horizon)
+        self._mode = np.int64(W.INPUT_TOTAL)
 
     def advance(self, u: float) -> None:
         """The shadow through the sample just applied."""
-        self.state = self.act.simulate(np.array([u]), self.dt, initial_state=self.state,
-                                       mode=W.INPUT_TOTAL)[-1]
+        if self.estimator is None:
+            self.state = self.act.simulate(np.array([u]), self.dt, initial_state=self.state,
+                                           mode=W.INPUT_TOTAL)[-1]
 
-    def _cost(self, u: float, target: np.ndarray) -> float:
-        try:
-            states = self.act.simulate(np.full(self.horizon, u), self.dt,
-                                       initial_state=self.state, mode=W.INPUT_TOTAL)
-        except ReturnMappingError:
+    def _predict(self, u: float, members) -> np.ndarray | None:
+        """The predicted outputs over the horizon at supply u, one row per member."""
+        volts = np.full(self.horizon, u)
+        # the estimator's model is calibrated on the run's rest (its resistance), the shadow's not
+        q = self.estimator.model.q if self.estimator is not None else self.act.q
+        rows = []
+        for p_i, s, c in members:
+            states, status, _ = W.simulate_system(p_i, q, s, volts, self._air,
+                                                  np.full(self.horizon, c), self.dt,
+                                                  self._mode)
+            if status < 0:
+                return None
+            rows.append(states[1:, W.W_X] - s[W.W_X])
+        # each member's predicted motion from the posterior mean's output: the members'
+        # own offsets from the mean are sampling noise of a few particles (D33)
+        return np.array(rows) + self.level - self.x0 + self.d
+
+    def _cost(self, u: float, target: np.ndarray, members) -> float:
+        pred = self._predict(u, members)
+        if pred is None:
             return math.inf
-        pred = states[1:, W.W_X] - self.x0 + self.d
         e = (pred - target) / self.stroke
         return float(np.mean(e * e)) + self.move_weight * ((u - self.u_prev) / V_MAX) ** 2
 
     def update(self, t: float, y: float | None) -> float:
-        if y is not None:
-            self.d += self.gain * (y - (self.state[W.W_X] - self.x0) - self.d)
+        members = (self.estimator.beliefs(self.members) if self.estimator is not None
+                   else None)
+        if members is None:
+            if y is not None:
+                self.d += self.gain * (y - (self.state[W.W_X] - self.x0) - self.d)
+            members = [(self.act.p, self.state, math.nan)]
+            self.level = float(self.state[W.W_X])
+        else:
+            self.level = (self.x0 if y is None else y + self.x0)
         target = self.ref(t + self.dt * np.arange(1, self.horizon + 1))
         coarse = np.arange(1.0, V_MAX + 1e-9, 1.0)
-        costs = [self._cost(u, target) for u in coarse]
+        costs = [self._cost(u, target, members) for u in coarse]
         best = float(coarse[int(np.argmin(costs))])
         for step in (0.2, 0.05):  # then 0.2 V and 0.05 V around the best
             fine = np.clip(best + step * np.arange(-4, 5), V_MIN, V_MAX)
-            costs = [self._cost(u, target) for u in fine]
+            costs = [self._cost(u, target, members) for u in fine]
             best = float(fine[int(np.argmin(costs))])
         self.u_prev = best
         return best
@@ -235,7 +268,10 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
     stroke = STROKE[spec.name]
     kp, ki = gains or (KP, KI)
     pi = PI(stroke, ff, dt, kp, ki)
-    mpc = MPC(model, ref, stroke) if controller == "mpc" else None
+    mpc = None
+    if controller == "mpc":
+        has_state = session is not None and session.estimator.beliefs(1) is not None
+        mpc = MPC(model, ref, stroke, estimator=session.estimator if has_state else None)
     rng = np.random.default_rng(scenario.seed)
     sensor_sd = _sensor_sd(spec.name, scenario.rig)
     state = np.array(truth.initial_state)

@@ -140,6 +140,13 @@ class Estimator(ABC):
     def _current(self) -> StepEstimate:
         """The estimate at the current time."""
 
+    def beliefs(self, members: int) -> list[tuple[np.ndarray, np.ndarray, float]] | None:
+        """Representative states of the current posterior, for a controller that predicts
+        with the model (``control.MPC``): ``members`` tuples of (the packed material
+        parameters of that member's model, its full system state, its h scale c or NaN).
+        None where the estimator holds no model state (a signal model, the LSTM)."""
+        return None
+
     def current(self) -> StepEstimate:
         """The estimate at the current time (before any step: the initial state)."""
         self._ensure_ready()

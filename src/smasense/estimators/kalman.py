@@ -131,6 +131,12 @@ class _GaussianEstimator(Estimator):
     def _current(self) -> StepEstimate:
         return self._estimate()
 
+    def beliefs(self, members: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """The mean's full state (one member: a Gaussian filter's mean is its estimate)."""
+        self._ensure_ready()
+        c = float(self.x[self.ic]) if self.ic >= 0 else math.nan
+        return [(np.array(self.model.p), np.array(self.s), c)]
+
 
 class EKF(_GaussianEstimator):
     """Extended Kalman filter with forward-difference Jacobians (3.47), (3.49)."""

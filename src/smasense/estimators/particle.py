@@ -575,6 +575,29 @@ class ParticleFilter(Estimator):
     def _current(self) -> StepEstimate:
         return self._estimate()
 
+    def beliefs(self, members: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """``members`` particles picked by systematic positions (i + 1/2)/members on the
+        weights' CDF: no random draw, so the filter's stream is untouched; each with its
+        own model form (ΔC_v of Θ, transformation-temperature shift) and h scale, as
+        ``propagate_block`` steps it."""
+        self._ensure_ready()
+        cdf = np.cumsum(self._weights())
+        picks = np.minimum(np.searchsorted(cdf, (np.arange(members) + 0.5) / members * cdf[-1]),
+                           self.n_particles - 1)
+        fwd_u0, rev_u0 = K.P_FWD + K.B_RDU0, K.P_REV + K.B_RDU0
+        out = []
+        for i in picks:
+            par = self.pars[i]
+            p_i = self._p.copy()
+            p_i[fwd_u0] += self._p[K.P_FWD + K.B_RDS0] * par[PP_TS]
+            p_i[rev_u0] += self._p[K.P_REV + K.B_RDS0] * par[PP_TS]
+            p_i[K.P_DCV] = par[PP_DCV]
+            c_n = float(par[PP_CN])
+            c = float(par[PP_C]) * c_n if self.estimates_h else (c_n if c_n != 1.0
+                                                                  else math.nan)
+            out.append((p_i, np.array(self.states[i]), c))
+        return out
+
     def _inject(self, w: np.ndarray) -> None:
         """Redraw a few particles from the companion EKF's posterior (fan off, c = 1);
         ``w``: the current normalised weights."""

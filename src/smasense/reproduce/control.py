@@ -11,24 +11,28 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..control.loop import KI, KP, LEAD_FALL_S, LEAD_RISE_S
 from ..plotting import plt, save_figure
 from ..progress import track
 from .common import Reproduction, write_table
 from .grid import PF_PARTICLES, default_workers
 
 WIRES = 20
-FEEDBACKS = (("laser", False), ("pf-h", True), ("pf-h", False), ("ekf", True),
-             ("open-loop", False))
+# (feedback, the wire's calibrated preset?, controller)
+FEEDBACKS = (("laser", False, "pi"), ("pf-h", True, "pi"), ("pf-h", False, "pi"),
+             ("ekf", True, "pi"), ("pf-h", True, "mpc"), ("open-loop", False, "pi"))
 QUICK = {"wires": 2, "particles": 200,
-         "feedbacks": (("laser", False), ("pf-h", False), ("open-loop", False))}
+         "feedbacks": (("laser", False, "pi"), ("pf-h", False, "pi"),
+                       ("open-loop", False, "pi"))}
 
 
-def _label(feedback: str, calibrated: bool) -> str:
-    return f"{feedback} (calibrated)" if calibrated else feedback
+def _label(feedback: str, calibrated: bool, controller: str = "pi") -> str:
+    name = f"{feedback} (calibrated)" if calibrated else feedback
+    return name if controller == "pi" else f"{name}, {controller}"
 
 
 def _one(task) -> dict:
-    out_dir, wire, feedback, calibrated, particles, quick = task
+    out_dir, wire, feedback, calibrated, controller, particles, quick = task
     from ..control import control_scenario, reference, run_control
     from ..parameters import load_preset
     from .robustness import wire_preset
@@ -40,10 +44,10 @@ def _one(task) -> dict:
             path = wire_preset(out_dir, "v-wire", wire, quick)
         preset = load_preset(path)
     sc = control_scenario(None, "v-wire", f"W{wire:02d}")
-    res = run_control(sc, reference("staircase", "v-wire"), feedback, particles=particles,
-                      preset=preset, threads=1)
+    res = run_control(sc, reference("staircase", "v-wire"), feedback, controller,
+                      particles=particles, preset=preset, threads=1)
     m = res.metrics
-    row = {"wire": f"W{wire:02d}", "feedback": _label(feedback, calibrated),
+    row = {"wire": f"W{wire:02d}", "feedback": _label(feedback, calibrated, controller),
            "rms_mm": m["rms_mm"], "max_mm": m["max_mm"], "energy_J": m["energy_J"],
            "overshoot_pct_max": m["overshoot_pct_max"],
            "settling_s_max": m["settling_s_max"],
@@ -67,15 +71,15 @@ def reproduce_control(out_dir: str | Path, quick: bool = False, workers: int | N
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
     feedbacks = QUICK["feedbacks"] if quick else FEEDBACKS
     # the calibrations first (one per wire), so that no two tasks fit the same wire
-    if any(c for _, c in feedbacks):
+    if any(c for _, c, _ in feedbacks):
         from .robustness import wire_preset
 
         for w in track(range(1, wires + 1), "calibrating wires"):
             path = out / "presets" / f"calibrated_L_W{w:02d}.toml"
             if not path.is_file():
                 wire_preset(out, "v-wire", w, quick)
-    tasks = [(str(out), w, fb, cal, n_part, quick) for w in range(1, wires + 1)
-             for fb, cal in feedbacks]
+    tasks = [(str(out), w, fb, cal, ctl, n_part, quick) for w in range(1, wires + 1)
+             for fb, cal, ctl in feedbacks]
     n = max(1, min(workers or default_workers(), len(tasks)))
     if n == 1:
         rows = [_one(t) for t in track(tasks, "control runs")]
@@ -97,8 +101,10 @@ def reproduce_control(out_dir: str | Path, quick: bool = False, workers: int | N
     note = ("Staircase 0-2-4-6-8-4-0 mm (15 s each after 5 s of rest), two 3 s medium gusts "
             "(45 s, 85 s); truth: wires of the `tolerance` population (seed 0); RMS and max "
             "of the true δ against the reference after the rest; vs_laser: RMS over the "
-            "laser loop's RMS on the same wire; compute: the feedback's and the PI's time "
-            f"per 50 ms sample on one core. {n_part} particles. Command: {cmd}.")
+            "laser loop's RMS on the same wire; compute: the feedback's and the controller's "
+            f"time per 50 ms sample on one core. PI: KP {KP:g} V and KI {KI:g} V/s per "
+            f"stroke, the steps previewed {LEAD_RISE_S:g} s (rise) and {LEAD_FALL_S:g} s "
+            f"(fall); mpc: docs/control.md. {n_part} particles. Command: {cmd}.")
     written = write_table(table.drop(columns=["settling_s_max", "overshoot_pct_max"]), out,
                           "table_control_all", "Every closed-loop run", "{:.4g}", note)
     written += write_table(groups, out, "table_control", "Sensorless position control",
