@@ -160,3 +160,12 @@ def test_mpc_on_the_estimators_state_tracks(nominal):
     assert mpc.metrics["rms_mm"] < 0.6
     # open loop 1.29 mm on this wire (the nominal preset's feedforward alone)
     assert mpc.metrics["rms_mm"] < 0.5 * run_control(nominal, ref, "open-loop").metrics["rms_mm"]
+
+
+def test_the_feedback_estimator_takes_its_own_parameters(nominal):
+    """``estimator_options`` reach the estimator: a model-noise floor twenty times the
+    default makes the EKF trust R less, and the loop differs."""
+    ref = reference("ramp", "v-wire")
+    plain = run_control(nominal, ref, "ekf").run.frame.feedback_delta_m
+    loose = run_control(nominal, ref, "ekf", estimator_options={"model_noise_ohm": 1.0})
+    assert not np.allclose(plain, loose.run.frame.feedback_delta_m, atol=1e-5)

@@ -247,9 +247,11 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                 controller: str = "pi", particles: int = 1000, seed: int = 1,
                 preset=None, model_file=None, threads: int | None = 1,
                 command: str = "", gains: tuple[float, float] | None = None,
-                preview: tuple[float, float] | None = None) -> ControlResult:
+                preview: tuple[float, float] | None = None,
+                estimator_options: dict | None = None) -> ControlResult:
     """Close the loop over the reference; ``preset``: the filter's and the feedforward's
-    model (default: the scenario's nominal preset, never the truth's)."""
+    model (default: the scenario's nominal preset, never the truth's);
+    ``estimator_options``: the feedback estimator's own parameters (``cooling_prior`` ...)."""
     check_choices(feedback, controller)
     spec = system_spec(scenario.system)
     rig_meta = rig_metadata(scenario)
@@ -262,7 +264,8 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
     session = None
     if feedback not in ("laser", "open-loop"):
         est = make_estimator(feedback, model, particles=particles, seed=seed,
-                             model_file=model_file, threads=threads)
+                             model_file=model_file, threads=threads,
+                             **(estimator_options or {}))
         session = LiveSession(est)
     ff = Feedforward(model)
     stroke = STROKE[spec.name]
