@@ -327,3 +327,30 @@ def test_errors_are_true_root_mean_square(natural_run):
     assert m["rms_m"] == pytest.approx(math.sqrt(0.125e-6), rel=1e-9)
     assert m["max_m"] == pytest.approx(0.4e-3, rel=1e-9)
     assert m["rms_pct"] == pytest.approx(100 * math.sqrt(0.125e-6) / np.abs(truth).max())
+
+
+def test_rest_samples_are_not_ended_by_the_channels_noise():
+    """The rest ends where the supply moves by 2 % + 20 mV: 8 mV of noise on a 1 V rest
+    (five standard deviations inside that) never ends it; without the 20 mV (a mutation
+    run's survivor) it would end within the first seconds."""
+    t = np.arange(0.0, 20.0, 0.05)
+    v = np.where(t < 8.0, 1.0, 6.0) + np.random.default_rng(5).normal(0.0, 0.008, t.size)
+    assert rest_samples(t, v, 10.0) == int(round(8.0 / 0.05)) - 1
+
+
+def test_the_brinson_actuator_steps_by_newton_on_an_ordinary_run():
+    """The Brinson actuator's Newton step converges on a heating and cooling at the study's
+    supply levels, so the nested bisections stay a fallback (a Newton broken by a wrong
+    update would still give the bisections' states: the result alone cannot tell)."""
+    from smasense.estimators.brinson import NBS, BrinsonEKF, brinson_step, simulate_brinson
+    from smasense.systems import coupled as C
+
+    model = FilterModel.from_rig(run_scenario(case_scenario("PH-L-natural")).rig)
+    est = BrinsonEKF(model)
+    est.reset()
+    volts = np.r_[np.full(100, 1.0), np.full(200, 6.0), np.full(200, 1.0)]
+    states = simulate_brinson(est.b, model.q, est.s, volts, model.dt, C.INPUT_TOTAL)
+    out = np.empty(NBS)
+    newton = [brinson_step(est.b, model.q, states[k], float(v), C.INPUT_TOTAL, np.nan,
+                           model.dt, out) == 0 for k, v in enumerate(volts)]
+    assert np.mean(newton) > 0.95

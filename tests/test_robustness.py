@@ -154,7 +154,8 @@ def test_pf_h_wire_keeps_its_shift_prior_inside_its_bounds():
     wire = make_estimator("pf-h-wire", FilterModel.from_rig(run.rig), particles=200, seed=1)
     wire.run(run)
     shift = wire.pars[:, PP_TS]
-    assert np.all(np.abs(shift) <= TS_BOUND_K)
+    assert TS_BOUND_K == 15.0  # the bound D28 documents (a mutation run's survivor: 22.5)
+    assert np.all(np.abs(shift) <= 15.0)
     assert abs(float(wire._weights() @ shift)) < 5.0 and np.std(shift) > 0.01
 
 
