@@ -51,6 +51,8 @@ def test_the_setpoint_previews_steps_and_holds_the_branch_of_the_last_one():
     assert all(seen[t][1] for t in seen if 20.0 <= t < 79.69)
     plain = Setpoint(ref)
     assert [plain(t)[0] for t in (79.99, 80.01)] == [0.008, 0.004]
+    sine = reference("sine", "v-wire")  # continuous: tracked as it is
+    assert Setpoint(sine, 0.1, 0.2)(42.0) == (float(sine(42.0)), float(sine(43.0)) >= sine(42.0))
 
 
 def test_the_laser_loop_tracks_and_open_loop_does_not(nominal):

@@ -114,11 +114,11 @@ class Setpoint:
     def __call__(self, t: float) -> tuple[float, bool]:
         ref = self.ref
         now = float(ref(t))
+        if ref.kind != "steps":  # a continuous reference is not previewed (D33)
+            return now, float(ref(t + 1.0)) >= now
         fall, rise = float(ref(t + self.lead_fall)), float(ref(t + self.lead_rise))
         target = fall if fall < now else (rise if rise > now else now)
-        if ref.kind != "steps":
-            self.rising = float(ref(t + 1.0)) >= target
-        elif target != self.held:
+        if target != self.held:
             self.rising, self.held = target > self.held, target
         return target, self.rising
 
