@@ -54,3 +54,21 @@ def assert_rms_within_bands(table, expected: dict, rel: float = 0.15, abs_: floa
     for key, value in expected.items():
         lo, hi = value * (1 - rel) - abs_, value * (1 + rel) + abs_
         assert lo <= got[key] <= hi, f"{key}: RMS {got[key]:.3f} % outside [{lo:.3f}, {hi:.3f}]"
+
+
+@pytest.hookimpl(trylast=True)  # after -k / -m have deselected
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.name == "test_every_kernel_is_compiled_once":
+            item.module.start_in_background(config)
+            config.stash[COMPILE_MODULE] = item.module
+            break
+
+
+def pytest_unconfigure(config):
+    module = config.stash.get(COMPILE_MODULE, None)
+    if module is not None:
+        module.stop_background(config)
+
+
+COMPILE_MODULE = pytest.StashKey[object]()

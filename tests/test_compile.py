@@ -5,16 +5,24 @@ a module constant) or a read-only array is a type of its own: one such call site
 the whole actuator model a second time, and the first ``smasense demo`` took 136 s instead
 of about 60. The test compiles, in a fresh cache, what the demo runs -- the warm-up of
 ``smasense compile``: the material paths, a simulation, the EKF, UKF-h and PF-h on one and
-two threads -- and lists every kernel that was compiled more than once.
+two threads -- and lists every kernel that was compiled more than once. The compilation
+starts in a subprocess when the test is collected (``tests/conftest.py``), so the suite's
+other tests run beside it.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
+
+import pytest
+
+COMPILE_CHECK = pytest.StashKey[tuple]()
 
 FLOW = textwrap.dedent("""
     import importlib, json, pkgutil
@@ -36,12 +44,34 @@ FLOW = textwrap.dedent("""
 """)
 
 
-def test_every_kernel_is_compiled_once(tmp_path):
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), NUMBA_NUM_THREADS="2")
-    proc = subprocess.run([sys.executable, "-c", FLOW], env=env, capture_output=True,
-                          text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    twice = json.loads(proc.stdout.strip().splitlines()[-1])
+def start_in_background(config) -> None:
+    """Start the fresh-cache compilation when the test is collected (conftest's hook): it
+    takes about two minutes of one core, and runs beside the rest of the suite instead of
+    in line with it."""
+    cache = tempfile.mkdtemp(prefix="smasense-compile-")
+    env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(cache, "cache"), NUMBA_NUM_THREADS="2")
+    # files, not pipes: a full pipe would stall the child until the test reads it
+    with open(os.path.join(cache, "out"), "w") as out, open(os.path.join(cache, "err"), "w") as err:
+        proc = subprocess.Popen([sys.executable, "-c", FLOW], env=env, stdout=out, stderr=err)
+    config.stash[COMPILE_CHECK] = (proc, cache)
+
+
+def stop_background(config) -> None:
+    proc, cache = config.stash.get(COMPILE_CHECK, (None, None))
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    if cache is not None:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+def test_every_kernel_is_compiled_once(request):
+    proc, cache = request.config.stash[COMPILE_CHECK]
+    proc.wait(timeout=900)
+    with open(os.path.join(cache, "out")) as out, open(os.path.join(cache, "err")) as err:
+        stdout, stderr = out.read(), err.read()
+    assert proc.returncode == 0, stderr[-2000:]
+    twice = json.loads(stdout.strip().splitlines()[-1])
     assert twice == {}, "compiled more than once (a literal or read-only argument?): " + \
         "; ".join(f"{k}: {v}" for k, v in twice.items())
 
