@@ -333,3 +333,29 @@ def test_map_needs_the_sensor():
     run = RunData(run.frame.drop(columns=["measured_delta_m"]), run.meta)
     with pytest.raises(InputError, match="measured_delta_m"):
         fit_map(run)
+
+
+@pytest.mark.parametrize("temp, sigma, xt", [(290.0, 800e6, 0.0), (320.0, 1e6, 0.3),
+                                             (350.0, 400e6, 0.3)])
+def test_brinson_rebuild_out_of_the_materials_reach_balances_wire_and_spring(
+        heating_run, temp, sigma, xt):
+    """A (T, σ) whose strain the material cannot reach (ξ_S clipped at 0 or 1 - ξ_T): the
+    rebuilt state is where the clipped wire and the spring agree -- the material's stress
+    at the rebuilt strain equals the spring's at the rebuilt δ, and both differ from the σ
+    asked for (D16, D25)."""
+    model = FilterModel.from_rig(heating_run.rig)
+    q, b = model.q, B.brinson_constants(model.actuator.preset)
+    s_ref = B.initial_brinson_state(b, q, float(model.initial_state[K.S_T]),
+                                    float(model.initial_state[K.S_SIG]))
+    s_ref[B.BS_XT], s_ref[B.BS_XS] = xt, 1.0 - xt
+    out = B.rebuild(b, q, s_ref, temp, sigma, np.zeros(B.NBS))
+    xs = out[B.BS_XS]
+    assert xs in (0.0, 1.0 - xt)  # clipped
+    modulus = b[B.B_EA] + (xs + xt) * (b[B.B_EM] - b[B.B_EA])
+    material = modulus * (out[B.BS_EPS] - b[B.B_ALPHA] * (temp - b[B.B_T0])
+                          - b[B.B_EL] * xs)
+    eps, _, spring, _ = C.kinematics(q, out[B.BS_X], 0.0, 0.0, 0.0, 0.0)
+    assert out[B.BS_EPS] == pytest.approx(eps, rel=1e-12)
+    assert material == pytest.approx(spring, rel=1e-9)
+    assert out[B.BS_SIG] == pytest.approx(spring, rel=1e-9)
+    assert abs(out[B.BS_SIG] - sigma) > 10e6
