@@ -171,3 +171,45 @@ def test_the_feedback_estimator_takes_its_own_parameters(nominal):
     plain = run_control(nominal, ref, "ekf").run.frame.feedback_delta_m
     loose = run_control(nominal, ref, "ekf", estimator_options={"model_noise_ohm": 1.0})
     assert not np.allclose(plain, loose.run.frame.feedback_delta_m, atol=1e-5)
+
+
+def test_the_supply_that_holds_a_level_scales_as_the_root_of_h(nominal):
+    """D34's premise, on the model itself: at a steady state V²/R = h A (T - T_a), and the
+    state that holds a displacement does not depend on h -- so with h doubled (h0 and h1
+    of the preset), the same displacement is held at sqrt(2) times the supply."""
+    rig = rig_metadata(nominal)
+    base = FilterModel.from_rig(rig)
+    pre = base.actuator.preset
+    doubled = pre.with_overrides({"h0_W_per_m2K": 2.0 * pre["h0_W_per_m2K"],
+                                  "h1_W_per_m2K3": 2.0 * pre["h1_W_per_m2K3"]})
+    levels = np.arange(1.0, 28.0, 0.25)
+    ff1 = Feedforward(base, levels)
+    ff2 = Feedforward(FilterModel.from_rig(rig, preset=doubled), levels)
+    for target in (2e-3, 4e-3, 6e-3):
+        for rising in (True, False):
+            assert ff2(target, rising) == pytest.approx(np.sqrt(2.0) * ff1(target, rising),
+                                                        rel=0.005)
+            # the PI on the nominal model, told h is doubled, supplies what the model with
+            # h doubled needs (no error: the feedforward alone)
+            pi = PI(STROKE["v-wire"], ff1, 0.05)
+            assert pi.update(target, target, rising, cooling=2.0) == pytest.approx(
+                min(ff2(target, rising), V_MAX), rel=0.005)
+
+
+def test_the_cooling_feedforward_follows_the_estimate_of_h_through_a_gust(nominal):
+    """PF-h's h over the model's natural convection scales the feedforward (D34): about 1
+    before the first gust, well above 1 inside it; switched off, the ratio stays 1. On the
+    nominal wire it lowers the tracking RMS from 0.337 to 0.294 mm (1000 particles, seed 1):
+    the integrator winds up less in a gust and the supply comes down with the estimate of
+    h after it."""
+    ref = reference("staircase", "v-wire")
+    runs = {ccf: run_control(nominal, ref, "pf-h", cooling_feedforward=ccf)
+            for ccf in (True, False)}
+    f = runs[True].run.frame
+    t, ratio = f.time_s.to_numpy(), f.cooling_ratio.to_numpy()
+    first = nominal.fan[0]
+    assert np.median(ratio[(t > 8.0) & (t < first.start_s)]) == pytest.approx(1.0, abs=0.1)
+    assert np.median(ratio[(t > first.start_s + 1.0) & (t < first.end_s)]) > 1.5
+    assert np.all(runs[False].run.frame.cooling_ratio == 1.0)
+    assert runs[True].run.meta["control"]["cooling_feedforward"] is True
+    assert runs[True].metrics["rms_mm"] < 0.95 * runs[False].metrics["rms_mm"]

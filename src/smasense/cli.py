@@ -654,6 +654,10 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
 @click.option("--lead-fall", "lead_fall_s", type=float, default=None, metavar="S",
               help="The PI's preview of a falling step [s] (default 0.2; a wire cools "
                    "slower than it heats).")
+@click.option("--cooling-feedforward/--no-cooling-feedforward", default=True,
+              show_default=True,
+              help="Scale the feedforward by the feedback estimator's h (pf-h, ekf-h, "
+                   "ukf-h): a fan is compensated once the filter sees it.")
 @click.option("--system", default="v-wire", show_default=True,
               help="The default scenario's system (v-wire | manipulator).")
 @click.option("--wire", default=None, metavar="Wnn",
@@ -669,8 +673,9 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="The closed-loop run (.csv or .parquet): smasense plot draws it.")
 @click.option("--json", "as_json", is_flag=True, help="Print the tracking metrics as JSON.")
-def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fall_s, system,
-            wire, preset_name, particles, seed, model_file, out, as_json) -> None:
+def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fall_s,
+            cooling_feedforward, system, wire, preset_name, particles, seed, model_file, out,
+            as_json) -> None:
     """Close the loop on the virtual rig: track a reference with the supply voltage, on the
     laser, on an estimator's output (sensorless), or open loop."""
     from .control import control_scenario, reference, run_control
@@ -708,6 +713,7 @@ def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fa
         preset = load_preset(preset_name)
     result = run_control(sc, ref, feedback, controller, particles=particles, seed=seed,
                          preset=preset, model_file=model_file, preview=lead,
+                         cooling_feedforward=cooling_feedforward,
                          command="smasense " + " ".join(sys.argv[1:]))
     write_run(result.run, out)
     m = result.metrics

@@ -123,6 +123,13 @@ class Setpoint:
         return target, self.rising
 
 
+def cooling_ratio(h_estimate: float, h_model: float) -> float:
+    """How much more heat the wire loses than the feedforward's model assumes (D34): the
+    estimator's h over the model's natural convection at the estimated temperature, within
+    [0.5, 4] (the fan's range, so that one wild estimate cannot saturate the supply)."""
+    return min(max(h_estimate / h_model, 0.5), 4.0)
+
+
 @dataclass
 class PI:
     """PI on the error in strokes with conditional integration (no wind-up in saturation)."""
@@ -134,8 +141,13 @@ class PI:
     ki: float = KI
     integral: float = 0.0
 
-    def update(self, ref: float, y: float | None, rising: bool) -> float:
+    def update(self, ref: float, y: float | None, rising: bool,
+               cooling: float = 1.0) -> float:
+        """``cooling``: the heat loss over the feedforward model's (D34). At a steady
+        state the Joule heat V²/R balances h A (T - T_a), and the state that holds a
+        coordinate does not depend on h: the supply that holds it scales as sqrt(h)."""
         ff = self.feedforward(ref, rising) if self.feedforward is not None else V_REST
+        ff *= math.sqrt(cooling)
         if y is None:  # open loop, or no estimate yet
             return min(max(ff, V_MIN), V_MAX)
         e = (ref - y) / self.stroke
@@ -248,10 +260,13 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                 preset=None, model_file=None, threads: int | None = 1,
                 command: str = "", gains: tuple[float, float] | None = None,
                 preview: tuple[float, float] | None = None,
-                estimator_options: dict | None = None) -> ControlResult:
+                estimator_options: dict | None = None,
+                cooling_feedforward: bool = True) -> ControlResult:
     """Close the loop over the reference; ``preset``: the filter's and the feedforward's
     model (default: the scenario's nominal preset, never the truth's);
-    ``estimator_options``: the feedback estimator's own parameters (``cooling_prior`` ...)."""
+    ``estimator_options``: the feedback estimator's own parameters (``cooling_prior`` ...);
+    ``cooling_feedforward``: scale the feedforward by the estimate of h where the feedback
+    estimator has one (D34)."""
     check_choices(feedback, controller)
     spec = system_spec(scenario.system)
     rig_meta = rig_metadata(scenario)
@@ -282,11 +297,12 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
     cols = {c: np.empty(n) for c in ("time_s", "v_total_V", "v_r0_V", "v_sma_V", "r_sma_ohm",
                                      "measured", "ref", "feedback", "command_V", "true_x",
                                      "true_T", "true_sigma", "true_xi", "true_h", "true_r",
-                                     "power", "air", "fan", "compute_s")}
+                                     "power", "air", "fan", "compute_s", "cooling")}
     u = V_REST
     lead = preview or (LEAD_RISE_S, LEAD_FALL_S)
     setpoint = Setpoint(ref, *lead)
     last = None
+    cooling = 1.0
     filled = 0
     cols["feedback"][:] = math.nan
     for k in range(n):
@@ -308,6 +324,8 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
             # controller has the latest
             for e in session.push(t, v_t, v_r):
                 last = e.output - x0
+                if cooling_feedforward and math.isfinite(e.h_W_m2K):
+                    cooling = cooling_ratio(e.h_W_m2K, model.h_natural(e.temperature_K))
                 cols["feedback"][filled] = last
                 filled += 1
         r_next, rising = setpoint(t + dt)
@@ -319,7 +337,7 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
         elif mpc is not None:
             u_next = mpc.update(t, y)
         else:
-            u_next = pi.update(r_next, y, rising)
+            u_next = pi.update(r_next, y, rising, cooling)
         compute = time.perf_counter() - t0
         for c, v in (("time_s", t), ("v_total_V", v_t), ("v_r0_V", v_r),
                      ("v_sma_V", float(ch["v_sma_V"][0])), ("r_sma_ohm",
@@ -329,11 +347,11 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                      ("true_sigma", state[K.S_SIG]), ("true_xi", state[K.S_XI]),
                      ("true_h", state[W.W_H]), ("true_r", state[W.W_R]),
                      ("power", state[W.W_POWER]), ("air", air[k * m]),
-                     ("fan", level[k * m]), ("compute_s", compute)):
+                     ("fan", level[k * m]), ("compute_s", compute), ("cooling", cooling)):
             cols[c][k] = v
         u = u_next
     return _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt,
-                   command, particles, (kp, ki), lead)
+                   command, particles, (kp, ki), lead, cooling_feedforward)
 
 
 def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
@@ -360,7 +378,7 @@ def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
 
 
 def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, command,
-            particles, gains, lead) -> ControlResult:
+            particles, gains, lead, cooling_feedforward) -> ControlResult:
     kp, ki = gains
     spec = system_spec(scenario.system)
     coord = spec.coordinate
@@ -391,7 +409,7 @@ def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, 
         "v_sma_V": cols["v_sma_V"], "r_sma_ohm": cols["r_sma_ohm"],
         coord.sensor_column: cols["measured"] + (0.0 if name == "delta" else x0),
         f"{name}_ref_{coord.unit}": cols["ref"] + (0.0 if name == "delta" else x0),
-        "command_V": cols["command_V"],
+        "command_V": cols["command_V"], "cooling_ratio": cols["cooling"],
         coord.truth_column: cols["true_x"],
         "true_temperature_K": cols["true_T"], "true_stress_Pa": cols["true_sigma"],
         "true_xi": cols["true_xi"], "true_h_W_m2K": cols["true_h"],
@@ -407,6 +425,7 @@ def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, 
                       "wire": scenario.wire},
             "control": {**metrics, "steps": steps, "kp": kp, "ki": ki,
                         "lead_rise_s": lead[0], "lead_fall_s": lead[1],
+                        "cooling_feedforward": cooling_feedforward,
                         "v_range": [V_MIN, V_MAX], "model_preset": model.preset_name},
             "provenance": {"smasense": __version__, "command": command}}
     return ControlResult(RunData(frame, meta), metrics, steps)
