@@ -327,6 +327,7 @@ def test_errors_are_true_root_mean_square(natural_run):
     assert m["rms_m"] == pytest.approx(math.sqrt(0.125e-6), rel=1e-9)
     assert m["max_m"] == pytest.approx(0.4e-3, rel=1e-9)
     assert m["rms_pct"] == pytest.approx(100 * math.sqrt(0.125e-6) / np.abs(truth).max())
+    assert m["max_pct"] == pytest.approx(100 * 0.4e-3 / np.abs(truth).max())
 
 
 def test_rest_samples_are_not_ended_by_the_channels_noise():
