@@ -355,3 +355,27 @@ def test_the_brinson_actuator_steps_by_newton_on_an_ordinary_run():
     newton = [brinson_step(est.b, model.q, states[k], float(v), C.INPUT_TOTAL, np.nan,
                            model.dt, out) == 0 for k, v in enumerate(volts)]
     assert np.mean(newton) > 0.95
+
+
+def test_a_particle_whose_step_fails_is_counted_and_dropped():
+    """Three particles put at an impossible temperature (NaN, below 0 K) cannot be stepped:
+    the filter counts exactly three failed steps in its description, weighs them out and
+    goes on with finite estimates (a failure count that nothing read was a mutation run's
+    survivor)."""
+    from dataclasses import replace
+
+    from smasense.material import kernels as K
+
+    run = run_scenario(replace(case_scenario("PH-L-natural"), duration_s=12.0))
+    v, r = run.frame.v_sma_V.to_numpy(), run.frame.r_sma_ohm.to_numpy()
+    for bad in (np.nan, -10.0):
+        est = make_estimator("pf-h", FilterModel.from_rig(run.rig), particles=50, seed=1,
+                             threads=1)
+        est.reset()
+        for k in range(len(v)):
+            if k == 150:
+                est.states[:3, K.S_T] = bad
+            e = est.update(float(v[k]), float(r[k]), 0.02**2)
+            assert math.isfinite(e.output)
+        assert est.failed_particle_steps == 3
+        assert est.describe()["failed_particle_steps"] == 3

@@ -535,6 +535,7 @@ class ParticleFilter(Estimator):
                                                                else []), dtype=np.int64)
         self._moments = np.empty((self._moment_cols.size, 2))
         self.recoveries = 0
+        self.failed_particle_steps = 0  # particles whose model step failed (weight 0)
         self.resamplings = 0
         self.injections = 0
         self.companion_failures = 0
@@ -642,13 +643,14 @@ class ParticleFilter(Estimator):
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
         if self.threads > 1 and n >= 2 * BLOCK:
             set_num_threads(self.threads)
-            propagate_particles_parallel(self._p, self._q, self.states, self.pars, self._prior,
+            failed = propagate_particles_parallel(
+                self._p, self._q, self.states, self.pars, self._prior, sample, self._noise,
+                self._uniforms, self.q_std, self._out_states, self._out_pars, self._loglik)
+        else:
+            failed = propagate_particles(self._p, self._q, self.states, self.pars, self._prior,
                                          sample, self._noise, self._uniforms, self.q_std,
                                          self._out_states, self._out_pars, self._loglik)
-        else:
-            propagate_particles(self._p, self._q, self.states, self.pars, self._prior, sample,
-                                self._noise, self._uniforms, self.q_std, self._out_states,
-                                self._out_pars, self._loglik)
+        self.failed_particle_steps += int(failed)
         self.states, self._out_states = self._out_states, self.states
         self.pars, self._out_pars = self._out_pars, self.pars
         w = self._w
@@ -680,6 +682,7 @@ class ParticleFilter(Estimator):
                    resampling=self.resampling,
                    ess_threshold=self.ess_threshold, seed=self.seed,
                    recoveries=self.recoveries, resamplings=self.resamplings,
+                   failed_particle_steps=self.failed_particle_steps,
                    injection_rate=self.injection_rate, injections=self.injections,
                    companion_failures=self.companion_failures,
                    companion_failure=self.companion_failure,
