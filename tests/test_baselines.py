@@ -359,3 +359,16 @@ def test_brinson_rebuild_out_of_the_materials_reach_balances_wire_and_spring(
     assert material == pytest.approx(spring, rel=1e-9)
     assert out[B.BS_SIG] == pytest.approx(spring, rel=1e-9)
     assert abs(out[B.BS_SIG] - sigma) > 10e6
+
+
+@pytest.mark.parametrize("name", ["ekf", "ekf-h", "ukf", "ukf-h", "brinson-ekf"])
+def test_gaussian_log_likelihood_is_the_normal_density_of_the_innovation(heating_run, name):
+    """With a measurement variance of 1e8 Ω² the innovation's variance is that (the
+    state's share is below 1e-3 Ω²) and an innovation of an ohm or two is nothing beside
+    it: each Gaussian filter's log-likelihood of the sample is then log N(0; 0, 1e8) =
+    -(log 1e8 + log 2π) / 2, to 1e-6."""
+    model = FilterModel.from_rig(heating_run.rig)
+    est = make_estimator(name, model)
+    f = heating_run.frame
+    e = est.update(float(f.v_sma_V[1]), float(f.r_sma_ohm[1]), 1e8)
+    assert e.loglik == pytest.approx(-0.5 * (math.log(1e8) + math.log(2 * math.pi)), abs=1e-6)
