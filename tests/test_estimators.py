@@ -328,6 +328,8 @@ def test_errors_are_true_root_mean_square(natural_run):
     assert m["max_m"] == pytest.approx(0.4e-3, rel=1e-9)
     assert m["rms_pct"] == pytest.approx(100 * math.sqrt(0.125e-6) / np.abs(truth).max())
     assert m["max_pct"] == pytest.approx(100 * 0.4e-3 / np.abs(truth).max())
+    assert m["rms_mm"] == pytest.approx(1e3 * math.sqrt(0.125e-6), rel=1e-9)  # the display
+    assert m["max_mm"] == pytest.approx(0.4, rel=1e-9)
 
 
 def test_rest_samples_are_not_ended_by_the_channels_noise():
@@ -379,3 +381,14 @@ def test_a_particle_whose_step_fails_is_counted_and_dropped():
             assert math.isfinite(e.output)
         assert est.failed_particle_steps == 3
         assert est.describe()["failed_particle_steps"] == 3
+
+
+def test_a_model_file_for_an_estimator_that_takes_none_is_refused():
+    """``model_file`` (or a trained network) given to a filter: one error naming the
+    estimators that do take one, whichever of the two is given."""
+    from smasense.errors import InputError
+
+    model = FilterModel.from_rig(run_scenario(case_scenario("PH-L-natural")).rig)
+    for kw in ({"model_file": "net.pt"}, {"trained": object()}):
+        with pytest.raises(InputError, match="takes no model file.*lstm"):
+            make_estimator("ekf", model, **kw)
