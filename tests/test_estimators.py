@@ -345,7 +345,15 @@ def test_the_brinson_actuator_steps_by_newton_on_an_ordinary_run():
     """The Brinson actuator's Newton step converges on a heating and cooling at the study's
     supply levels, so the nested bisections stay a fallback (a Newton broken by a wrong
     update would still give the bisections' states: the result alone cannot tell)."""
-    from smasense.estimators.brinson import NBS, BrinsonEKF, brinson_step, simulate_brinson
+    from smasense.estimators.brinson import (
+        BS_T,
+        BS_X,
+        NBS,
+        BrinsonEKF,
+        brinson_solve_nested,
+        brinson_step,
+        simulate_brinson,
+    )
     from smasense.systems import coupled as C
 
     model = FilterModel.from_rig(run_scenario(case_scenario("PH-L-natural")).rig)
@@ -357,6 +365,16 @@ def test_the_brinson_actuator_steps_by_newton_on_an_ordinary_run():
     newton = [brinson_step(est.b, model.q, states[k], float(v), C.INPUT_TOTAL, np.nan,
                            model.dt, out) == 0 for k, v in enumerate(volts)]
     assert np.mean(newton) > 0.95
+    # the fallback, on the same steps, lands where Newton does (it is not only a way out)
+    nested = np.empty(NBS)
+    for k in range(0, len(volts), 25):
+        ok = brinson_step(est.b, model.q, states[k], float(volts[k]), C.INPUT_TOTAL, np.nan,
+                          model.dt, out) == 0
+        assert brinson_solve_nested(est.b, model.q, states[k], float(volts[k]),
+                                    C.INPUT_TOTAL, np.nan, model.dt, nested) == 0
+        if ok:
+            assert nested[BS_T] == pytest.approx(out[BS_T], abs=1e-6)
+            assert nested[BS_X] == pytest.approx(out[BS_X], abs=1e-9)
 
 
 def test_a_particle_whose_step_fails_is_counted_and_dropped():
