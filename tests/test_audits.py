@@ -485,3 +485,22 @@ def test_unscented_update_equals_the_kalman_update_for_two_measurements():
     assert np.allclose(S, S_kf, rtol=1e-10, atol=1e-12)
     assert np.allclose(mean, m + K @ (y - H @ m), rtol=1e-10, atol=1e-12)
     assert np.allclose(cov, P - K @ S_kf @ K.T, rtol=1e-10, atol=1e-12)
+
+
+def test_sigma_points_are_julier_s_with_kappa_3_minus_n():
+    """The defaults (α = 1, β = 2, κ = 3 - n) in closed form for n = 2: λ = 1, the points
+    m ± sqrt(3) L (L L' = P), mean weights 1/3 and 1/6, the centre's covariance weight
+    1/3 + β. Any λ reproduces a linear model, so only the closed form pins κ: with it the
+    transform matches the Gaussian's fourth moment, E[x⁴] = 3 σ⁴, along each axis."""
+    from smasense.estimators.gaussian import sigma_points
+
+    m = np.array([1.0, -2.0])
+    P = np.array([[4.0, 1.0], [1.0, 2.0]])
+    X, wm, wc = sigma_points(m, P)
+    L = np.linalg.cholesky(P)
+    expect = np.vstack([m, m + np.sqrt(3.0) * L.T, m - np.sqrt(3.0) * L.T])
+    np.testing.assert_allclose(X, expect, rtol=1e-12)
+    np.testing.assert_allclose(wm, [1 / 3, 1 / 6, 1 / 6, 1 / 6, 1 / 6], rtol=1e-12)
+    np.testing.assert_allclose(wc, [1 / 3 + 2.0, 1 / 6, 1 / 6, 1 / 6, 1 / 6], rtol=1e-12)
+    # the fourth moment of the first coordinate (σ² = 4): 3 σ⁴ = 48
+    assert wm @ (X[:, 0] - m[0]) ** 4 == pytest.approx(48.0, rel=1e-12)
