@@ -377,6 +377,12 @@ def test_every_filter_starts_at_the_known_initial_state(heating_run, name):
     assert abs(first.delta_m - s0[W.W_X]) < 1e-6, first.delta_m
     assert first.temperature_K == pytest.approx(s0[K.S_T], abs=0.1)
     assert first.stress_Pa == pytest.approx(s0[K.S_SIG], rel=1e-3)
+    # online, from a reset: the first estimate is one sample period after the start
+    est = make_estimator(name, model, particles=40, seed=2)
+    est.reset()
+    f = run.frame
+    e = est.update(float(f.v_sma_V.iloc[1]), float(f.r_sma_ohm.iloc[1]), 0.02**2)
+    assert e.time_s == pytest.approx(model.dt, abs=1e-12)
 
 
 def test_air_properties_against_tables():

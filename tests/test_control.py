@@ -150,6 +150,13 @@ def test_a_particle_filter_beliefs_are_its_weighted_particles_and_leave_its_stre
         np.testing.assert_array_equal(state, asked.states[17])
         assert c == asked.pars[17, 0] * asked.pars[17, 3]
         assert p_i.flags.writeable and p_i.shape == model.p.shape
+    # equal weights on four particles, two members: the midpoints of the two strata, 1/4
+    # and 3/4 of the CDF, pick the first and the third
+    asked.logw[:] = -np.inf
+    asked.logw[[10, 20, 30, 40]] = 0.0
+    picked = [state for _, state, _ in asked.beliefs(2)]
+    np.testing.assert_array_equal(picked[0], asked.states[10])
+    np.testing.assert_array_equal(picked[1], asked.states[30])
 
 
 def test_mpc_on_the_estimators_state_tracks(nominal):
