@@ -298,6 +298,23 @@ def test_smoothing_is_the_first_order_low_pass():
     assert y[5 + 11] == pytest.approx(1 - (1 - a) ** 12)
 
 
+def test_power_map_online_is_the_map_of_the_low_passed_resistance_and_power():
+    """The power variant online: the map at R and P = V²/R, each through the first-order
+    low-pass (its closed form: the test above), not at the raw samples."""
+    rng = np.random.default_rng(4)
+    n = 600
+    r = 48.0 + 2.0 * np.sin(np.arange(n) / 40.0) + rng.normal(0.0, 0.05, n)
+    v = 4.0 + 3.0 * np.cos(np.arange(n) / 25.0)
+    p = v**2 / r
+    delta = 2e-3 + 1e-4 * (r - 48.0) * p - 3e-5 * p**2
+    pmap, _ = fit_map(synthetic_run(delta, r, v), degree=2, variant="power", smoothing_s=0.5)
+    est = make_estimator("poly-map", None, trained=pmap)
+    online = [est.step(vi, ri, time_s=0.05 * k).output
+              for k, (vi, ri) in enumerate(zip(v, r, strict=True))]
+    expect = pmap.evaluate(smooth(r, 0.05, 0.5), smooth(p, 0.05, 0.5))
+    np.testing.assert_allclose(online, expect, rtol=1e-12, atol=1e-15)
+
+
 def test_map_file_round_trip_and_online_equals_batch(tmp_path, heating_run):
     pmap, _ = fit_map(heating_run, variant="hysteretic")
     path = pmap.save(tmp_path / "map.toml")

@@ -150,6 +150,16 @@ def test_a_particle_filter_beliefs_are_its_weighted_particles_and_leave_its_stre
         np.testing.assert_array_equal(state, asked.states[17])
         assert c == asked.pars[17, 0] * asked.pars[17, 3]
         assert p_i.flags.writeable and p_i.shape == model.p.shape
+    # a member's shift s of the transformation temperatures (pf-h-wire, D28) is the model of
+    # the preset with all four moved by s
+    from smasense.estimators.particle import PP_TS
+    from smasense.experiments.runfile import check_preset_values
+
+    asked.pars[17, PP_TS] = 4.0
+    pre = check_preset_values(run.rig, "run")
+    moved = pre.with_overrides({k: pre[k] + 4.0 for k in ("M_f_K", "M_s_K", "A_s_K", "A_f_K")})
+    np.testing.assert_allclose(asked.beliefs(1)[0][0], FilterModel.from_rig(run.rig,
+                               preset=moved).p, rtol=1e-12, atol=1e-9)
     # equal weights on four particles, two members: the midpoints of the two strata, 1/4
     # and 3/4 of the CDF, pick the first and the third
     asked.logw[:] = -np.inf
