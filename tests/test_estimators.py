@@ -362,16 +362,16 @@ def test_the_brinson_actuator_steps_by_newton_on_an_ordinary_run():
     volts = np.r_[np.full(100, 1.0), np.full(200, 6.0), np.full(200, 1.0)]
     states = simulate_brinson(est.b, model.q, est.s, volts, model.dt, C.INPUT_TOTAL)
     out = np.empty(NBS)
-    newton = [brinson_step(est.b, model.q, states[k], float(v), C.INPUT_TOTAL, np.nan,
+    newton = [brinson_step(est.b, model.q, states[k], float(v), C.INPUT_TOTAL,
                            model.dt, out) == 0 for k, v in enumerate(volts)]
     assert np.mean(newton) > 0.95
     # the fallback, on the same steps, lands where Newton does (it is not only a way out)
     nested = np.empty(NBS)
     for k in range(0, len(volts), 25):
-        ok = brinson_step(est.b, model.q, states[k], float(volts[k]), C.INPUT_TOTAL, np.nan,
+        ok = brinson_step(est.b, model.q, states[k], float(volts[k]), C.INPUT_TOTAL,
                           model.dt, out) == 0
         assert brinson_solve_nested(est.b, model.q, states[k], float(volts[k]),
-                                    C.INPUT_TOTAL, np.nan, model.dt, nested) == 0
+                                    C.INPUT_TOTAL, model.dt, nested) == 0
         if ok:
             assert nested[BS_T] == pytest.approx(out[BS_T], abs=1e-6)
             assert nested[BS_X] == pytest.approx(out[BS_X], abs=1e-9)

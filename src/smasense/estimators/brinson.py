@@ -156,7 +156,7 @@ def strain_of(b, s):
 
 
 @njit(cache=True)
-def _residuals(b, q, s, v, mode, h_scale, dt, temp, delta, out):
+def _residuals(b, q, s, v, mode, dt, temp, delta, out):
     """(heat balance in K, strain mismatch) of a step from ``s`` ending at (T, δ)."""
     eps_k, _, sig_eq, _ = C.kinematics(q, delta, 0.0, 0.0, 0.0, 0.0)
     kinetics(b, s, sig_eq, temp, out)
@@ -164,28 +164,27 @@ def _residuals(b, q, s, v, mode, h_scale, dt, temp, delta, out):
     r = C.resistance(q, xi, temp, eps_k)[0]
     power = C._power(v, r, q[C.Q_R0], mode)[0]
     hn = q[C.Q_H0] + q[C.Q_H1] * (temp - q[C.Q_HOFF]) ** 2
-    h = h_scale * hn if math.isfinite(h_scale) else hn
     cv = q[C.Q_CVA] + xi_n * (q[C.Q_CVM] - q[C.Q_CVA])
     f1 = q[C.Q_VOL] * (cv * (temp - s[BS_T]) - q[C.Q_LATENT] * (xi - xi_n)) - dt * (
-        power - h * q[C.Q_ASURF] * (temp - q[C.Q_TA]))
+        power - hn * q[C.Q_ASURF] * (temp - q[C.Q_TA]))
     out[BS_X], out[BS_EPS], out[BS_R] = delta, eps_k, r
     return f1 / (q[C.Q_VOL] * cv), (eps_k - strain_of(b, out)) * 1e3
 
 
 @njit(cache=True)
-def brinson_step(b, q, s, v, mode, h_scale, dt, out):
+def brinson_step(b, q, s, v, mode, dt, out):
     """One step of the Brinson actuator: Newton on (T, δ) with finite-difference
     Jacobians and halving on the scaled residual. Returns 0, or -1 without convergence."""
     temp, delta = s[BS_T], s[BS_X]
     tmp = np.empty(NBS)
-    r1, r2 = _residuals(b, q, s, v, mode, h_scale, dt, temp, delta, out)
+    r1, r2 = _residuals(b, q, s, v, mode, dt, temp, delta, out)
     merit = r1 * r1 + r2 * r2
     for _ in range(60):
         if abs(r1) < 1e-9 and abs(r2) < 1e-12:
             return 0
         ht, hd = 1e-6, 1e-9
-        a1, a2 = _residuals(b, q, s, v, mode, h_scale, dt, temp + ht, delta, tmp)
-        c1, c2 = _residuals(b, q, s, v, mode, h_scale, dt, temp, delta + hd, tmp)
+        a1, a2 = _residuals(b, q, s, v, mode, dt, temp + ht, delta, tmp)
+        c1, c2 = _residuals(b, q, s, v, mode, dt, temp, delta + hd, tmp)
         j11, j21 = (a1 - r1) / ht, (a2 - r2) / ht
         j12, j22 = (c1 - r1) / hd, (c2 - r2) / hd
         det = j11 * j22 - j12 * j21
@@ -195,14 +194,14 @@ def brinson_step(b, q, s, v, mode, h_scale, dt, out):
         d_d = -(j11 * r2 - j21 * r1) / det
         lam = 1.0
         for _ in range(30):
-            n1, n2 = _residuals(b, q, s, v, mode, h_scale, dt, temp + lam * d_t,
+            n1, n2 = _residuals(b, q, s, v, mode, dt, temp + lam * d_t,
                                 delta + lam * d_d, tmp)
             if n1 * n1 + n2 * n2 < merit or lam < 1e-6:
                 break
             lam *= 0.5
         temp += lam * d_t
         delta += lam * d_d
-        r1, r2 = _residuals(b, q, s, v, mode, h_scale, dt, temp, delta, out)
+        r1, r2 = _residuals(b, q, s, v, mode, dt, temp, delta, out)
         merit = r1 * r1 + r2 * r2
         if lam * abs(d_t) < 1e-10 and lam * abs(d_d) < 1e-13:
             return 0 if merit < 1e-12 else -1
@@ -210,18 +209,18 @@ def brinson_step(b, q, s, v, mode, h_scale, dt, out):
 
 
 @njit(cache=True)
-def _strain_mismatch(b, q, s, v, mode, h_scale, dt, temp, delta, tmp):
-    return _residuals(b, q, s, v, mode, h_scale, dt, temp, delta, tmp)[1]
+def _strain_mismatch(b, q, s, v, mode, dt, temp, delta, tmp):
+    return _residuals(b, q, s, v, mode, dt, temp, delta, tmp)[1]
 
 
 @njit(cache=True)
-def _delta_at(b, q, s, v, mode, h_scale, dt, temp, tmp):
+def _delta_at(b, q, s, v, mode, dt, temp, tmp):
     """δ of the strain balance at T by bisection (the mismatch falls as δ grows); the
     bracket grows from the step's start. Returns (δ, ok)."""
     x0, width = s[BS_X], 1e-4
     lo, hi = x0 - width, x0 + width
-    f_lo = _strain_mismatch(b, q, s, v, mode, h_scale, dt, temp, lo, tmp)
-    f_hi = _strain_mismatch(b, q, s, v, mode, h_scale, dt, temp, hi, tmp)
+    f_lo = _strain_mismatch(b, q, s, v, mode, dt, temp, lo, tmp)
+    f_hi = _strain_mismatch(b, q, s, v, mode, dt, temp, hi, tmp)
     n = 0
     while not (f_lo >= 0.0 >= f_hi):
         n += 1
@@ -230,13 +229,13 @@ def _delta_at(b, q, s, v, mode, h_scale, dt, temp, tmp):
         width *= 2.0
         if f_lo < 0.0:
             lo = x0 - width
-            f_lo = _strain_mismatch(b, q, s, v, mode, h_scale, dt, temp, lo, tmp)
+            f_lo = _strain_mismatch(b, q, s, v, mode, dt, temp, lo, tmp)
         else:
             hi = x0 + width
-            f_hi = _strain_mismatch(b, q, s, v, mode, h_scale, dt, temp, hi, tmp)
+            f_hi = _strain_mismatch(b, q, s, v, mode, dt, temp, hi, tmp)
     for _ in range(90):
         mid = 0.5 * (lo + hi)
-        if _strain_mismatch(b, q, s, v, mode, h_scale, dt, temp, mid, tmp) > 0.0:
+        if _strain_mismatch(b, q, s, v, mode, dt, temp, mid, tmp) > 0.0:
             lo = mid
         else:
             hi = mid
@@ -246,23 +245,23 @@ def _delta_at(b, q, s, v, mode, h_scale, dt, temp, tmp):
 
 
 @njit(cache=True)
-def _heat_imbalance(b, q, s, v, mode, h_scale, dt, temp, tmp):
-    delta, ok = _delta_at(b, q, s, v, mode, h_scale, dt, temp, tmp)
+def _heat_imbalance(b, q, s, v, mode, dt, temp, tmp):
+    delta, ok = _delta_at(b, q, s, v, mode, dt, temp, tmp)
     if not ok:
         return math.nan
-    return _residuals(b, q, s, v, mode, h_scale, dt, temp, delta, tmp)[0]
+    return _residuals(b, q, s, v, mode, dt, temp, delta, tmp)[0]
 
 
 @njit(cache=True)
-def brinson_solve_nested(b, q, s, v, mode, h_scale, dt, out):
+def brinson_solve_nested(b, q, s, v, mode, dt, out):
     """The step's fallback where Newton stalls on a zone's kink: bisection on T of the heat
     balance (it rises with T), with δ from the strain balance by bisection at each T.
     Returns 0, or -1."""
     tmp = np.empty(NBS)
     x0, width = s[BS_T], 0.5
     lo, hi = x0 - width, x0 + width
-    f_lo = _heat_imbalance(b, q, s, v, mode, h_scale, dt, lo, tmp)
-    f_hi = _heat_imbalance(b, q, s, v, mode, h_scale, dt, hi, tmp)
+    f_lo = _heat_imbalance(b, q, s, v, mode, dt, lo, tmp)
+    f_hi = _heat_imbalance(b, q, s, v, mode, dt, hi, tmp)
     n = 0
     while not (f_lo <= 0.0 <= f_hi):
         n += 1
@@ -271,13 +270,13 @@ def brinson_solve_nested(b, q, s, v, mode, h_scale, dt, out):
         width *= 2.0
         if f_lo > 0.0:
             lo = x0 - width
-            f_lo = _heat_imbalance(b, q, s, v, mode, h_scale, dt, lo, tmp)
+            f_lo = _heat_imbalance(b, q, s, v, mode, dt, lo, tmp)
         else:
             hi = x0 + width
-            f_hi = _heat_imbalance(b, q, s, v, mode, h_scale, dt, hi, tmp)
+            f_hi = _heat_imbalance(b, q, s, v, mode, dt, hi, tmp)
     for _ in range(80):
         mid = 0.5 * (lo + hi)
-        f_mid = _heat_imbalance(b, q, s, v, mode, h_scale, dt, mid, tmp)
+        f_mid = _heat_imbalance(b, q, s, v, mode, dt, mid, tmp)
         if not math.isfinite(f_mid):
             return -1
         if f_mid > 0.0:
@@ -287,19 +286,19 @@ def brinson_solve_nested(b, q, s, v, mode, h_scale, dt, out):
         if hi - lo < 1e-11:
             break
     temp = 0.5 * (lo + hi)
-    delta, ok = _delta_at(b, q, s, v, mode, h_scale, dt, temp, tmp)
+    delta, ok = _delta_at(b, q, s, v, mode, dt, temp, tmp)
     if not ok:
         return -1
-    r1, r2 = _residuals(b, q, s, v, mode, h_scale, dt, temp, delta, out)
+    r1, r2 = _residuals(b, q, s, v, mode, dt, temp, delta, out)
     return 0 if abs(r1) < 1e-6 and abs(r2) < 1e-6 else -1
 
 
 @njit(cache=True)
-def brinson_advance(b, q, s, v, mode, h_scale, dt, out):
+def brinson_advance(b, q, s, v, mode, dt, out):
     """A step of ``dt``: Newton, else the nested bisections. Returns 0, or -1."""
-    if brinson_step(b, q, s, v, mode, h_scale, dt, out) == 0:
+    if brinson_step(b, q, s, v, mode, dt, out) == 0:
         return 0
-    return brinson_solve_nested(b, q, s, v, mode, h_scale, dt, out)
+    return brinson_solve_nested(b, q, s, v, mode, dt, out)
 
 
 @njit(cache=True)
@@ -369,7 +368,7 @@ def simulate_brinson(b, q, s0, volts: np.ndarray, dt: float, mode: int = C.INPUT
     states = np.empty((volts.size + 1, NBS))
     states[0] = s0
     for k, v in enumerate(volts):
-        if brinson_advance(b, q, states[k], float(v), mode, math.nan, dt, states[k + 1]) < 0:
+        if brinson_advance(b, q, states[k], float(v), mode, dt, states[k + 1]) < 0:
             raise SmasenseError(f"Brinson actuator step {k} did not converge")
     return states
 
@@ -419,7 +418,7 @@ class BrinsonEKF(Estimator):
         m = self.model
         start = rebuild(self.b, m.q, self.s, x[0], x[1], np.empty(NBS))
         out = np.empty(NBS)
-        if brinson_advance(self.b, m.q, start, v_sma, C.INPUT_WIRE, math.nan, m.dt, out) < 0:
+        if brinson_advance(self.b, m.q, start, v_sma, C.INPUT_WIRE, m.dt, out) < 0:
             raise SmasenseError(f"{self.name}: the Brinson actuator failed at t = "
                                 f"{self.time:.4g} s")
         return out
