@@ -290,6 +290,19 @@ def test_hysteretic_map_recovers_two_branches():
                                atol=1e-4)
 
 
+def test_hysteretic_map_normalises_by_the_half_range_and_switches_at_two_percent_of_it():
+    """D26: r is normalised by the calibration run's mean and half-range, and the branch's
+    default band is 2 % of the run's R span (R without noise, in steps of 1.7 mohm: six times
+    its sample-to-sample noise is below that)."""
+    r = np.concatenate([np.linspace(51.0, 46.0, 3000), np.linspace(46.0, 51.0, 3000)] * 2)
+    delta = 5e-3 - 1e-3 * (r - 48.5)
+    pmap, _ = fit_map(synthetic_run(delta, r), degree=2, variant="hysteretic",
+                      smoothing_s=0.0)
+    assert pmap.r_scale_ohm == pytest.approx(2.5, rel=1e-12)
+    assert pmap.r_center_ohm == pytest.approx(48.5, rel=1e-12)
+    assert pmap.switch_band_ohm == pytest.approx(0.02 * 5.0, rel=1e-9)
+
+
 def test_smoothing_is_the_first_order_low_pass():
     x = np.r_[np.zeros(5), np.ones(200)]
     y = smooth(x, 0.05, 0.5)
