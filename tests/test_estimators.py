@@ -115,6 +115,19 @@ def test_reweight_survives_total_underflow():
     assert not recovered and np.isfinite(inc) and 1.0 <= ess <= 3.0
 
 
+@pytest.mark.parametrize("offset", [0.0, -800.0, 750.0])
+def test_the_compiled_logsumexp_is_scipys_at_any_offset(offset):
+    """The compiled log-sum-exp the weighting and the injection use: scipy's, including
+    log-weights far from 0 (no overflow or underflow), -inf entries, and all -inf."""
+    from scipy.special import logsumexp
+
+    from smasense.estimators.particle import _logsumexp_compiled
+
+    a = offset + np.array([0.0, -1.0, -3.5, -np.inf, -40.0])
+    assert _logsumexp_compiled(a) == pytest.approx(logsumexp(a), rel=1e-13, abs=1e-13)
+    assert _logsumexp_compiled(np.full(3, -np.inf)) == -np.inf
+
+
 # -- the actuator estimators --------------------------------------------------------------
 @pytest.fixture(scope="module")
 def natural_run():
