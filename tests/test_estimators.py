@@ -117,8 +117,9 @@ def test_reweight_survives_total_underflow():
 
 @pytest.mark.parametrize("offset", [0.0, -800.0, 750.0])
 def test_the_compiled_logsumexp_is_scipys_at_any_offset(offset):
-    """The compiled log-sum-exp the weighting and the injection use: scipy's, including
-    log-weights far from 0 (no overflow or underflow), -inf entries, and all -inf."""
+    """The compiled log-sum-exp the weighting and the injection use, and the normalised
+    weights: scipy's, including log-weights far from 0 (no overflow or underflow), -inf
+    entries, and all -inf."""
     from scipy.special import logsumexp
 
     from smasense.estimators.particle import _logsumexp_compiled
@@ -126,6 +127,12 @@ def test_the_compiled_logsumexp_is_scipys_at_any_offset(offset):
     a = offset + np.array([0.0, -1.0, -3.5, -np.inf, -40.0])
     assert _logsumexp_compiled(a) == pytest.approx(logsumexp(a), rel=1e-13, abs=1e-13)
     assert _logsumexp_compiled(np.full(3, -np.inf)) == -np.inf
+    # ... and the weights of log-weights: scipy's softmax
+    from scipy.special import softmax
+
+    from smasense.estimators.particle import normalised
+
+    np.testing.assert_allclose(normalised(a), softmax(a), rtol=1e-13, atol=1e-300)
 
 
 # -- the actuator estimators --------------------------------------------------------------
