@@ -213,15 +213,23 @@ def test_the_supply_that_holds_a_level_scales_as_the_root_of_h(nominal):
                 min(ff2(target, rising), V_MAX), rel=0.005)
 
 
-def test_the_cooling_feedforward_follows_the_estimate_of_h_through_a_gust(nominal):
+@pytest.fixture(scope="module")
+def nominal_loops(nominal):
+    """PF-h loops on the nominal wire: (cooling feedforward, learnt model noise) -> result."""
+    ref = reference("staircase", "v-wire")
+    return {(ccf, learn): run_control(nominal, ref, "pf-h", cooling_feedforward=ccf,
+                                      learn_model_noise=learn)
+            for ccf, learn in ((True, False), (False, False), (True, True))}
+
+
+def test_the_cooling_feedforward_follows_the_estimate_of_h_through_a_gust(nominal,
+                                                                          nominal_loops):
     """PF-h's h over the model's natural convection scales the feedforward (D34): about 1
     before the first gust, well above 1 inside it; switched off, the ratio stays 1. On the
-    nominal wire it lowers the tracking RMS from 0.337 to 0.294 mm (1000 particles, seed 1):
-    the integrator winds up less in a gust and the supply comes down with the estimate of
-    h after it."""
-    ref = reference("staircase", "v-wire")
-    runs = {ccf: run_control(nominal, ref, "pf-h", cooling_feedforward=ccf)
-            for ccf in (True, False)}
+    nominal wire it lowers the tracking RMS from 0.337 to 0.294 mm (1000 particles, seed 1,
+    the fixed model-error floor): the integrator winds up less in a gust and the supply
+    comes down with the estimate of h after it."""
+    runs = {ccf: nominal_loops[(ccf, False)] for ccf in (True, False)}
     f = runs[True].run.frame
     t, ratio = f.time_s.to_numpy(), f.cooling_ratio.to_numpy()
     first = nominal.fan[0]
@@ -230,3 +238,19 @@ def test_the_cooling_feedforward_follows_the_estimate_of_h_through_a_gust(nomina
     assert np.all(runs[False].run.frame.cooling_ratio == 1.0)
     assert runs[True].run.meta["control"]["cooling_feedforward"] is True
     assert runs[True].metrics["rms_mm"] < 0.95 * runs[False].metrics["rms_mm"]
+
+
+def test_the_loop_learns_the_model_noise_by_default(nominal, nominal_loops):
+    """D35: the loop's PF-h learns the size of its model error from the residuals unless
+    told not to. It pays on calibrated population wires (docs/control.md: 0.250 -> 0.226 mm
+    on 20, 0.307 -> 0.262 on ten others); on the nominal wire, the filter's own model, it
+    costs a little: 0.294 -> 0.320 mm (1000 particles, seed 1), the band here."""
+    import inspect
+
+    assert inspect.signature(run_control).parameters["learn_model_noise"].default is True
+    learnt, fixed = nominal_loops[(True, True)], nominal_loops[(True, False)]
+    assert learnt.run.meta["control"]["learn_model_noise"] is True
+    assert fixed.run.meta["control"]["learn_model_noise"] is False
+    assert not np.array_equal(learnt.run.frame.feedback_delta_m, fixed.run.frame.feedback_delta_m)
+    assert learnt.metrics["rms_mm"] == pytest.approx(0.320, abs=0.03)
+    assert fixed.metrics["rms_mm"] == pytest.approx(0.294, abs=0.03)

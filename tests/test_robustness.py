@@ -19,6 +19,7 @@ from smasense.estimators.particle import (
     PP_C,
     PP_CN,
     PP_KA,
+    PP_MN,
     PP_TS,
     SM_DT,
     SM_R,
@@ -55,19 +56,19 @@ def test_shift_of_a_particle_is_the_shifted_wire(shift):
     ref = np.array(nominal.initial_state)
     tmp, mat, tan = np.empty(W.NW), np.empty(K.NS), np.empty(K.NT)
     pars = np.zeros((1, NPP))
-    pars[0, PP_C] = pars[0, PP_KA] = pars[0, PP_CN] = 1.0
+    pars[0, PP_C] = pars[0, PP_KA] = pars[0, PP_CN] = pars[0, PP_MN] = 1.0
     pars[0, PP_TS] = shift
     out_s, out_p, loglik = np.empty((1, W.NW)), np.empty((1, NPP)), np.empty(1)
     sample = np.zeros(NSM)
     sample[SM_DT], sample[SM_R], sample[SM_VAR_R] = 0.05, 45.0, 1.0
     prior = CoolingPrior().packed(0.05)
-    q_std = np.zeros(6)
+    q_std = np.zeros(7)
     xis = []
     for k in range(600):
         v = 18.0 if k < 300 else 0.5
         sample[SM_V_SMA] = v
         propagate_particles(nominal.p, nominal.q, state[None, :], pars, prior, sample,
-                            np.zeros((1, 6)), np.zeros((1, 2)), q_std, out_s, out_p, loglik)
+                            np.zeros((1, 7)), np.zeros((1, 2)), q_std, out_s, out_p, loglik)
         state = out_s[0].copy()
         # the rig is the nominal one (q): the resistivity stays referred to the preset's A_f
         assert step_state(shifted.p, nominal.q, ref, v, math.nan, 0.05, tmp, mat, tan) >= 0
@@ -157,6 +158,29 @@ def test_pf_h_wire_keeps_its_shift_prior_inside_its_bounds():
     assert TS_BOUND_K == 15.0  # the bound D28 documents (a mutation run's survivor: 22.5)
     assert np.all(np.abs(shift) <= 15.0)
     assert abs(float(wire._weights() @ shift)) < 5.0 and np.std(shift) > 0.01
+
+
+def test_pf_h_learns_the_size_of_the_model_error_from_the_residuals(natural_run):
+    """D35: each particle scales the model-error floor f on R_sma by its own m, and the
+    weights choose m by the residuals. On the filter's own model the floor (0.2 ohm) is wider
+    than the model's error, and the posterior m falls; with white noise of 0.4 ohm added to
+    R_sma it rises to about sqrt(f² + 0.4²) / f = 2.2; without the prior m stays 1."""
+    from smasense.experiments import RunData
+
+    model = FilterModel.from_rig(natural_run.rig)
+    f = natural_run.frame
+    noise = 0.4 * np.random.default_rng(5).standard_normal(len(f))
+    noisy = RunData(f.assign(r_sma_ohm=f.r_sma_ohm + noise), natural_run.meta)
+
+    def scale(run, **options):
+        pf = make_estimator("pf-h", model, particles=300, seed=1, **options)
+        pf.run(run)
+        return pf.describe()["model_noise_scale"]
+
+    learn = {"p0_model_noise": 0.5, "q_model_noise": 0.02}
+    assert scale(natural_run) == pytest.approx(1.0, abs=1e-12)
+    assert scale(natural_run, **learn) < 0.8
+    assert 1.7 < scale(noisy, **learn) < 2.8
 
 
 # `smasense reproduce robustness --quick --workers 1` (2 wires of `tolerance`, seed 0, 200

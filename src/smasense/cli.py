@@ -658,6 +658,9 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
               show_default=True,
               help="Scale the feedforward by the feedback estimator's h (pf-h, ekf-h, "
                    "ukf-h): a fan is compensated once the filter sees it.")
+@click.option("--learn-model-noise/--fixed-model-noise", default=True, show_default=True,
+              help="pf-h, pf-h-wire: each particle learns the size of the model error on "
+                   "R_sma from the residuals (a gust is seen sooner on a well-fitted wire).")
 @click.option("--system", default="v-wire", show_default=True,
               help="The default scenario's system (v-wire | manipulator).")
 @click.option("--wire", default=None, metavar="Wnn",
@@ -674,8 +677,8 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
               help="The closed-loop run (.csv or .parquet): smasense plot draws it.")
 @click.option("--json", "as_json", is_flag=True, help="Print the tracking metrics as JSON.")
 def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fall_s,
-            cooling_feedforward, system, wire, preset_name, particles, seed, model_file, out,
-            as_json) -> None:
+            cooling_feedforward, learn_model_noise, system, wire, preset_name, particles, seed,
+            model_file, out, as_json) -> None:
     """Close the loop on the virtual rig: track a reference with the supply voltage, on the
     laser, on an estimator's output (sensorless), or open loop."""
     from .control import control_scenario, reference, run_control
@@ -714,6 +717,7 @@ def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fa
     result = run_control(sc, ref, feedback, controller, particles=particles, seed=seed,
                          preset=preset, model_file=model_file, preview=lead,
                          cooling_feedforward=cooling_feedforward,
+                         learn_model_noise=learn_model_noise,
                          command="smasense " + " ".join(sys.argv[1:]))
     write_run(result.run, out)
     m = result.metrics

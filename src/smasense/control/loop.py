@@ -261,12 +261,14 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
                 command: str = "", gains: tuple[float, float] | None = None,
                 preview: tuple[float, float] | None = None,
                 estimator_options: dict | None = None,
-                cooling_feedforward: bool = True) -> ControlResult:
+                cooling_feedforward: bool = True,
+                learn_model_noise: bool = True) -> ControlResult:
     """Close the loop over the reference; ``preset``: the filter's and the feedforward's
     model (default: the scenario's nominal preset, never the truth's);
     ``estimator_options``: the feedback estimator's own parameters (``cooling_prior`` ...);
     ``cooling_feedforward``: scale the feedforward by the estimate of h where the feedback
-    estimator has one (D34)."""
+    estimator has one (D34); ``learn_model_noise``: the particle filters' particles learn the
+    size of the model error from the residuals (D35)."""
     check_choices(feedback, controller)
     spec = system_spec(scenario.system)
     rig_meta = rig_metadata(scenario)
@@ -278,9 +280,13 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
     air, level = fan_schedule(scenario, fine)
     session = None
     if feedback not in ("laser", "open-loop"):
+        options = dict(estimator_options or {})
+        if learn_model_noise and feedback in ("pf-h", "pf-h-wire"):
+            from ..estimators.particle import MODEL_NOISE_LEARNING
+
+            options = {**MODEL_NOISE_LEARNING, **options}
         est = make_estimator(feedback, model, particles=particles, seed=seed,
-                             model_file=model_file, threads=threads,
-                             **(estimator_options or {}))
+                             model_file=model_file, threads=threads, **options)
         session = LiveSession(est)
     ff = Feedforward(model)
     stroke = STROKE[spec.name]
@@ -351,7 +357,8 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
             cols[c][k] = v
         u = u_next
     return _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt,
-                   command, particles, (kp, ki), lead, cooling_feedforward)
+                   command, particles, (kp, ki), lead, cooling_feedforward,
+                   learn_model_noise and feedback in ("pf-h", "pf-h-wire"))
 
 
 def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
@@ -378,7 +385,7 @@ def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
 
 
 def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, command,
-            particles, gains, lead, cooling_feedforward) -> ControlResult:
+            particles, gains, lead, cooling_feedforward, learn_model_noise) -> ControlResult:
     kp, ki = gains
     spec = system_spec(scenario.system)
     coord = spec.coordinate
@@ -426,6 +433,7 @@ def _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt, 
             "control": {**metrics, "steps": steps, "kp": kp, "ki": ki,
                         "lead_rise_s": lead[0], "lead_fall_s": lead[1],
                         "cooling_feedforward": cooling_feedforward,
+                        "learn_model_noise": learn_model_noise,
                         "v_range": [V_MIN, V_MAX], "model_preset": model.preset_name},
             "provenance": {"smasense": __version__, "command": command}}
     return ControlResult(RunData(frame, meta), metrics, steps)

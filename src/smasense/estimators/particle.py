@@ -135,6 +135,10 @@ def cooling_walk(c, regime, prior, z, u_switch, u_start):
 WIRE_PRIOR = {"p0_ka": 0.04, "p0_natural": 0.1, "q_natural": 0.002, "p0_shift_K": 3.0,
               "q_shift_K": 0.01, "p_delta_cv": 0.5}
 
+# the model-error scale a particle learns from the residuals (D35): a log-normal prior of
+# std 0.5 and a walk of 0.02 per sample in log m, within MN_BOUNDS of the floor
+MODEL_NOISE_LEARNING = {"p0_model_noise": 0.5, "q_model_noise": 0.02}
+
 LOGLIK_FLOOR = -1e6  # the log-likelihood increment recorded for a sample no particle explains
 # layout of a particle's parameters (the columns of ``pars``): c of h = c (h0 + h1 T²), the
 # cooling regime (0 no fan, 1 a fan), k_A of the austenite resistivity, and c_n, the
@@ -145,7 +149,9 @@ PP_KA = 2
 PP_CN = 3
 PP_TS = 4  # the wire's shift of the transformation temperatures against the preset's [K]
 PP_DCV = 5  # the ΔC_v of Θ (3.23) the particle's model form keeps: 0 or cv_M - cv_A (D28)
-NPP = 6
+PP_MN = 6  # the particle's scale of the model-error floor on R_sma (D35)
+NPP = 7
+MN_BOUNDS = (0.5, 4.0)  # the scale of the model-error floor a particle may take (D35)
 CN_BOUNDS = (0.6, 1.6)  # the rig's still-air convection against the preset's (D28)
 TS_BOUND_K = 15.0  # |shift| of the transformation temperatures a particle may take (D28)
 # layout of one sample's scalars (``sample``)
@@ -154,7 +160,8 @@ SM_DT = 1  # the step [s]
 SM_R = 2  # the measured R_sma [ohm]
 SM_VAR_R = 3  # its variance [ohm^2]
 SM_WALK_H = 4  # 1: c walks (PF-h), 0: c stays
-NSM = 5
+SM_FLOOR2 = 5  # the model-error floor's variance in SM_VAR_R [ohm^2] (D35)
+NSM = 6
 
 
 @njit(cache=True)
@@ -192,8 +199,10 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
     """Step particles lo..hi-1, add process noise, rebuild their states and weigh them by R_sma.
 
     ``states`` (N, NW) and ``pars`` (N, NPP) in, ``out_states``/``out_pars`` out; ``noise``
-    (N, 6) standard normals (T, σ, c, k_A, c_n, shift), ``uniforms`` (N, 2) (a fan switch,
-    its c); ``q_std``: the process noise of T, σ, (unused), k_A, log c_n, the shift [K].
+    (N, 4, 6 or 7) standard normals (T, σ, c, k_A, c_n, shift, log of the model-error scale),
+    ``uniforms`` (N, 2) (a fan switch, its c); ``q_std``: the process noise of T, σ, (unused),
+    k_A, log c_n, the shift [K], the log of the model-error scale. A particle's model-error
+    scale m replaces the floor f in the variance of R_sma by m f (D35).
     A particle's shift s of the transformation temperatures enters as ρΔu0 + ρΔs0 s on
     each branch (the transformation at T + s of the shifted wire is that at T of the
     preset's, D28). Returns the number of particles whose step failed (their
@@ -207,6 +216,7 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
     v_sma, dt, r_meas, var_r = sample[SM_V_SMA], sample[SM_DT], sample[SM_R], sample[SM_VAR_R]
     walk_h = sample[SM_WALK_H] != 0.0
     log_var = math.log(var_r) + LOG_2PI
+    floor2 = sample[SM_FLOOR2]
     failed = 0
     for i in range(lo, hi):
         c_h = math.nan
@@ -227,6 +237,11 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
         p_i[rev_u0] = p[rev_u0] + rev_s0 * shift
         p_i[K.P_DCV] = pars[i, PP_DCV]
         out_pars[i, PP_DCV] = pars[i, PP_DCV]
+        m_n = pars[i, PP_MN]
+        if q_std[6] > 0.0:  # (column 6 only when it walks)
+            m_n = math.exp(_reflect(math.log(m_n) + q_std[6] * noise[i, 6],
+                                    math.log(MN_BOUNDS[0]), math.log(MN_BOUNDS[1])))
+        out_pars[i, PP_MN] = m_n
         if walk_h:
             c_h, reg, correction = cooling_walk(pars[i, PP_C], int(pars[i, PP_REGIME]), prior,
                                                 noise[i, 2], uniforms[i, 0], uniforms[i, 1])
@@ -250,7 +265,11 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
                                           KA_BOUNDS[1])
         r_i = measured_resistance(q, out_states[i], out_pars[i, PP_KA])
         resid = r_meas - r_i
-        loglik[i] = correction - 0.5 * (log_var + resid * resid / var_r)
+        if m_n == 1.0:
+            loglik[i] = correction - 0.5 * (log_var + resid * resid / var_r)
+        else:
+            var_i = var_r + floor2 * (m_n * m_n - 1.0)
+            loglik[i] = correction - 0.5 * (math.log(var_i) + LOG_2PI + resid * resid / var_i)
     return failed
 
 
@@ -260,8 +279,9 @@ def inject_particles(p, q, s_ref, t_mean, s_mean, l11, l21, l22, z, idx, u, w, s
     """Defensive injection: the particles ``idx`` are rebuilt at (T, σ) drawn from the
     companion's posterior -- the mean plus its Cholesky factor (l11, l21, l22) times the
     standard normals ``z`` -- on its history ``s_ref``, with the fan off (c = 1), the wire
-    parameters (k_A, c_n, the shift, the ΔC_v form) of donors drawn from the weights ``w``
-    by the uniforms ``u``, and the mean weight of the set before they replace anything."""
+    parameters (k_A, c_n, the shift, the ΔC_v form, the model-error scale) of donors drawn
+    from the weights ``w`` by the uniforms ``u``, and the mean weight of the set before they
+    replace anything."""
     n = w.size
     cdf = np.empty(n)
     total = 0.0
@@ -278,7 +298,7 @@ def inject_particles(p, q, s_ref, t_mean, s_mean, l11, l21, l22, z, idx, u, w, s
             given[j, col] = pars[donors[j], col]
     for j in range(idx.shape[0]):
         i = idx[j]
-        for col in (PP_KA, PP_CN, PP_TS, PP_DCV):
+        for col in (PP_KA, PP_CN, PP_TS, PP_DCV, PP_MN):
             pars[i, col] = given[j, col]
         sigma = s_mean + (z[j, 0] * l21 + z[j, 1] * l22)
         reconstruct(p, q, s_ref, t_mean + z[j, 0] * l11, sigma, states[i], PURE_SNAP)
@@ -442,6 +462,7 @@ class ParticleFilter(Estimator):
                  calibrate: bool = True, model_noise_ohm: float | None = 0.2,
                  p0_natural: float = 0.0, q_natural: float = 0.0,
                  p0_shift_K: float = 0.0, q_shift_K: float = 0.0, p_delta_cv: float = 0.0,
+                 p0_model_noise: float = 0.0, q_model_noise: float = 0.0,
                  threads: int | None = None):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
@@ -474,8 +495,15 @@ class ParticleFilter(Estimator):
         if not 0.0 <= p_delta_cv <= 1.0:
             raise InputError("p_delta_cv", None, f"must lie in [0, 1], got {p_delta_cv}")
         self.p_delta_cv = float(p_delta_cv)
+        # how wrong the model is, as the data say (D35): each particle scales the model-error
+        # floor by m, log-normal prior of std p0_model_noise, a walk of q_model_noise per
+        # sample in log m; 0, 0: the floor as given
+        if p0_model_noise < 0 or q_model_noise < 0:
+            raise InputError("p0_model_noise" if p0_model_noise < 0 else "q_model_noise", None,
+                             "must be >= 0")
+        self.p0_model_noise, self.q_model_noise = float(p0_model_noise), float(q_model_noise)
         self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0,
-                               self.q_natural, self.q_shift])
+                               self.q_natural, self.q_shift, self.q_model_noise])
         self.p0_h = p0_h  # std of the initial factor c
         self.cooling_prior = cooling_prior or CoolingPrior()
         self._prior = self.cooling_prior.packed(model.dt)
@@ -516,6 +544,10 @@ class ParticleFilter(Estimator):
         if self.p0_shift > 0:
             self.pars[:, PP_TS] = np.clip(self.p0_shift * self.rng.standard_normal(n),
                                           -TS_BOUND_K, TS_BOUND_K)
+        self.pars[:, PP_MN] = 1.0
+        if self.p0_model_noise > 0:
+            self.pars[:, PP_MN] = np.clip(
+                np.exp(self.p0_model_noise * self.rng.standard_normal(n)), *MN_BOUNDS)
         self.logw = np.zeros(n)
         # the buffers every step reuses: the spare particle set, draws, the likelihoods
         self._out_states = np.empty_like(self.states)
@@ -523,11 +555,12 @@ class ParticleFilter(Estimator):
         # the wire-level unknowns' draws only where they are estimated: without them the
         # random stream (and every estimate) is that of the study's PF
         wire = self.q_natural > 0 or self.q_shift > 0
-        self._noise = np.empty((n, 6 if wire else 4))
+        self._noise = np.empty((n, 7 if self.q_model_noise > 0 else 6 if wire else 4))
         self._uniforms = np.empty((n, 2))
         self._sample = np.zeros(NSM)
         self._sample[SM_DT] = m.dt
         self._sample[SM_WALK_H] = 1.0 if self.estimates_h else 0.0
+        self._sample[SM_FLOOR2] = self.model_noise_ohm**2
         self._loglik = np.empty(n)
         self._w = np.empty(n)
         # the columns the estimate reports: δ (θ), T, σ and, for PF-h, h
@@ -690,5 +723,6 @@ class ParticleFilter(Estimator):
                    natural_convection_factor=float(self._weights() @ self.pars[:, PP_CN]),
                    transformation_shift_K=float(self._weights() @ self.pars[:, PP_TS]),
                    delta_cv_share=float(self._weights() @ (self.pars[:, PP_DCV] != 0.0)),
+                   model_noise_scale=float(self._weights() @ self.pars[:, PP_MN]),
                    estimates_austenite_scale=self.estimates_ka)
         return out
