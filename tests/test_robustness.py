@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from smasense.errors import InputError
 from smasense.estimators import EstimateResult, FilterModel, make_estimator
 from smasense.estimators.base import STROKE_TOLERANCE, band_coverage
 from smasense.estimators.model import PURE_SNAP, reconstruct, step_state
@@ -178,6 +179,9 @@ def test_pf_h_learns_the_size_of_the_model_error_from_the_residuals(natural_run)
         return pf.describe()["model_noise_scale"]
 
     learn = {"p0_model_noise": 0.5, "q_model_noise": 0.02}
+    for bad in (-0.1, math.nan, 3.0):
+        with pytest.raises(InputError, match="p0_model_noise"):
+            make_estimator("pf-h", model, p0_model_noise=bad)
     assert scale(natural_run) == pytest.approx(1.0, abs=1e-12)
     assert scale(natural_run, **learn) < 0.8
     assert 1.7 < scale(noisy, **learn) < 2.8

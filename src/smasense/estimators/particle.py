@@ -498,9 +498,9 @@ class ParticleFilter(Estimator):
         # how wrong the model is, as the data say (D35): each particle scales the model-error
         # floor by m, log-normal prior of std p0_model_noise, a walk of q_model_noise per
         # sample in log m; 0, 0: the floor as given
-        if p0_model_noise < 0 or q_model_noise < 0:
-            raise InputError("p0_model_noise" if p0_model_noise < 0 else "q_model_noise", None,
-                             "must be >= 0")
+        for key, value in (("p0_model_noise", p0_model_noise), ("q_model_noise", q_model_noise)):
+            if not (math.isfinite(value) and 0.0 <= value <= 2.0):
+                raise InputError(key, None, f"must lie in [0, 2] (a log-std), got {value}")
         self.p0_model_noise, self.q_model_noise = float(p0_model_noise), float(q_model_noise)
         self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0,
                                self.q_natural, self.q_shift, self.q_model_noise])
