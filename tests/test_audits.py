@@ -380,6 +380,7 @@ def test_every_filter_starts_at_the_known_initial_state(heating_run, name):
     # online, from a reset: the first estimate is one sample period after the start
     est = make_estimator(name, model, particles=40, seed=2)
     est.reset()
+    assert est.current().loglik == 0.0  # no measurement yet: log p = log 1
     f = run.frame
     e = est.update(float(f.v_sma_V.iloc[1]), float(f.r_sma_ohm.iloc[1]), 0.02**2)
     assert e.time_s == pytest.approx(model.dt, abs=1e-12)

@@ -136,6 +136,24 @@ def test_the_compiled_logsumexp_is_scipys_at_any_offset(offset):
 
 
 # -- the actuator estimators --------------------------------------------------------------
+def test_the_particles_start_with_the_spread_of_algorithm_1():
+    """Algorithm 1, (4.15): X_i = X_0 + sqrt(Q) randn with Q = 1e-6 diag(T_i, σ_i): the
+    particles' temperatures start with std sqrt(1e-6 T_i), 17 mK at 297 K (4000 particles:
+    within 5 %), around T_i."""
+    from dataclasses import replace
+
+    from smasense.material import kernels as K
+
+    run = run_scenario(replace(case_scenario("PH-L-natural"), duration_s=2.0))
+    model = FilterModel.from_rig(run.rig)
+    pf = make_estimator("pf", model, particles=4000, seed=2)
+    pf.reset()
+    t0 = model.initial_state[K.S_T]
+    temps = pf.states[:, K.S_T]
+    assert np.std(temps) == pytest.approx(math.sqrt(1e-6 * t0), rel=0.05)
+    assert abs(np.mean(temps) - t0) < 3 * math.sqrt(1e-6 * t0 / 4000)
+
+
 @pytest.fixture(scope="module")
 def natural_run():
     sc = case_scenario("PH-L-natural")
