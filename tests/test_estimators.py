@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -140,8 +141,6 @@ def test_the_particles_start_with_the_spread_of_algorithm_1():
     """Algorithm 1, (4.15): X_i = X_0 + sqrt(Q) randn with Q = 1e-6 diag(T_i, σ_i): the
     particles' temperatures start with std sqrt(1e-6 T_i), 17 mK at 297 K (4000 particles:
     within 5 %), around T_i."""
-    from dataclasses import replace
-
     from smasense.material import kernels as K
 
     run = run_scenario(replace(case_scenario("PH-L-natural"), duration_s=2.0))
@@ -152,6 +151,15 @@ def test_the_particles_start_with_the_spread_of_algorithm_1():
     temps = pf.states[:, K.S_T]
     assert np.std(temps) == pytest.approx(math.sqrt(1e-6 * t0), rel=0.05)
     assert abs(np.mean(temps) - t0) < 3 * math.sqrt(1e-6 * t0 / 4000)
+
+
+def test_a_run_without_its_series_resistor_is_read_with_the_studys_5_ohm():
+    """The divider's R0 = 5 ohm of the study's rig (docs/experiments.md) when a run's
+    metadata does not give it, as a rig mapping's default; given, it is the run's."""
+    run = run_scenario(replace(case_scenario("PH-L-natural"), duration_s=1.0))
+    rig = {k: v for k, v in run.rig.items() if k != "series_resistor_ohm"}
+    assert FilterModel.from_rig(rig).r0 == 5.0
+    assert FilterModel.from_rig({**rig, "series_resistor_ohm": 7.5}).r0 == 7.5
 
 
 @pytest.fixture(scope="module")
