@@ -153,6 +153,16 @@ def test_the_particles_start_with_the_spread_of_algorithm_1():
     assert abs(np.mean(temps) - t0) < 3 * math.sqrt(1e-6 * t0 / 4000)
 
 
+def test_a_particle_filter_describes_its_own_settings():
+    """describe() reports the settings the filter was given, not neighbouring ones."""
+    run = run_scenario(replace(case_scenario("PH-L-natural"), duration_s=1.0))
+    model = FilterModel.from_rig(run.rig)
+    d = make_estimator("pf-h", model, particles=30, seed=4, q_temperature=0.123,
+                       q_stress=0.2e6).describe()
+    assert d["process_noise_temperature_K"] == 0.123
+    assert (d["particles"], d["seed"]) == (30, 4)
+
+
 def test_a_run_without_its_series_resistor_is_read_with_the_studys_5_ohm():
     """The divider's R0 = 5 ohm of the study's rig (docs/experiments.md) when a run's
     metadata does not give it, as a rig mapping's default; given, it is the run's."""
@@ -160,6 +170,48 @@ def test_a_run_without_its_series_resistor_is_read_with_the_studys_5_ohm():
     rig = {k: v for k, v in run.rig.items() if k != "series_resistor_ohm"}
     assert FilterModel.from_rig(rig).r0 == 5.0
     assert FilterModel.from_rig({**rig, "series_resistor_ohm": 7.5}).r0 == 7.5
+
+
+def test_a_particle_filter_beliefs_are_its_weighted_particles_and_leave_its_stream():
+    """The MPC's members (docs/control.md, D33): particles by systematic positions on the
+    weights, without a random draw -- the filter's estimates are those of a filter never
+    asked -- each with its own h scale."""
+    from smasense.control import control_scenario
+
+    run = run_scenario(control_scenario(None))
+    model = FilterModel.from_rig(run.rig)
+    f = run.frame.iloc[:1000]
+    plain = make_estimator("pf-h", model, particles=100, seed=3)
+    asked = make_estimator("pf-h", model, particles=100, seed=3)
+    for v, r in zip(f.v_sma_V, f.r_sma_ohm, strict=True):
+        a = plain.step(v, r)
+        members = asked.beliefs(5)
+        b = asked.step(v, r)
+        assert (a.output, a.output_std) == (b.output, b.output_std)
+    assert len(members) == 5
+    asked.logw[:] = -np.inf
+    asked.logw[17] = 0.0  # one particle holds all the weight: every member is it
+    for p_i, state, c in asked.beliefs(3):
+        np.testing.assert_array_equal(state, asked.states[17])
+        assert c == asked.pars[17, 0] * asked.pars[17, 3]
+        assert p_i.flags.writeable and p_i.shape == model.p.shape
+    # a member's shift s of the transformation temperatures (pf-h-wire, D28) is the model of
+    # the preset with all four moved by s
+    from smasense.estimators.particle import PP_TS
+    from smasense.experiments.runfile import check_preset_values
+
+    asked.pars[17, PP_TS] = 4.0
+    pre = check_preset_values(run.rig, "run")
+    moved = pre.with_overrides({k: pre[k] + 4.0 for k in ("M_f_K", "M_s_K", "A_s_K", "A_f_K")})
+    np.testing.assert_allclose(asked.beliefs(1)[0][0], FilterModel.from_rig(run.rig,
+                               preset=moved).p, rtol=1e-12, atol=1e-9)
+    # equal weights on four particles, two members: the midpoints of the two strata, 1/4
+    # and 3/4 of the CDF, pick the first and the third
+    asked.logw[:] = -np.inf
+    asked.logw[[10, 20, 30, 40]] = 0.0
+    picked = [state for _, state, _ in asked.beliefs(2)]
+    np.testing.assert_array_equal(picked[0], asked.states[10])
+    np.testing.assert_array_equal(picked[1], asked.states[30])
 
 
 @pytest.fixture(scope="module")

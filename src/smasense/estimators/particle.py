@@ -710,6 +710,7 @@ class ParticleFilter(Estimator):
         return est
 
     def describe(self) -> dict:
+        self._ensure_ready()  # (the particles' statistics exist once they are drawn)
         out = super().describe()
         out.update(particles=self.n_particles, threads=self.threads,
                    resampling=self.resampling,
