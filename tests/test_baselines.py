@@ -358,6 +358,21 @@ def test_map_file_is_checked(tmp_path, heating_run):
         PolyMap.load(tmp_path / "ok.toml", system="manipulator")
 
 
+def test_map_files_of_every_degree_round_trip(tmp_path):
+    """A map of degree 1 (a line, what a datasheet gives) to 9 saves and loads; 0 and 10
+    are refused by the fit."""
+    r = np.linspace(46.0, 51.0, 400)
+    delta = 4e-3 - 1e-3 * (r - 48.5)
+    for degree in (1, 9):
+        pmap, _ = fit_map(synthetic_run(delta, r), degree=degree, smoothing_s=0.0)
+        loaded = PolyMap.load(pmap.save(tmp_path / f"d{degree}.toml"))
+        assert loaded.degree == degree
+        np.testing.assert_allclose(loaded.evaluate(r), delta, atol=1e-9)
+    for degree in (0, 10):
+        with pytest.raises(InputError, match="degree"):
+            fit_map(synthetic_run(delta, r), degree=degree, smoothing_s=0.0)
+
+
 def test_map_needs_the_sensor():
     run = synthetic_run(np.zeros(100), np.linspace(46, 51, 100))
     run = RunData(run.frame.drop(columns=["measured_delta_m"]), run.meta)
