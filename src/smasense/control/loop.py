@@ -279,9 +279,10 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
     fine = np.arange((n - 1) * m + 1) * scenario.time_step_s
     air, level = fan_schedule(scenario, fine)
     session = None
+    learn_model_noise = learn_model_noise and feedback in ("pf-h", "pf-h-wire")
     if feedback not in ("laser", "open-loop"):
         options = dict(estimator_options or {})
-        if learn_model_noise and feedback in ("pf-h", "pf-h-wire"):
+        if learn_model_noise:
             from ..estimators.particle import MODEL_NOISE_LEARNING
 
             options = {**MODEL_NOISE_LEARNING, **options}
@@ -357,8 +358,7 @@ def run_control(scenario: Scenario, ref: Reference, feedback: str = "pf-h",
             cols[c][k] = v
         u = u_next
     return _result(scenario, ref, feedback, controller, model, rig_meta, cols, x0, dt,
-                   command, particles, (kp, ki), lead, cooling_feedforward,
-                   learn_model_noise and feedback in ("pf-h", "pf-h-wire"))
+                   command, particles, (kp, ki), lead, cooling_feedforward, learn_model_noise)
 
 
 def step_metrics(ref: Reference, t: np.ndarray, x: np.ndarray) -> list[dict]:
