@@ -373,6 +373,22 @@ def test_map_files_of_every_degree_round_trip(tmp_path):
             fit_map(synthetic_run(delta, r), degree=degree, smoothing_s=0.0)
 
 
+
+def test_a_map_file_without_its_optional_keys_means_what_the_format_says(tmp_path):
+    """The optional keys of a map file (module docstring): no ``switch_band_ohm`` is no band
+    (the branch switches at the first sample back from an extreme), no ``p_center_W`` /
+    ``p_scale_W`` is P itself (centre 0 W, scale 1 W)."""
+    r = np.linspace(46.0, 51.0, 400)
+    pmap, _ = fit_map(synthetic_run(4e-3 - 1e-3 * (r - 48.5), r), degree=2, smoothing_s=0.0)
+    text = pmap.save(tmp_path / "full.toml").read_text()
+    kept = [line for line in text.splitlines()
+            if not line.startswith(("switch_band_ohm", "p_center_W", "p_scale_W"))]
+    assert len(kept) == len(text.splitlines()) - 3
+    bare = tmp_path / "bare.toml"
+    bare.write_text("\n".join(kept) + "\n")
+    loaded = PolyMap.load(bare)
+    assert (loaded.switch_band_ohm, loaded.p_center_W, loaded.p_scale_W) == (0.0, 0.0, 1.0)
+
 def test_map_needs_the_sensor():
     run = synthetic_run(np.zeros(100), np.linspace(46, 51, 100))
     run = RunData(run.frame.drop(columns=["measured_delta_m"]), run.meta)

@@ -38,6 +38,21 @@ def test_ekf_and_ukf_equal_kalman_on_a_linear_model():
         assert abs(ll - kll) < 1e-9
 
 
+
+def test_ekf_equals_kalman_on_an_affine_model():
+    """x' = A x + b, y = H x + c: the offsets enter the KF as b and c and the EKF through
+    its functions; the two must agree (a sign slip on either offset moves every mean)."""
+    ys = simulate_linear() + 0.7
+    b, c = np.array([0.3, -0.2]), np.array([0.7])
+    km, kp, kll = kalman_filter(A, Q, H, R, M0, P0, ys, b=b, c=c)
+    em, ep, ell = ekf_filter(lambda x, u: A @ x + b, lambda x: H @ x + c, Q, R, M0, P0, ys,
+                             fd_steps=[1e-3, 1e-3])
+    assert np.max(np.abs(em - km)) < 1e-9
+    assert np.max(np.abs(ep - kp)) < 1e-9
+    assert abs(ell - kll) < 1e-9
+    # the offsets matter: without them the filter is elsewhere
+    assert np.max(np.abs(kalman_filter(A, Q, H, R, M0, P0, ys)[0] - km)) > 0.1
+
 def test_kalman_likelihood_against_direct_gaussian():
     """The filter's log-likelihood is that of the joint Gaussian of all measurements."""
     ys = simulate_linear(n=8)
@@ -252,6 +267,30 @@ def test_online_equals_batch_and_seed_determinism(natural_run):
     online = list(make_estimator("pf-h", model, particles=50, seed=4).filter(natural_run))
     assert np.allclose([e.output for e in online], a.delta_m, rtol=0, atol=0)
 
+
+
+def test_the_default_seed_is_the_same_everywhere(natural_run):
+    """The CLI's ``--seed`` default, ``make_estimator``'s and the filter class's are one
+    seed (0): a user who builds ``ParticleFilter`` directly gets the CLI's numbers."""
+    from smasense.estimators.particle import ParticleFilter
+
+    model = FilterModel.from_rig(natural_run.rig)
+    direct = ParticleFilter(model, 50, estimate_h=True).run(natural_run).frame
+    registry = make_estimator("pf-h", model, particles=50).run(natural_run).frame
+    seed0 = make_estimator("pf-h", model, particles=50, seed=0).run(natural_run).frame
+    assert direct.equals(registry) and registry.equals(seed0)
+    from smasense.cli import cli
+
+    cli_default = [p.default for p in cli.commands["estimate"].params if p.name == "seed"]
+    assert cli_default == [0]
+
+
+@pytest.mark.parametrize("name", ["ekf-h", "ukf-h"])
+def test_gaussian_h_filters_start_with_the_documented_spread_of_h(natural_run, name):
+    """docs/estimators.md: EKF-h (and UKF-h) start c, the factor of h, at 1 with a std of
+    2 %: the first sample (the rest, before any update moves c) reports h +- 2 %."""
+    f = make_estimator(name, FilterModel.from_rig(natural_run.rig)).run(natural_run).frame
+    assert f.h_W_m2K_std.iloc[0] / f.h_W_m2K.iloc[0] == pytest.approx(0.02, rel=1e-6)
 
 def test_an_estimate_reports_the_seconds_it_took(natural_run):
     """``EstimateResult.seconds`` (the tables' compute time and real-time factor) is the

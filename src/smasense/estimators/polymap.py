@@ -17,6 +17,11 @@ coordinate (δ, or θ) from the resistance alone:
   one for cooling (R rising); the branch switches once the smoothed R has moved
   ``switch_band_ohm`` back from its last extreme, and holds otherwise.
 
+A map file (TOML) holds these settings, the normalisation and the coefficients per branch;
+three keys are optional: ``switch_band_ohm`` (absent: no band, the branch switches at the
+first sample back from an extreme), ``p_center_W`` and ``p_scale_W`` (absent: 0 W and 1 W,
+u = P itself).
+
 The uncertainty reported is the fit's residual RMS on the branch in use: what the map knows
 about its own error on the calibration run, nothing more (the baseline's honesty is judged
 like any estimator's, by how often ±2σ holds the truth).
