@@ -84,3 +84,37 @@ def test_the_compile_command_reports_the_kernels_ready():
     result = CliRunner().invoke(cli, ["compile"])
     assert result.exit_code == 0, result.output
     assert "kernels ready in" in result.output
+
+
+def _numba_inlined_functions():
+    """(file, name, node) of every function compiled with ``inline="always"``."""
+    import ast
+    from pathlib import Path
+
+    import smasense
+
+    for path in sorted(Path(smasense.__file__).parent.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.FunctionDef):
+                continue
+            for dec in node.decorator_list:
+                if isinstance(dec, ast.Call) and any(
+                        kw.arg == "inline" and getattr(kw.value, "value", None) == "always"
+                        for kw in dec.keywords):
+                    yield path.name, node.name, node
+
+
+def test_no_function_inlined_by_numba_has_a_loop():
+    """D36: numba's own inlining copies a function's IR into every call site before type
+    inference; a loop there is what made compiling slow (the material update's x**n loop,
+    inlined into each hardening term, doubled the first run's compile time). Small
+    straight-line helpers may be inlined; a function with a loop is left to LLVM."""
+    import ast
+
+    inlined = list(_numba_inlined_functions())
+    assert len(inlined) > 10  # the scan sees the kernels
+    looping = [f"{file}:{name}" for file, name, node in inlined
+               if any(isinstance(n, (ast.For, ast.While)) for n in ast.walk(node))]
+    assert looping == [], "inline='always' on a function with a loop (D36): " + \
+        ", ".join(looping)

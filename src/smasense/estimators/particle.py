@@ -98,7 +98,7 @@ class CoolingPrior:
         return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)  # a loop: not inlined by numba (D36)
 def _reflect(u, lo, hi):
     for _ in range(8):
         if u < lo:

@@ -102,7 +102,7 @@ _XI_EDGE = 1e-14  # ξ closer than this to 0 or 1 counts as fully transformed
 
 
 # ---------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@njit(cache=True)  # a loop: not inlined by numba (D36)
 def _pow(x, n):
     """x**n, by repeated multiplication when n is a small whole number (the smooth
     hardening's exponents usually are; a general pow costs several times more)."""
