@@ -326,6 +326,10 @@ def test_power_map_online_is_the_map_of_the_low_passed_resistance_and_power():
               for k, (vi, ri) in enumerate(zip(v, r, strict=True))]
     expect = pmap.evaluate(smooth(r, 0.05, 0.5), smooth(p, 0.05, 0.5))
     np.testing.assert_allclose(online, expect, rtol=1e-12, atol=1e-15)
+    # without time stamps the samples are 0.05 s apart (the model's period; no model: 20 Hz)
+    untimed = make_estimator("poly-map", None, trained=pmap)
+    np.testing.assert_allclose([untimed.step(vi, ri).output for vi, ri in zip(v, r, strict=True)],
+                               expect, rtol=1e-12, atol=1e-15)
 
 
 def test_map_file_round_trip_and_online_equals_batch(tmp_path, heating_run):

@@ -81,6 +81,45 @@ def test_shift_of_a_particle_is_the_shifted_wire(shift):
     assert min(xis) < 0.1 and max(xis[-50:]) > 0.5  # it did transform both ways
 
 
+
+def test_the_parameter_walks_step_as_documented():
+    """One step of each particle's parameter walks, against the formulas of D28 and D35:
+    k_A + q z and the shift + q z (reflected at their bounds), c_n and the model-error scale
+    m as log-normal walks, exp(log c + q z) (reflected in log at theirs). Particle 0 stays
+    inside every bound, particle 1 crosses each upper one."""
+    from smasense.estimators.particle import CN_BOUNDS, KA_BOUNDS, MN_BOUNDS, TS_BOUND_K
+
+    rig = VWireActuator.from_preset(load_preset("wire-table4.3"))
+    states = np.array([rig.initial_state, rig.initial_state])
+    pars = np.zeros((2, NPP))
+    pars[:, PP_C] = 1.0
+    pars[:, PP_KA] = [1.0, KA_BOUNDS[1] - 0.001]
+    pars[:, PP_CN] = [1.1, CN_BOUNDS[1] * 0.99]
+    pars[:, PP_TS] = [2.0, TS_BOUND_K - 0.5]
+    pars[:, PP_MN] = [1.5, MN_BOUNDS[1] * 0.98]
+    q_std = np.array([0.0, 0.0, 0.0, 1e-3, 0.05, 0.4, 0.03])
+    noise = np.zeros((2, 7))
+    noise[:, 3:7] = [[0.7, -1.2, 0.9, 1.6], [3.0, 1.0, 2.5, 2.0]]
+    sample = np.zeros(NSM)
+    sample[SM_DT], sample[SM_R], sample[SM_VAR_R], sample[SM_V_SMA] = 0.05, 45.0, 1.0, 2.0
+    out_s, out_p, loglik = np.empty((2, W.NW)), np.empty((2, NPP)), np.empty(2)
+    propagate_particles(rig.p, rig.q, states, pars, CoolingPrior().packed(0.05), sample,
+                        noise, np.zeros((2, 2)), q_std, out_s, out_p, loglik)
+
+    def reflect(u, hi):  # each crossing here is of the upper bound, once
+        return u if u <= hi else 2.0 * hi - u
+
+    for i in range(2):
+        z = noise[i]
+        ka = reflect(pars[i, PP_KA] + 1e-3 * z[3], KA_BOUNDS[1])
+        cn = math.exp(reflect(math.log(pars[i, PP_CN]) + 0.05 * z[4], math.log(CN_BOUNDS[1])))
+        ts = reflect(pars[i, PP_TS] + 0.4 * z[5], TS_BOUND_K)
+        mn = math.exp(reflect(math.log(pars[i, PP_MN]) + 0.03 * z[6], math.log(MN_BOUNDS[1])))
+        got = out_p[i, [PP_KA, PP_CN, PP_TS, PP_MN]]
+        np.testing.assert_allclose(got, [ka, cn, ts, mn], rtol=1e-12)
+    assert out_p[1, PP_KA] < KA_BOUNDS[1] and out_p[1, PP_MN] < MN_BOUNDS[1]
+    assert out_p[1, PP_TS] < TS_BOUND_K and out_p[1, PP_CN] < CN_BOUNDS[1]
+
 @pytest.fixture(scope="module")
 def natural_run():
     return run_scenario(case_scenario("PH-L-natural"))
