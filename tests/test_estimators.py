@@ -292,6 +292,66 @@ def test_gaussian_h_filters_start_with_the_documented_spread_of_h(natural_run, n
     f = make_estimator(name, FilterModel.from_rig(natural_run.rig)).run(natural_run).frame
     assert f.h_W_m2K_std.iloc[0] / f.h_W_m2K.iloc[0] == pytest.approx(0.02, rel=1e-6)
 
+
+def _documented_defaults():
+    """The option tables of docs/estimators.md's "Options and their defaults", in order,
+    each as {option: default}, and the `key` `value` pairs of its pf-h-wire paragraph."""
+    import ast
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "docs" / "estimators.md").read_text()
+    section = text.split("## Options and their defaults")[1].split("\n## ")[0]
+    tables, current = [], None
+    for line in section.splitlines():
+        row = re.match(r"\| `(\w+)` \| `([^`]*)` \|", line)
+        if row:
+            current = {} if current is None else current
+            current[row[1]] = ast.literal_eval(row[2])
+        elif current is not None:
+            tables.append(current)
+            current = None
+    if current is not None:
+        tables.append(current)
+    wire = section.split("`pf-h-wire` is PF-h with")[1].split("\n\n")[0]
+    pairs = {k: ast.literal_eval(v) for k, v in re.findall(r"`(\w+)` `([^`]+)`", wire)}
+    return tables, pairs
+
+
+def test_the_documented_defaults_are_the_codes():
+    """Every option's default in docs/estimators.md is the one the code uses (a default
+    that changes silently changes every user's results), and every option is documented."""
+    import dataclasses
+    import inspect
+
+    from smasense.estimators.brinson import BrinsonEKF
+    from smasense.estimators.kalman import EKF, UKF, _GaussianEstimator
+    from smasense.estimators.particle import (
+        MODEL_NOISE_LEARNING,
+        WIRE_PRIOR,
+        CoolingPrior,
+        ParticleFilter,
+    )
+    from smasense.estimators.registry import make_estimator as registry_make
+
+    def defaults(fn):
+        return {k: p.default for k, p in inspect.signature(fn).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+
+    tables, wire = _documented_defaults()
+    assert len(tables) == 5
+    gaussian, only, particle, prior, brinson = tables
+    assert brinson == defaults(BrinsonEKF.__init__)
+    assert gaussian == defaults(_GaussianEstimator.__init__)
+    assert only == {**{k: v for k, v in defaults(EKF.__init__).items() if k != "estimate_h"},
+                    **{k: v for k, v in defaults(UKF.__init__).items() if k != "estimate_h"}}
+    assert particle == defaults(ParticleFilter.__init__)
+    assert prior == {f.name: f.default for f in dataclasses.fields(CoolingPrior)}
+    assert wire == {**WIRE_PRIOR, **MODEL_NOISE_LEARNING}
+    assert defaults(registry_make) == {"particles": particle["n_particles"],
+                                       "resampling": particle["resampling"],
+                                       "seed": particle["seed"]}
+
 def test_an_estimate_reports_the_seconds_it_took(natural_run):
     """``EstimateResult.seconds`` (the tables' compute time and real-time factor) is the
     time the run took: positive and within the caller's own clock around it."""
