@@ -352,6 +352,23 @@ def test_the_documented_defaults_are_the_codes():
                                        "resampling": particle["resampling"],
                                        "seed": particle["seed"]}
 
+
+def test_the_filters_natural_convection_is_eq_3_11(natural_run):
+    """h = h0 + h1 T² with T in °C (Eq. 3.11; the preset's h_temperature_scale, D17): the
+    model's h_natural against the formula on the preset's own numbers, and EKF-h's h at
+    the first sample (c = 1) is that of the estimated temperature."""
+    from smasense.parameters import load_preset
+
+    pre = load_preset(natural_run.rig["preset"])
+    assert pre["h_temperature_scale"] == "celsius"
+    model = FilterModel.from_rig(natural_run.rig)
+    for temp in (296.0, 340.0, 372.5):
+        expect = pre["h0_W_per_m2K"] + pre["h1_W_per_m2K3"] * (temp - 273.15) ** 2
+        assert model.h_natural(temp) == pytest.approx(expect, rel=1e-12)
+    f = make_estimator("ekf-h", model).run(natural_run).frame
+    assert f.h_W_m2K.iloc[0] == pytest.approx(model.h_natural(f.temperature_K.iloc[0]),
+                                              rel=1e-9)
+
 def test_an_estimate_reports_the_seconds_it_took(natural_run):
     """``EstimateResult.seconds`` (the tables' compute time and real-time factor) is the
     time the run took: positive and within the caller's own clock around it."""

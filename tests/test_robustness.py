@@ -120,10 +120,70 @@ def test_the_parameter_walks_step_as_documented():
     assert out_p[1, PP_KA] < KA_BOUNDS[1] and out_p[1, PP_MN] < MN_BOUNDS[1]
     assert out_p[1, PP_TS] < TS_BOUND_K and out_p[1, PP_CN] < CN_BOUNDS[1]
 
+
+def test_particles_snap_to_a_pure_phase_within_two_percent():
+    """docs/estimators.md (D16): the particle filters snap a rebuilt ξ within 0.02 of a pure
+    phase of the reference to it; the Gaussian filters (snap 0) do not. From the rig's
+    martensitic rest state, the stresses whose equilibrium ξ is 0.985 and 0.975: the first
+    snaps back to 1, the second stays."""
+    rig = VWireActuator.from_preset(load_preset("wire-table4.3"))
+    ref = np.array(rig.initial_state)
+    assert ref[K.S_XI] == 1.0
+    out = np.empty(W.NW)
+
+    def xi_at(sigma, snap):
+        reconstruct(rig.p, rig.q, ref, ref[K.S_T], sigma, out, snap)
+        return out[K.S_XI]
+
+    def sigma_for(target):  # ξ(σ) falls as σ moves away from the rest: bisect
+        lo, hi = ref[K.S_SIG], ref[K.S_SIG]
+        step = 1e6
+        while xi_at(hi, 0.0) > target:
+            hi += step
+            step *= 2
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if xi_at(mid, 0.0) > target else (lo, mid)
+        return 0.5 * (lo + hi)
+
+    near, far = sigma_for(0.985), sigma_for(0.975)
+    assert xi_at(near, 0.0) == pytest.approx(0.985, abs=1e-6)
+    assert xi_at(far, 0.0) == pytest.approx(0.975, abs=1e-6)
+    assert xi_at(near, PURE_SNAP) == 1.0
+    assert xi_at(far, PURE_SNAP) == pytest.approx(0.975, abs=1e-6)
+
 @pytest.fixture(scope="module")
 def natural_run():
     return run_scenario(case_scenario("PH-L-natural"))
 
+
+
+def test_a_particle_of_the_other_model_form_carries_the_presets_delta_cv(natural_run):
+    """D28's open model form: a share p_delta_cv of the particles keeps the ΔC_v term of Θ
+    that the preset leaves out, with the ΔC_v the material model packs for that form
+    (cv_M - cv_A from the preset's heat capacities), the others the preset's 0."""
+    from smasense.estimators.particle import PP_DCV, ParticleFilter
+
+    pre = load_preset(natural_run.rig["preset"])
+    assert Material.from_preset(pre).p[K.P_DCV] == 0.0
+    other = Material.from_preset(pre.with_overrides({"delta_cv_in_theta": True})).p[K.P_DCV]
+    assert other != 0.0
+    pf = ParticleFilter(FilterModel.from_rig(natural_run.rig), 400, estimate_h=True,
+                        p_delta_cv=0.5, seed=3)
+    pf.reset()
+    forms, counts = np.unique(pf.pars[:, PP_DCV], return_counts=True)
+    np.testing.assert_allclose(forms, sorted([0.0, other]), rtol=1e-12)
+    assert 150 < counts.min()  # about half each
+
+
+def test_a_cooling_prior_without_reversion_keeps_c():
+    """``reversion_s`` 0 means no return of c to 1 (docs/estimators.md): the per-sample
+    factor is 1, not a division by zero."""
+    from smasense.estimators.particle import CP_REVERSION
+
+    assert CoolingPrior(reversion_s=0.0).packed(0.05)[CP_REVERSION] == 1.0
+    assert CoolingPrior(reversion_s=10.0).packed(0.05)[CP_REVERSION] == pytest.approx(
+        math.exp(-0.005), rel=1e-15)
 
 def test_stroke_band_is_added_in_quadrature(natural_run):
     """D28: σ_reported² = σ_filter² + (stroke_tolerance · |x - x_0|)², exactly."""
