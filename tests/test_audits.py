@@ -183,6 +183,28 @@ def test_ekf_jacobians_against_central_differences_of_the_model(heating_run, nam
 
 
 @pytest.mark.parametrize("name", ["ekf", "ekf-h"])
+def test_the_ekf_time_update_fails_if_any_of_its_points_fails(heating_run, name):
+    """(3.47) steps the mean and one forward-difference point per process state; if the
+    model fails at any of them (here a NaN step poisons one point) the time update reports
+    it (the filter then falls back) instead of differencing a failed point."""
+    from smasense.estimators.kalman import ekf_time_update
+
+    est = make_estimator(name, FilterModel.from_rig(heating_run.rig))
+    est.reset()
+    m = est.model
+
+    def update(fd):
+        return ekf_time_update(m.p, m.q, est.s, est.x, fd, est.h_reversion, est.ic, 5.0,
+                               m.dt, np.empty(est.n), np.empty((est.n, est.n)),
+                               np.empty(W.NW))
+
+    assert update(est.fd) == 0
+    for bad in range(2):  # T, σ (a NaN c is the model's "no factor": not a poison)
+        fd = est.fd.copy()
+        fd[bad] = math.nan
+        assert update(fd) == -1, bad
+
+@pytest.mark.parametrize("name", ["ekf", "ekf-h"])
 def test_actuator_ekf_equals_the_generic_ekf(heating_run, name):
     """Every step of the actuator EKF equals the generic EKF (itself the Kalman filter on a
     linear model) on the same process and measurement functions with the same forward

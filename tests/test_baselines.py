@@ -393,6 +393,19 @@ def test_a_map_file_without_its_optional_keys_means_what_the_format_says(tmp_pat
     loaded = PolyMap.load(bare)
     assert (loaded.switch_band_ohm, loaded.p_center_W, loaded.p_scale_W) == (0.0, 0.0, 1.0)
 
+
+def test_a_map_fits_a_small_stroke_and_refuses_a_flat_resistance():
+    """A thin wire's resistance may move by well under an ohm over its stroke: the map
+    fits it (normalised by its own half-range); a resistance that does not move at all is
+    refused with the field named."""
+    r = np.linspace(48.0, 48.6, 400)  # half-range 0.3 ohm
+    delta = 1e-3 - 2e-3 * (r - 48.3)
+    pmap, _ = fit_map(synthetic_run(delta, r), degree=2, smoothing_s=0.0)
+    assert pmap.r_scale_ohm == pytest.approx(0.3, rel=1e-9)
+    np.testing.assert_allclose(pmap.evaluate(r), delta, atol=1e-9)
+    with pytest.raises(InputError, match="r_sma_ohm: the resistance does not change"):
+        fit_map(synthetic_run(delta, np.full(400, 48.0)), degree=2, smoothing_s=0.0)
+
 def test_map_needs_the_sensor():
     run = synthetic_run(np.zeros(100), np.linspace(46, 51, 100))
     run = RunData(run.frame.drop(columns=["measured_delta_m"]), run.meta)

@@ -176,6 +176,10 @@ def test_a_particle_filter_describes_its_own_settings():
                        q_stress=0.2e6).describe()
     assert d["process_noise_temperature_K"] == 0.123
     assert (d["particles"], d["seed"]) == (30, 4)
+    # before any sample nothing has happened yet: every event counter is 0
+    counters = ("recoveries", "resamplings", "failed_particle_steps", "injections",
+                "companion_failures")
+    assert [d[k] for k in counters] == [0] * len(counters) and d["companion_failure"] == ""
 
 
 def test_a_run_without_its_series_resistor_is_read_with_the_studys_5_ohm():
