@@ -98,7 +98,7 @@ class CoolingPrior:
         return out
 
 
-@njit(cache=True)  # a loop: not inlined by numba (D36)
+@njit(cache=True, inline="always")  # on the particle loop: inlined (D36)
 def _reflect(u, lo, hi):
     for _ in range(8):
         if u < lo:
