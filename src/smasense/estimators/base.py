@@ -259,8 +259,9 @@ class SignalEstimator(Estimator):
         return self.feed(v_sma, r_sma)
 
     def update(self, v_sma: float, r_sma: float, var_r: float = 0.0) -> StepEstimate:
+        """One sample period on; the variance is not used."""
         self._ensure_ready()
-        return self.feed(v_sma, r_sma)
+        return self._step(v_sma, r_sma, var_r)
 
     def step(self, v_sma: float, r_sma: float, v_t: float | None = None,
              v_r: float | None = None, time_s: float | None = None) -> StepEstimate:

@@ -24,7 +24,8 @@ rather than h itself keeps the known temperature dependence of natural convectio
 in the model: the random walk (4.20) then only has to carry what the model does not know,
 a fan or a draught, and c = 1 is the nominal model. Measurement model: the wire's resistance (4.8).
 Measurement noise: the variance of R_sma that the rig's two divider channels produce
-(``experiments.measurement.resistance_variance``), plus each estimator's model-error floor.
+(``sensors.sample_resistance_variance``, in ``Estimator.measurement_variance``), plus each
+estimator's model-error floor.
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ from numba import njit
 from .. import thermal
 from ..errors import InputError
 from ..material import kernels as K
-from ..sensors import resistance_variance
 from ..systems import Actuator, SystemSpec, spec_of, system_spec
 from ..systems import coupled as W
 from ..systems.coupled import INPUT_WIRE
@@ -197,18 +197,9 @@ class FilterModel:
     def prior_column(self) -> str:
         return self.spec.coordinate.prior_column
 
-    @property
-    def h_nominal(self) -> float:
-        return float(self.actuator.initial_state[W.W_H])
-
     def h_natural(self, temperature: float) -> float:
         q = self.q
         return float(q[W.Q_H0] + q[W.Q_H1] * (temperature - q[W.Q_HOFF]) ** 2)
-
-    def channel_variance(self, v_t: np.ndarray, v_r: np.ndarray) -> np.ndarray:
-        """Var(R_sma) from the divider channels' noise (first order); the estimators add
-        their model-error floor."""
-        return resistance_variance(self.r0, v_t, v_r, self.v_total_noise, self.v_r0_noise)
 
     def calibrated(self, r_rest: np.ndarray) -> FilterModel:
         """The model with its resistance scaled to the run's resistance at rest.
