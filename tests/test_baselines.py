@@ -29,6 +29,7 @@ from smasense.estimators.polymap import (
     BranchTracker,
     PolyMap,
     fit_map,
+    noise_of,
     smooth,
 )
 from smasense.experiments import RunData, case_scenario, run_scenario
@@ -360,6 +361,18 @@ def test_map_file_is_checked(tmp_path, heating_run):
         PolyMap.load(bad)
     with pytest.raises(InputError, match="fitted on a v-wire run"):
         PolyMap.load(tmp_path / "ok.toml", system="manipulator")
+    head, rest = text.split("[residual_rms]\n")
+    for line in ("all = -1e-6", "all = true", "all = nan"):
+        bad.write_text(head + "[residual_rms]\n" + line + "\n" + rest.split("\n", 1)[1])
+        with pytest.raises(InputError, match=r"bad\.toml: residual_rms\.all: must be a "
+                                             r"number >= 0$"):
+            PolyMap.load(bad)
+    bad.write_text(head + "[residual_rms]\nall = 0\n" + rest.split("\n", 1)[1])
+    assert PolyMap.load(bad).residual_rms["all"] == 0.0  # an exact fit
+    bad.write_text(text.replace("[coefficients]\n", "[coefficients]\nheating = [1.0, 2.0, 3.0]\n"))
+    with pytest.raises(InputError, match=r"bad\.toml: coefficients\.heating: not a branch of a "
+                                         r"static map; valid: all$"):
+        PolyMap.load(bad)
 
 
 def test_map_files_of_every_degree_round_trip(tmp_path):
@@ -405,6 +418,64 @@ def test_a_map_fits_a_small_stroke_and_refuses_a_flat_resistance():
     np.testing.assert_allclose(pmap.evaluate(r), delta, atol=1e-9)
     with pytest.raises(InputError, match="r_sma_ohm: the resistance does not change"):
         fit_map(synthetic_run(delta, np.full(400, 48.0)), degree=2, smoothing_s=0.0)
+
+def test_map_refuses_bad_options_and_a_sensor_with_a_hole():
+    r = np.linspace(46.0, 51.0, 400)
+    run = synthetic_run(4e-3 - 1e-3 * (r - 48.5), r)
+    with pytest.raises(InputError, match=r"^variant: wavy: unknown map variant; valid: "
+                                         r"static, power, hysteretic$"):
+        fit_map(run, variant="wavy")
+    for bad in (-0.1, math.nan):
+        with pytest.raises(InputError, match=r"^smoothing_s: .*: must be >= 0$"):
+            fit_map(run, smoothing_s=bad)
+    holed = run.frame.copy()
+    holed.loc[7, "measured_delta_m"] = np.nan
+    with pytest.raises(InputError, match=r"^run: measured_delta_m: NaN or non-numeric value "
+                                         r"at row 7$"):
+        fit_map(RunData(holed, run.meta))
+
+
+def test_a_map_needs_five_samples_a_term_on_each_branch():
+    """Degree 9: ten terms, fifty samples; 49 are refused with the count, 50 fit."""
+    for n, ok in ((49, False), (50, True)):
+        r = np.linspace(46.0, 51.0, n)
+        run = synthetic_run(4e-3 - 1e-3 * (r - 48.5), r)
+        if ok:
+            fit_map(run, degree=9, smoothing_s=0.0)
+        else:
+            with pytest.raises(InputError, match=r"^run: measured_delta_m: 49 samples on the "
+                                                 r"all branch, a degree-9 static map needs "
+                                                 r"at least 50$"):
+                fit_map(run, degree=9, smoothing_s=0.0)
+
+
+def test_noise_of_a_signal_is_its_white_noise_not_its_slope():
+    """White noise of std 0.01 on a steep ramp: the MAD of the differences over √2 gives
+    0.01 (the ramp's constant step drops out); one sample has no noise to measure."""
+    rng = np.random.default_rng(5)
+    x = np.linspace(0.0, 50.0, 20000) + rng.normal(0.0, 0.01, 20000)
+    assert noise_of(x) == pytest.approx(0.01, rel=0.03)
+    assert noise_of(np.linspace(0.0, 50.0, 100)) == pytest.approx(0.0, abs=1e-12)
+    assert noise_of(np.array([3.0])) == 0.0
+
+
+def test_an_unsmoothed_map_online_is_the_map_of_each_raw_sample():
+    rng = np.random.default_rng(6)
+    r = 48.5 + 2.5 * np.sin(np.arange(300) / 20.0) + rng.normal(0.0, 0.05, 300)
+    pmap, _ = fit_map(synthetic_run(4e-3 - 1e-3 * (r - 48.5), r), degree=2, smoothing_s=0.0)
+    est = make_estimator("poly-map", None, trained=pmap)
+    online = [est.step(2.0, ri).output for ri in r]
+    np.testing.assert_allclose(online, pmap.evaluate(r), rtol=1e-12, atol=1e-15)
+
+
+def test_a_map_is_refused_on_a_run_of_another_system():
+    r = np.linspace(46.0, 51.0, 400)
+    pmap, _ = fit_map(synthetic_run(4e-3 - 1e-3 * (r - 48.5), r), degree=2)
+    arm = run_scenario(replace(case_scenario("PH-NL-natural"), duration_s=1.0))
+    with pytest.raises(InputError, match=r"^model: the map was fitted on a v-wire run, the "
+                                         r"run is a manipulator run$"):
+        make_estimator("poly-map", FilterModel.from_rig(arm.rig), trained=pmap)
+
 
 def test_map_needs_the_sensor():
     run = synthetic_run(np.zeros(100), np.linspace(46, 51, 100))

@@ -170,32 +170,6 @@ def test_a_toy_estimator_registers_and_runs(tmp_path):
         unregister_estimator("rest")
 
 
-def test_a_failing_companion_is_counted_and_reported(monkeypatch):
-    """PF-h drives its companion EKF through its public ``advance``; a failure of it stops the
-    injections, is counted, and ``describe()`` says when and why (issue 12)."""
-    from smasense.errors import SmasenseError
-    from smasense.estimators.kalman import EKF
-    from smasense.experiments import case_scenario
-
-    run = run_scenario(case_scenario("PH-L-natural"))
-    calls = {"n": 0}
-    original = EKF.advance
-
-    def failing(self, v_sma, r_sma, var_r):
-        calls["n"] += 1
-        if calls["n"] == 40:
-            raise SmasenseError("planted failure")
-        return original(self, v_sma, r_sma, var_r)
-
-    monkeypatch.setattr(EKF, "advance", failing)
-    pf = make_estimator("pf-h", FilterModel.from_rig(run.rig), particles=30, seed=2)
-    result = pf.run(run)
-    info = pf.describe()
-    assert info["companion_failures"] == 1 and "planted failure" in info["companion_failure"]
-    assert calls["n"] == 40  # no update after the failure: the PF went on without it
-    assert np.all(np.isfinite(result.frame.delta_m)) and len(result.frame) == len(run.frame)
-
-
 def test_set_up_does_not_depend_on_the_order_of_super_init():
     """An estimator that sets what ``reset`` reads after ``super().__init__`` works: nothing
     is reset before first use."""

@@ -67,7 +67,7 @@ GROUPS = {
                   "estimators/model.py", "estimators/base.py", "estimators/resampling.py",
                   "estimators/brinson.py", "estimators/polymap.py", "estimators/registry.py"],
         "tests": ["tests/test_estimators.py", "tests/test_audits.py", "tests/test_baselines.py",
-                  "tests/test_robustness.py"],
+                  "tests/test_robustness.py", "tests/test_estimator_contracts.py"],
     },
 }
 # modules whose compiled functions compile in those of another (numba's cache does not know)
