@@ -39,3 +39,27 @@ def test_every_group_names_real_files():
             assert (ROOT / t.split("::")[0]).is_file(), f"{name}: {t}"
     for f, dependents in harness.DEPENDENTS.items():
         assert (src / f).is_file() and all((src / d).is_file() for d in dependents)
+
+
+def test_the_unreached_report_leaves_out_exactly_the_compiled_functions():
+    import ast
+
+    source = '''
+from numba import njit, vectorize
+
+
+@njit(cache=True)
+def kernel(x):
+    return x + 1
+
+
+@vectorize(["float64(float64)"])
+def ufunc(x):
+    return 2 * x
+
+
+def plain(x):
+    return x - 1
+'''
+    ranges = _harness().compiled_ranges(ast.parse(source))
+    assert ranges == [(6, 7), (11, 12)]  # from the def line (decorators run at import)

@@ -3,6 +3,7 @@
     python tools/mutation.py planted                 # the bugs of docs/testing.md, one by one
     python tools/mutation.py auto material --sample 60 --seed 1 --jobs 2
     python tools/mutation.py auto systems estimators --sample 60
+    python tools/mutation.py unreached estimators    # lines no test of the group reaches
 
 ``planted`` applies each hand-written bug of :data:`PLANTED` (the ones a review found the
 suite let through) and runs the tests that should catch it; every one must fail.
@@ -14,6 +15,12 @@ constant perturbed (x1.5; 0 -> 1; n -> n + 1) -- samples ``--sample`` of them pe
 group with a seeded generator, and runs that group's tests against each with ``pytest -x``.
 A mutant is killed when the tests fail (or time out, or error). The score per group and the
 surviving mutants are printed and written to ``--report`` (Markdown).
+
+``unreached`` runs a group's tests under coverage.py (``pip install coverage``) and lists the
+lines of its files, outside compiled functions, that no test of the group reaches: a mutant
+there survives whatever it does, so these are the gaps to close before a sample is drawn.
+The compiled functions' lines are left out (coverage.py does not see inside numba's code;
+the samples judge those).
 
 Why not mutmut: its trampolines replace each function by a Python dispatcher, which numba's
 ``njit`` cannot compile. Here each worker owns a copy of the tree (``PYTHONPATH`` points the
@@ -421,6 +428,46 @@ def report(rows, path: Path | None, seed: int, sample: int) -> None:
         path.write_text(text)
 
 
+# -- unreached lines: where a mutant cannot be killed -----------------------------------------
+def compiled_ranges(tree: ast.Module) -> list[tuple[int, int]]:
+    """The line ranges of the functions numba compiles (a decorator naming ``jit``,
+    ``njit`` or ``vectorize``), which coverage.py cannot trace."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef) and any(
+                word in ast.unparse(d) for d in node.decorator_list
+                for word in ("jit", "vectorize")):
+            out.append((node.lineno, node.end_lineno))
+    return out
+
+
+def run_unreached(groups) -> dict[str, list[tuple[int, str]]] | None:
+    """Per file of the groups: (line, text) of the statements outside compiled functions
+    that the group's tests do not execute. None if coverage.py is not installed."""
+    try:
+        import coverage
+    except ImportError:
+        return None
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for g in groups:
+            data = Path(tmp) / f"{g}.coverage"
+            subprocess.run([sys.executable, "-m", "coverage", "run", f"--data-file={data}",
+                            f"--source={SRC}", "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                            "-o", "addopts=", *GROUPS[g]["tests"]], cwd=ROOT, check=False)
+            cov = coverage.Coverage(data_file=str(data))
+            cov.load()
+            for rel in GROUPS[g]["files"]:
+                path = ROOT / SRC / rel
+                text = path.read_text()
+                ranges = compiled_ranges(ast.parse(text))
+                lines = text.splitlines()
+                missing = cov.analysis2(str(path))[3]
+                out[rel] = [(n, lines[n - 1].strip()) for n in missing
+                            if not any(a <= n <= b for a, b in ranges)]
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="mode", required=True)
@@ -430,11 +477,23 @@ def main(argv=None) -> int:
     p_auto.add_argument("--sample", type=int, default=60, help="mutants per group (0: all)")
     p_auto.add_argument("--seed", type=int, default=1)
     p_auto.add_argument("--report", type=Path, default=None)
+    p_un = sub.add_parser("unreached", help="lines no test of the group reaches")
+    p_un.add_argument("groups", nargs="+", choices=sorted(GROUPS))
     for p in (p_plant, p_auto):
         p.add_argument("--jobs", type=int, default=2)
         p.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir())
                        / "smasense-mutation")
     args = ap.parse_args(argv)
+    if args.mode == "unreached":
+        found = run_unreached(args.groups)
+        if found is None:
+            print("unreached needs coverage.py: pip install coverage", file=sys.stderr)
+            return 2
+        for rel, rows in found.items():
+            print(f"{rel}: {len(rows)} lines outside compiled functions unreached")
+            for n, line in rows:
+                print(f"  {n}: {line[:100]}")
+        return 0
     args.workdir.mkdir(parents=True, exist_ok=True)
     if args.mode == "planted":
         results = run_planted(args.jobs, args.workdir)
