@@ -25,6 +25,7 @@ from smasense.estimators.registry import (
 )
 from smasense.estimators.toymodels import M0, P0, A, H, Q, R, simulate_linear
 from smasense.experiments import RunData, case_scenario, run_scenario
+from smasense.material import kernels as K
 
 
 @pytest.fixture(scope="module")
@@ -352,3 +353,45 @@ def test_a_presets_stroke_tolerance_widens_the_band_by_the_stroke_moved(short_ru
                                                         0.1 * abs(a.output - x0)), rel=1e-12)
         moved = max(moved, abs(a.output - x0))
     assert moved > 1e-4  # the run moves the wire: the band did widen
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_the_gaussian_log_likelihood_is_scipys_multivariate_normal(dim):
+    """log N(ν; 0, S) in any dimension (the actuator filters use p = 1; the generic ones
+    take any): against scipy's density, which shares none of its code."""
+    from scipy.stats import multivariate_normal
+
+    from smasense.estimators.gaussian import gaussian_loglik
+
+    rng = np.random.default_rng(dim)
+    a = rng.normal(size=(dim, dim))
+    s = a @ a.T + 0.5 * np.eye(dim)
+    nu = rng.normal(size=dim)
+    want = multivariate_normal(np.zeros(dim), s).logpdf(nu)
+    assert gaussian_loglik(nu, s) == pytest.approx(want, rel=1e-12)
+
+
+def test_the_wire_priors_of_the_particles_have_their_documented_spreads(short_run):
+    """pf-h-wire's priors (D28, D35; docs/estimators.md): c ~ 1 + p0_h z, k_A ~ 1 + p0_ka z,
+    log c_n ~ p0_natural z, the temperature shift ~ p0_shift_K z, the model-error scale
+    log m ~ p0_model_noise z, and a share p_delta_cv of the particles with the other ΔC_v
+    form. 20 000 particles: each std within 3 %, each mean within 3 standard errors, the
+    share within 1.5 points."""
+    from smasense.estimators.particle import PP_C, PP_CN, PP_DCV, PP_KA, PP_MN, PP_TS
+
+    n = 20000
+    est = make_estimator("pf-h", FilterModel.from_rig(short_run.rig), particles=n, seed=9,
+                         p0_h=0.05, p0_ka=0.004, p0_natural=0.1, p0_shift_K=3.0,
+                         p0_model_noise=0.1, p_delta_cv=0.3)
+    est.reset()
+    par = est.pars
+    assert np.std(par[:, PP_C]) == pytest.approx(0.05, rel=0.03)
+    assert np.mean(par[:, PP_C]) == pytest.approx(1.0, abs=3 * 0.05 / math.sqrt(n))
+    assert np.std(par[:, PP_KA]) == pytest.approx(0.004, rel=0.03)
+    for col in (PP_CN, PP_MN):  # spreads well inside their bounds: nothing clipped
+        assert np.std(np.log(par[:, col])) == pytest.approx(0.1, rel=0.03)
+        assert np.mean(np.log(par[:, col])) == pytest.approx(0.0, abs=3 * 0.1 / math.sqrt(n))
+    assert np.std(par[:, PP_TS]) == pytest.approx(3.0, rel=0.03)
+    assert np.mean(par[:, PP_TS]) == pytest.approx(0.0, abs=3 * 3.0 / math.sqrt(n))
+    own = est.model.p[K.P_DCV]
+    assert np.mean(par[:, PP_DCV] != own) == pytest.approx(0.3, abs=0.015)
