@@ -156,9 +156,16 @@ def strain_of(b, s):
 
 
 @njit(cache=True)
+def _at_rest(q, delta):
+    """(ε, dε/dδ, σ_eq, dσ_eq/dδ) of the V-wire at δ, (3.28), (3.32): its kinematics has no
+    rates (the Brinson-type EKF is built on the V-wire only)."""
+    return C.kinematics(q, delta, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True)
 def _residuals(b, q, s, v, mode, dt, temp, delta, out):
     """(heat balance in K, strain mismatch) of a step from ``s`` ending at (T, δ)."""
-    eps_k, _, sig_eq, _ = C.kinematics(q, delta, 0.0, 0.0, 0.0, 0.0)
+    eps_k, _, sig_eq, _ = _at_rest(q, delta)
     kinetics(b, s, sig_eq, temp, out)
     xi_n, xi = s[BS_XS] + s[BS_XT], out[BS_XS] + out[BS_XT]
     r = C.resistance(q, xi, temp, eps_k)[0]
@@ -334,19 +341,19 @@ def rebuild(b, q, s_ref, temp, sigma, out):
         out[i] = s_ref[i]
     xt = s_ref[BS_XT]
     delta = C.coordinate_from_stress(q, sigma, s_ref[BS_X], 0.0, 0.0, 0.0, 0.0)
-    eps = C.kinematics(q, delta, 0.0, 0.0, 0.0, 0.0)[0]
+    eps = _at_rest(q, delta)[0]
     xs, clipped = _detwinned_from_strain(b, sigma, temp, eps, xt)
     if clipped:  # the strain the equilibrium asks for is out of the material's reach
         modulus = b[B_EA] + (xs + xt) * (b[B_EM] - b[B_EA])
         fixed = b[B_ALPHA] * (temp - b[B_T0]) + b[B_EL] * xs
         for _ in range(50):
-            eps, d_eps, sig_eq, d_sig = C.kinematics(q, delta, 0.0, 0.0, 0.0, 0.0)
+            eps, d_eps, sig_eq, d_sig = _at_rest(q, delta)
             g = eps - sig_eq / modulus - fixed
             step = g / (d_eps - d_sig / modulus)
             delta -= step
             if abs(step) < 1e-14:
                 break
-        eps, _, sigma, _ = C.kinematics(q, delta, 0.0, 0.0, 0.0, 0.0)
+        eps, _, sigma, _ = _at_rest(q, delta)
     out[BS_T], out[BS_SIG], out[BS_XS], out[BS_XT] = temp, sigma, xs, xt
     out[BS_X], out[BS_EPS] = delta, eps
     out[BS_R] = C.resistance(q, xs + xt, temp, eps)[0]
@@ -358,7 +365,7 @@ def initial_brinson_state(b, q, t_i: float, sigma_i: float) -> np.ndarray:
     s = np.zeros(NBS)
     s[BS_T], s[BS_SIG], s[BS_XS] = t_i, sigma_i, 1.0
     s[BS_X] = 0.0
-    s[BS_EPS] = C.kinematics(q, 0.0, 0.0, 0.0, 0.0, 0.0)[0]
+    s[BS_EPS] = _at_rest(q, 0.0)[0]
     s[BS_R] = C.resistance(q, 1.0, t_i, s[BS_EPS])[0]
     return s
 
@@ -405,7 +412,7 @@ class BrinsonEKF(Estimator):
 
     def _estimate(self, loglik: float = 0.0) -> StepEstimate:
         q = self.model.q
-        d_sig = C.kinematics(q, self.s[BS_X], 0.0, 0.0, 0.0, 0.0)[3]
+        d_sig = _at_rest(q, self.s[BS_X])[3]
         sd_sig = math.sqrt(max(self.P[1, 1], 0.0))
         return StepEstimate(self.time, float(self.s[BS_X]), sd_sig / d_sig,
                             float(self.s[BS_T]), math.sqrt(max(self.P[0, 0], 0.0)),
