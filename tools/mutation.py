@@ -28,7 +28,8 @@ tests at it) with a warm numba cache; a mutant's file and every module that comp
 functions into its own (the dependents) lose their cache entries for that run only, so the
 compiled code really is the mutant's, and the rest is loaded from the cache. Layout indices
 (module-level integer constants in capitals) are not mutated: changing them breaks every
-test at once and says nothing.
+test at once and says nothing. The workers compile with ``NUMBA_BOUNDSCHECK=1``: a mutant
+that indexes past an array (``q[7]`` for ``q[6]``) fails instead of reading stray memory.
 """
 
 from __future__ import annotations
@@ -291,6 +292,9 @@ class Worker:
         env["PYTHONPATH"] = str(self.root / "src")
         env.pop("NUMBA_CACHE_DIR", None)
         env["PYTHONDONTWRITEBYTECODE"] = "1"
+        # an index past an array's end is a bug that compiled code does not check: with the
+        # check, such a mutant raises IndexError instead of reading the memory beyond
+        env["NUMBA_BOUNDSCHECK"] = "1"
         return env
 
     def pytest(self, tests, timeout: float) -> tuple[bool, float, str]:
