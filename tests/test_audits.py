@@ -533,3 +533,22 @@ def test_sigma_points_are_julier_s_with_kappa_3_minus_n():
     np.testing.assert_allclose(wc, [1 / 3 + 2.0, 1 / 6, 1 / 6, 1 / 6, 1 / 6], rtol=1e-12)
     # the fourth moment of the first coordinate (σ² = 4): 3 σ⁴ = 48
     assert wm @ (X[:, 0] - m[0]) ** 4 == pytest.approx(48.0, rel=1e-12)
+
+
+def test_scaled_sigma_points_have_van_der_merwes_weights():
+    """α = 0.5, β = 2, κ = 0 for n = 2 (van der Merwe's scaled transform): λ = α² (n + κ) - n
+    = -1.5, the points m ± sqrt(n + λ) L, the mean weights λ / (n + λ) = -3 and
+    1 / (2 (n + λ)) = 1, the centre's covariance weight -3 + 1 - α² + β = -0.25. The points
+    still carry the mean and the covariance."""
+    from smasense.estimators.gaussian import sigma_points
+
+    m = np.array([1.0, -2.0])
+    P = np.array([[4.0, 1.0], [1.0, 2.0]])
+    X, wm, wc = sigma_points(m, P, alpha=0.5, beta=2.0, kappa=0.0)
+    L = np.linalg.cholesky(P)
+    expect = np.vstack([m, m + math.sqrt(0.5) * L.T, m - math.sqrt(0.5) * L.T])
+    np.testing.assert_allclose(X, expect, rtol=1e-12)
+    np.testing.assert_allclose(wm, [-3.0, 1.0, 1.0, 1.0, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(wc, [-0.25, 1.0, 1.0, 1.0, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(wm @ X, m, rtol=1e-12)
+    np.testing.assert_allclose(((X - m).T * wc) @ (X - m), P, rtol=1e-12)
