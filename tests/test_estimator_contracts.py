@@ -395,3 +395,21 @@ def test_the_wire_priors_of_the_particles_have_their_documented_spreads(short_ru
     assert np.mean(par[:, PP_TS]) == pytest.approx(0.0, abs=3 * 3.0 / math.sqrt(n))
     own = est.model.p[K.P_DCV]
     assert np.mean(par[:, PP_DCV] != own) == pytest.approx(0.3, abs=0.015)
+
+
+def test_the_particle_parameters_bounds_are_the_documented_ones():
+    """docs/estimators.md gives each particle parameter's bounds; the code's are those (a
+    bound that drifts changes which wires the filter can follow)."""
+    import re
+    from pathlib import Path
+
+    from smasense.estimators.kalman import C_MAX, C_MIN, KA_BOUNDS
+    from smasense.estimators.particle import CN_BOUNDS, MN_BOUNDS, TS_BOUND_K
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "estimators.md").read_text()
+    para = text[text.index("Every particle parameter's walk is reflected"):]
+    para = para[:para.index("\n\n")]
+    found = {name: (float(lo), float(hi)) for name, lo, hi in
+             re.findall(r"`(\w+)` in \[(-?[\d.]+), (-?[\d.]+)\]", para)}
+    assert found == {"c": (C_MIN, C_MAX), "k_A": tuple(KA_BOUNDS), "c_n": tuple(CN_BOUNDS),
+                     "s": (-TS_BOUND_K, TS_BOUND_K), "m": tuple(MN_BOUNDS)}
