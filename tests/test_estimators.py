@@ -287,6 +287,17 @@ def test_the_default_seed_is_the_same_everywhere(natural_run):
 
     cli_default = [p.default for p in cli.commands["estimate"].params if p.name == "seed"]
     assert cli_default == [0]
+    # the generic bootstrap filter too: its default is seed 0, not a fresh stream
+    ys = simulate_linear(n=20)
+
+    def pf(**kw):
+        f = BootstrapFilter(lambda rng, n: rng.standard_normal((n, 2)),
+                            lambda x, t, rng: x @ A.T + 0.1 * rng.standard_normal(x.shape),
+                            lambda x, y, t: -0.5 * (y[0] - x @ H[0]) ** 2, ys, n_particles=50,
+                            **kw)
+        return [step["mean"].tolist() for step in f]
+
+    assert pf() == pf(seed=0) and pf() != pf(seed=1)
 
 
 @pytest.mark.parametrize("name", ["ekf-h", "ukf-h"])
