@@ -322,3 +322,19 @@ def test_a_convert_mapping_names_the_calibrated_preset(calibration_files, capsys
     assert rig["preset"] == "wire_for_mapping" and rig["preset_values"]["H"] == mine["H"]
     model = FilterModel.from_rig(rig)
     assert model.stroke_tolerance == mine["stroke_tolerance"]
+
+
+def test_a_calibrated_manipulator_preset_keeps_its_geometry(tmp_path):
+    """The wire's diameter belongs to both systems' tables: written in [v_wire], the file
+    would read as a V-wire preset and lose the manipulator's link and pulley."""
+    from smasense.calibration.presetfile import write_preset
+
+    base = load_preset("manipulator-table5.3")
+    run = load_run(run_scenario(case_scenario("PH-NL-natural")), source="nl")
+    res = calibrate_actuator([run], base, free=["wire_diameter_m"], switches=())
+    path = write_preset(res, "manipulator-table5.3", tmp_path / "nl.toml")
+    assert "[manipulator]" in path.read_text() and "[v_wire]" not in path.read_text()
+    mine = load_preset(path)
+    assert mine["wire_diameter_m"] == pytest.approx(res.preset["wire_diameter_m"], rel=1e-3)
+    for key in ("link_mass_kg", "payload_mass_kg", "torsional_stiffness_N_m_per_rad"):
+        assert mine[key] == base[key], key

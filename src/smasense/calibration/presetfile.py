@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..fileio import write_text_atomic
-from ..parameters import SCHEMA, Preset, shipped_preset_names
+from ..parameters import SCHEMA, SYSTEM_GROUPS, Preset, shipped_preset_names
 
 
 def toml_safe(obj):
@@ -50,6 +50,18 @@ def _significant(x: float, se: float | None = None) -> float:
     return float(f"{x:.{min(digits, 12)}g}")
 
 
+def _table_of(key: str, base: Preset) -> str:
+    """The table a key is written in: of a key two systems share (the wire's diameter), the
+    base's system's, since a file with another system's table drops the base's geometry."""
+    spec = SCHEMA[key]
+    if len(spec.groups) > 1:
+        own = [g for g in spec.groups if g in SYSTEM_GROUPS and any(
+            SCHEMA[k].groups == (g,) for k in base.values)]
+        if own:
+            return own[0]
+    return spec.group
+
+
 def preset_document(result, base_name: str, out: Path, command: str = "") -> dict:
     """The TOML document of a calibrated preset."""
     s = result.summary
@@ -62,7 +74,7 @@ def preset_document(result, base_name: str, out: Path, command: str = "") -> dic
         if key in result.preset and result.preset.get(key) != base.get(key):
             changed[key] = result.preset[key]
     for key, value in changed.items():
-        group = SCHEMA[key].group
+        group = _table_of(key, base)
         if isinstance(value, float):
             tied_to = s.extra.get("tied", {}).get(key, key)
             value = _significant(value, s.std_errors.get(tied_to))
