@@ -324,6 +324,93 @@ def test_a_convert_mapping_names_the_calibrated_preset(calibration_files, capsys
     assert model.stroke_tolerance == mine["stroke_tolerance"]
 
 
+# -- without the sensor (D37) --------------------------------------------------------------
+# what R can tell of the wire: its transformation temperatures, convection and resistivity
+R_TRUTH = (("A_s_K", "+3"), ("h0_W_per_m2K", 0.9), ("rho_M0_ohm_m", 1.03))
+R_FREE = [k for k, _ in R_TRUTH]
+
+
+def _sensorless_scenario(noise: bool):
+    return dataclasses.replace(scenario(noise=noise), truth_overrides=R_TRUTH)
+
+
+def test_sensorless_fit_recovers_what_r_tells_and_never_reads_the_sensor():
+    from smasense.experiments import RunData
+
+    data = run_scenario(_sensorless_scenario(noise=False))
+    run = load_run(data, source="noiseless", use_sensor=False)
+    assert run.y is None
+    res = calibrate_actuator([run], BASE, free=R_FREE, switches=())
+    for key, change in R_TRUTH:
+        truth = truth_value(key, change)
+        assert res.summary.values[key] == pytest.approx(truth, rel=1e-3), key
+        assert abs(res.summary.values[key] - BASE[key]) > 0.5 * abs(truth - BASE[key])
+    row = res.metrics["runs"][0]
+    assert "rms_pct" not in row and row["rms_r_ohm"] < 1e-3
+    # R cannot tell the stroke: the band keeps the uncalibrated preset's stroke term (D28)
+    assert res.metrics["stroke_tolerance"] == 0.06
+    assert res.preset["stroke_tolerance"] == 0.06
+    # a sensor channel that says something else changes nothing
+    frame = data.frame.copy()
+    frame["measured_delta_m"] = 3.0 * frame["measured_delta_m"] + 1e-3
+    bent = load_run(RunData(frame, data.meta), source="bent laser", use_sensor=False)
+    again = calibrate_actuator([bent], BASE, free=R_FREE, switches=())
+    assert again.summary.values == res.summary.values
+
+
+def test_sensorless_candidates_leave_out_what_only_scales_the_stroke():
+    from smasense.calibration.actuator import STROKE_ONLY, candidates
+
+    with_sensor = {p.key for p in candidates("v-wire", BASE)}
+    alone = {p.key for p in candidates("v-wire", BASE, sensor=False)}
+    assert with_sensor - alone == {"spring_stiffness_N_per_m", "D1_m", *STROKE_ONLY}
+    assert {"A_s_K", "C_A_Pa_per_K", "h0_W_per_m2K", "rho_A0_ohm_m",
+            "wire_diameter_m"} <= alone
+
+
+def test_a_fit_refuses_runs_with_and_without_their_sensor():
+    from smasense.errors import InputError
+
+    data = run_scenario(_sensorless_scenario(noise=True))
+    runs = [load_run(data, source="a"), load_run(data, source="b", use_sensor=False)]
+    with pytest.raises(InputError, match="with and without their sensor"):
+        calibrate_actuator(runs, BASE, free=R_FREE, switches=())
+
+
+def test_cli_calibrate_without_the_sensor(tmp_path, capsys):
+    folder = tmp_path
+    run = run_scenario(_sensorless_scenario(noise=True))
+    bare = _edited(folder, "no_laser_fit.csv", run,
+                   run.frame.drop(columns=["measured_delta_m", "v_laser_V"]))
+    out, report = folder / "self.toml", folder / "self_report"
+    code, text, err = _cli(capsys, "calibrate", bare, "--no-sensor", "--free", ",".join(R_FREE),
+                           "--forms", "none", "--out", out, "--report", report)
+    assert code == 0, err
+    assert "(no sensor)" in text and "output RMS" not in text
+    mine = load_preset(out)
+    for key, change in R_TRUTH:  # within 3 of the fit's own standard errors
+        se = mine.calibration["std_error"][key]
+        assert 0 < se < 0.01 * abs(BASE[key])
+        assert abs(mine[key] - truth_value(key, change)) < 3 * se, key
+    assert mine["stroke_tolerance"] == 0.06
+    assert "– (no sensor)" in (report / "summary.md").read_text()
+    # without --no-sensor the same file is refused, with the flag named
+    code, _, err = _cli(capsys, "calibrate", bare, "--out", folder / "refused.toml")
+    assert code == 2 and "--no-sensor" in err and not (folder / "refused.toml").exists()
+
+
+def test_sensorless_calibration_refuses_a_run_where_r_does_not_move(tmp_path, capsys):
+    from smasense.experiments import write_run
+
+    still = dataclasses.replace(case_scenario("PH-L-natural"),
+                                voltage_points=((0.0, 1.0), (30.0, 1.0)), duration_s=30.0)
+    path = write_run(run_scenario(still), tmp_path / "rest.csv")
+    code, _, err = _cli(capsys, "calibrate", path, "--no-sensor", "--out", tmp_path / "o.toml")
+    assert code == 2 and err.count("\n") == 1
+    assert "r_sma_ohm" in err and "R moves" in err and "Traceback" not in err
+    assert not (tmp_path / "o.toml").exists()
+
+
 def test_a_calibrated_manipulator_preset_keeps_its_geometry(tmp_path):
     """The wire's diameter belongs to both systems' tables: written in [v_wire], the file
     would read as a V-wire preset and lose the manipulator's link and pulley."""

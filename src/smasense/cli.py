@@ -760,16 +760,20 @@ def _fit_options(command):
                    "base's.")
 @click.option("--no-temperature", is_flag=True,
               help="Ignore the runs' thermocouple channel.")
+@click.option("--no-sensor", is_flag=True,
+              help="Fit the resistance alone (no laser or encoder needed): what R tells of "
+                   "the wire; the stroke stays the base's, with its tolerance in the band.")
 @click.option("--step-s", type=float, default=0.01, show_default=True,
               help="The simulator's step during the fit (the supply interpolated between "
                    "samples).")
 @click.option("--thermocouple-tau-s", type=float, default=0.1, show_default=True,
               help="Time constant of the thermocouple's lag.")
 @_fit_options
-def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
+def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor, step_s,
               thermocouple_tau_s, sd_limit, report_dir, as_json) -> None:
-    """Fit the model to your wire from runs with the laser (encoder): a preset that
-    extends the base, with standard errors and an identifiability report."""
+    """Fit the model to your wire from runs with the laser (encoder), or with --no-sensor
+    from the resistance alone: a preset that extends the base, with standard errors and an
+    identifiability report."""
     from .calibration import calibrate_actuator, load_run
     from .calibration.presetfile import write_preset
     from .calibration.report import write_report
@@ -784,7 +788,8 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
                                 ("--sd-limit", sd_limit, 1e-6, 1e3)):
         if not (math.isfinite(value) and lo <= value <= hi):
             raise InputError(name, None, f"must be {lo:g} to {hi:g}, got {value:g}")
-    runs = [load_run(path, use_temperature=not no_temperature) for path in run_files]
+    runs = [load_run(path, use_temperature=not no_temperature, use_sensor=not no_sensor)
+            for path in run_files]
     if base_name is None:
         recorded = runs[0].rig.get("preset")
         if recorded not in shipped_preset_names():
@@ -819,8 +824,12 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, step_s,
     _print_fit(result, out, as_json,
                f"calibrated {base.name} on {len(runs)} run(s) in {result.seconds:.1f} s "
                f"({result.summary.evaluations} simulations) -> {out}",
-               [f"{row['run']}: output RMS {row['rms_pct']:.3f} % of its span, R RMS "
-                f"{row['rms_r_ohm']:.3g} Ω" for row in result.metrics["runs"]]
+               [f"{row['run']}: "
+                + (f"output RMS {row['rms_pct']:.3f} % of its span, " if "rms_pct" in row
+                   else "") + f"R RMS {row['rms_r_ohm']:.3g} Ω"
+                for row in result.metrics["runs"]]
+               + ([f"stroke: the base's, ±{100 * result.metrics['stroke_tolerance']:.3g} % "
+                   "in the band (no sensor)"] if no_sensor else [])
                + ([f"report: {report_dir}/summary.md"] if report_dir is not None else []))
 
 

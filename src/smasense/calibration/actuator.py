@@ -30,6 +30,7 @@ from scipy.signal import lfilter
 
 from .. import __version__
 from ..errors import InputError, ReturnMappingError, SmasenseError
+from ..estimators.base import STROKE_TOLERANCE
 from ..estimators.model import PRECISE_TOLERANCES
 from ..experiments.runfile import RunData, check_rig_meta, read_run
 from ..material import kernels as K
@@ -102,11 +103,22 @@ def temperature_parameters(base: Preset) -> tuple[FreeParameter, ...]:
     return tuple(FreeParameter(k, "offset", 1.0, -room[k], room[k]) for k in TEMPERATURES)
 
 
-def candidates(system: str, base: Preset) -> list[FreeParameter]:
-    """The default candidates of a system, those the base preset has a value for."""
+# Keys that scale the stroke and R hardly shows: without the sensor they are not
+# candidates (D37). Fitted on R alone, E_A's and the calibration stress's standard errors
+# were 85-4600 tolerances; H's looked confident, but on the four wires of ten where it was
+# kept it moved away from the truth (8-14 % off, the base 1-7 %).
+STROKE_ONLY = ("H", "E_A_Pa", "calibration_stress_Pa")
+
+
+def candidates(system: str, base: Preset, sensor: bool = True) -> list[FreeParameter]:
+    """The default candidates of a system, those the base preset has a value for;
+    ``sensor=False``: those the resistance can tell (no geometry, no STROKE_ONLY)."""
     spec = system_spec(system)
     out = list(temperature_parameters(base)) + list(MATERIAL_CANDIDATES)
-    out += list(GEOMETRY_CANDIDATES.get(spec.name, ()))
+    if sensor:
+        out += list(GEOMETRY_CANDIDATES.get(spec.name, ()))
+    else:
+        out = [p for p in out if p.key not in STROKE_ONLY]
     return [p for p in out if p.key in base and base[p.key] != 0.0]
 
 
@@ -151,7 +163,7 @@ class CalibrationRun:
     v_total: np.ndarray
     r: np.ndarray
     r_sd: np.ndarray
-    y: np.ndarray  # the coordinate's sensor, zeroed on the first 0.5 s
+    y: np.ndarray | None  # the coordinate's sensor, zeroed on the first 0.5 s (None: R alone)
     y_sd: float
     temperature: np.ndarray | None
     temperature_sd: float
@@ -164,23 +176,27 @@ class CalibrationRun:
     @property
     def span(self) -> float:
         """The reference's span the errors are normalised by (δ_max, θ_span)."""
+        if self.y is None:
+            return math.nan
         coord = system_spec(self.system).coordinate
         return float(np.ptp(self.y)) if coord.span == "range" else float(np.max(np.abs(self.y)))
 
 
-def load_run(path_or_run, use_temperature: bool = True, source: str | None = None
-             ) -> CalibrationRun:
-    """Read and check a calibration run; one error naming the run and what is wrong."""
+def load_run(path_or_run, use_temperature: bool = True, source: str | None = None,
+             use_sensor: bool = True) -> CalibrationRun:
+    """Read and check a calibration run; one error naming the run and what is wrong.
+    ``use_sensor=False``: the coordinate's sensor is ignored (or absent) and the fit sees the
+    resistance alone, with the thermocouple if the run has one (D37)."""
     run: RunData = path_or_run if isinstance(path_or_run, RunData) else read_run(path_or_run)
     src = source or str(path_or_run if not isinstance(path_or_run, RunData) else "run")
     rig = check_rig_meta(run.rig, src)
     system = system_spec(rig["system"]).name
     coord = system_spec(system).coordinate
     f = run.frame
-    if coord.sensor_column not in f:
+    if use_sensor and coord.sensor_column not in f:
         raise InputError(src, coord.sensor_column, f"the run has no {coord.sensor_column} "
                          f"column: calibration needs one run with the {coord.description} "
-                         "measured")
+                         "measured, or --no-sensor to fit the resistance alone")
     if "sample_rate_Hz" not in rig:
         raise InputError(src, "rig.sample_rate_Hz", "missing value")
     t = f.time_s.to_numpy(float)
@@ -194,24 +210,34 @@ def load_run(path_or_run, use_temperature: bool = True, source: str | None = Non
         k = int(np.argmax(np.abs(dt - period)))
         raise InputError(src, "time_s", f"not sampled evenly at {rig['sample_rate_Hz']:g} Hz "
                          f"(step {dt[k]:.4g} s at row {k + 1}); resample the run first")
-    y_raw = f[coord.sensor_column].to_numpy(float)
-    if not np.all(np.isfinite(y_raw)):
-        raise InputError(src, coord.sensor_column, "NaN in the sensor channel")
     zero = t - t[0] < ZERO_WINDOW_S - 1e-9
-    y = y_raw - y_raw[zero].mean()
-    span_ref = max(float(np.ptp(y)), 1e-12)
-    y_sd = _noise_sd(y, 1e-6 * span_ref)
-    if np.ptp(y) < STROKE_NOISE_RATIO * y_sd or np.ptp(y) < 1e-9:
-        raise InputError(src, coord.sensor_column, f"no transformation in the data: the "
-                         f"sensor moves {coord.shown(float(np.ptp(y)))}, within "
-                         f"{STROKE_NOISE_RATIO:g} times its noise; heat the wire through its "
-                         "transformation in the calibration run")
+    y, y_sd = None, math.nan
+    if use_sensor:
+        y_raw = f[coord.sensor_column].to_numpy(float)
+        if not np.all(np.isfinite(y_raw)):
+            raise InputError(src, coord.sensor_column, "NaN in the sensor channel")
+        y = y_raw - y_raw[zero].mean()
+        span_ref = max(float(np.ptp(y)), 1e-12)
+        y_sd = _noise_sd(y, 1e-6 * span_ref)
+        if np.ptp(y) < STROKE_NOISE_RATIO * y_sd or np.ptp(y) < 1e-9:
+            raise InputError(src, coord.sensor_column, f"no transformation in the data: the "
+                             f"sensor moves {coord.shown(float(np.ptp(y)))}, within "
+                             f"{STROKE_NOISE_RATIO:g} times its noise; heat the wire through "
+                             "its transformation in the calibration run")
     v_t, v_r = f.v_total_V.to_numpy(float), f.v_r0_V.to_numpy(float)
     r = f.r_sma_ohm.to_numpy(float)
     r0 = float(rig.get("series_resistor_ohm", 5.0))
     r_sd = np.sqrt(resistance_variance(r0, v_t, v_r, float(rig.get("v_total_noise_V", 2e-3)),
                                        float(rig.get("v_r0_noise_V", 5e-4))))
     r_sd = np.maximum(r_sd, 1e-6 * float(np.median(r)))
+    if not use_sensor:
+        # R alone must show the transformation: its change well above its noise (D37)
+        moved = float(np.ptp(lfilter(np.ones(9) / 9.0, [1.0], r)[8:]))
+        if moved < STROKE_NOISE_RATIO * float(np.median(r_sd)):
+            raise InputError(src, "r_sma_ohm", f"no transformation in the data: R moves "
+                             f"{moved:.3g} Ω, within {STROKE_NOISE_RATIO:g} times its noise "
+                             f"({float(np.median(r_sd)):.2g} Ω); heat the wire through its "
+                             "transformation in the calibration run")
     temp, temp_sd = None, 1.0
     if use_temperature and "measured_temperature_K" in f:
         temp = f.measured_temperature_K.to_numpy(float)
@@ -243,8 +269,8 @@ class ActuatorProblem:
         self.spec = system_spec(self.runs[0].system)
         self.evaluations = 0
         self._inputs = [self._substep_inputs(r) for r in self.runs]
-        self.size = sum(r.y.size + r.r.size + (0 if r.temperature is None else r.y.size)
-                        for r in self.runs)
+        self.size = sum((0 if r.y is None else r.y.size) + r.r.size
+                        + (0 if r.temperature is None else r.r.size) for r in self.runs)
 
     def _substep_inputs(self, run: CalibrationRun):
         m = max(1, int(math.ceil(run.dt / self.step_s - 1e-9)))
@@ -256,13 +282,21 @@ class ActuatorProblem:
 
     @property
     def offsets(self) -> list[FreeParameter]:
-        """One nuisance coordinate per run: the sensor's zero. The rig zeroes it on the
-        mean of a few samples at rest, so every sample of the run shares that mean's noise
-        (a common offset that would otherwise bias the stroke, H, by several standard
-        errors); u = 1 is the sensor's noise."""
+        """One nuisance coordinate per run with its sensor: the sensor's zero. The rig
+        zeroes it on the mean of a few samples at rest, so every sample of the run shares
+        that mean's noise (a common offset that would otherwise bias the stroke, H, by
+        several standard errors); u = 1 is the sensor's noise."""
         return [FreeParameter(f"zero offset of run {k + 1}", "offset", run.y_sd, -50.0, 50.0,
                               unit="sensor")
-                for k, run in enumerate(self.runs)]
+                for k, run in enumerate(self.runs) if run.y is not None]
+
+    def run_zeros(self, zeros) -> list[float]:
+        """Each run's sensor zero (its unit) from the offsets' coordinates (0 without a
+        sensor)."""
+        values, it = [], iter([] if zeros is None else zeros)
+        for run in self.runs:
+            values.append(0.0 if run.y is None else float(next(it, 0.0)) * run.y_sd)
+        return values
 
     @property
     def coords(self) -> list[FreeParameter]:
@@ -297,10 +331,11 @@ class ActuatorProblem:
 
     def residuals_of(self, preset: Preset, zeros: np.ndarray | None = None) -> np.ndarray:
         out = []
-        for k, run in enumerate(self.runs):
+        for k, (run, zero) in enumerate(zip(self.runs, self.run_zeros(zeros), strict=True)):
             p = self.predict(preset, k)
-            zero = 0.0 if zeros is None else float(zeros[k]) * run.y_sd
-            out += [(p.y + zero - run.y) / run.y_sd, (p.r - run.r) / run.r_sd]
+            if run.y is not None:
+                out.append((p.y + zero - run.y) / run.y_sd)
+            out.append((p.r - run.r) / run.r_sd)
             if run.temperature is not None:
                 out.append((p.temperature - run.temperature) / run.temperature_sd)
         return np.concatenate(out)
@@ -332,9 +367,9 @@ class CalibrationResult:
         """The fitted model on each run, its sensor's zero included."""
         zeros = self.summary.extra.get("sensor_zero", [0.0] * len(self.runs))
         out = []
-        for k in range(len(self.runs)):
+        for k, run in enumerate(self.runs):
             p = self.problem.predict(self.preset, k)
-            out.append(dataclasses.replace(p, y=p.y + zeros[k]))
+            out.append(p if run.y is None else dataclasses.replace(p, y=p.y + zeros[k]))
         return out
 
 
@@ -380,13 +415,16 @@ def calibrate_actuator(runs: Sequence[CalibrationRun], base: Preset,
     if len(systems) != 1:
         raise InputError("calibrate", "runs", f"runs of different systems: {sorted(systems)}")
     system = systems.pop()
+    if len({r.y is None for r in runs}) != 1:
+        raise InputError("calibrate", "runs", "runs with and without their sensor: fit them "
+                         "all with it, or all on R alone")
     base.require(system_spec(system).actuator.REQUIRED, f"the {system}")
     if free is not None:
         params = parameters_for(free, system, base)
     elif among is not None:
         params = parameters_for(among, system, base, where="candidates")
     else:
-        params = candidates(system, base)
+        params = candidates(system, base, sensor=runs[0].y is not None)
     # the search (global stage, model forms, identifiability) at the sample period, five
     # times cheaper; then the chosen form refined at ``step_s`` from there
     coarse_step = max(step_s, max(r.dt for r in runs))
@@ -438,8 +476,7 @@ def calibrate_actuator(runs: Sequence[CalibrationRun], base: Preset,
                          a.correlation[:n, :n], a.singular_values, a.reduced_chi2,
                          fit.cost, evaluations,
                          extra={"sd_u": dict(zip(values, a.sd_u[:n].tolist(), strict=True)),
-                                "sensor_zero": [float(u) * r.y_sd
-                                                for u, r in zip(fit.u[n:], runs, strict=True)],
+                                "sensor_zero": problem.run_zeros(fit.u[n:]),
                                              "tolerance": {p.key: p.tolerance
                                                            for p in params}})
     result = CalibrationResult(base, preset, summary, list(runs), problem, forms)
@@ -460,28 +497,34 @@ def fit_metrics(result: CalibrationResult, a) -> dict:
     runs, preds = result.runs, result.predictions()
     per_run, rel_misfit = [], []
     for run, p in zip(runs, preds, strict=True):
-        e_y = p.y - run.y
-        row = {"run": run.source, "samples": int(run.y.size),
-               "rms_output": float(np.sqrt(np.mean(e_y ** 2))),
-               "max_output": float(np.max(np.abs(e_y))),
-               "rms_pct": 100 * float(np.sqrt(np.mean(e_y ** 2))) / run.span,
-               "output_noise": run.y_sd,
-               "rms_r_ohm": float(np.sqrt(np.mean((p.r - run.r) ** 2))),
-               "max_r_ohm": float(np.max(np.abs(p.r - run.r)))}
+        row = {"run": run.source, "samples": int(run.r.size)}
+        if run.y is not None:
+            e_y = p.y - run.y
+            row.update({"rms_output": float(np.sqrt(np.mean(e_y ** 2))),
+                        "max_output": float(np.max(np.abs(e_y))),
+                        "rms_pct": 100 * float(np.sqrt(np.mean(e_y ** 2))) / run.span,
+                        "output_noise": run.y_sd})
+            rel_misfit.append(max(row["rms_output"] ** 2 - run.y_sd ** 2, 0.0)
+                              / run.span ** 2)
+        row.update({"rms_r_ohm": float(np.sqrt(np.mean((p.r - run.r) ** 2))),
+                    "max_r_ohm": float(np.max(np.abs(p.r - run.r)))})
         if run.temperature is not None:
             e_t = p.temperature - run.temperature
             row["rms_temperature_K"] = float(np.sqrt(np.mean(e_t ** 2)))
             row["max_temperature_K"] = float(np.max(np.abs(e_t)))
         per_run.append(row)
-        rel_misfit.append(max(row["rms_output"] ** 2 - run.y_sd ** 2, 0.0) / run.span ** 2)
-    # the parameters' uncertainty propagated to the first run's coordinate (its rows of J
-    # are the first y.size rows, scaled by the sensor's noise)
     run0 = runs[0]
-    jy = a.jacobian[: run0.y.size] * run0.y_sd
-    cov = np.where(np.isfinite(a.covariance_u), a.covariance_u, 0.0)
-    var = np.einsum("ij,jk,ik->i", jy, cov, jy) if jy.size else np.zeros(1)
-    rel_param = float(np.mean(var)) / run0.span ** 2
-    stroke = math.sqrt(float(np.mean(rel_misfit)) + rel_param)
+    if run0.y is not None:
+        # the parameters' uncertainty propagated to the first run's coordinate (its rows of
+        # J are the first y.size rows, scaled by the sensor's noise)
+        jy = a.jacobian[: run0.y.size] * run0.y_sd
+        cov = np.where(np.isfinite(a.covariance_u), a.covariance_u, 0.0)
+        var = np.einsum("ij,jk,ik->i", jy, cov, jy) if jy.size else np.zeros(1)
+        rel_param = float(np.mean(var)) / run0.span ** 2
+        stroke = math.sqrt(float(np.mean(rel_misfit)) + rel_param)
+    else:
+        # R alone cannot tell the stroke: the datasheet's spread stays in the band (D37)
+        stroke = float(result.base.get("stroke_tolerance", STROKE_TOLERANCE))
     return {"runs": per_run, "reduced_chi2": a.reduced_chi2, "dof": a.dof,
             "cost": result.summary.cost, "evaluations": result.summary.evaluations,
             "stroke_tolerance": float(f"{min(max(stroke, 1e-4), 1.0):.4g}"),

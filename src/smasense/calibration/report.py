@@ -20,8 +20,8 @@ def _fit_figure(result, k: int, target: Path) -> Path:
     pred = result.predictions()[k]
     coord = system_spec(run.system).coordinate
     sc, unit = coord.display_scale, coord.display_unit
-    channels = [(f"{coord.symbol} [{unit}]", run.y * sc, pred.y * sc),
-                ("R_sma [Ω]", run.r, pred.r)]
+    channels = [] if run.y is None else [(f"{coord.symbol} [{unit}]", run.y * sc, pred.y * sc)]
+    channels.append(("R_sma [Ω]", run.r, pred.r))
     if run.temperature is not None:
         channels.append(("T [K]", run.temperature, pred.temperature))
     fig, axes = plt.subplots(2 * len(channels), 1, figsize=(10, 2.0 * 2 * len(channels)),
@@ -118,9 +118,11 @@ def summary_markdown(result, out_preset: Path | None, command: str = "") -> str:
     for r, run in zip(result.metrics["runs"], result.runs, strict=True):
         coord = system_spec(run.system).coordinate
         t_rms = f"{r['rms_temperature_K']:.3g}" if "rms_temperature_K" in r else "–"
-        lines.append(f"| {r['run']} | {r['samples']} | {coord.shown(r['rms_output'])} | "
-                     f"{coord.shown(r['max_output'])} | {r['rms_pct']:.3f} | "
-                     f"{r['rms_r_ohm']:.3g} | {t_rms} |")
+        output = ("– (no sensor) | – | –" if run.y is None else
+                  f"{coord.shown(r['rms_output'])} | {coord.shown(r['max_output'])} | "
+                  f"{r['rms_pct']:.3f}")
+        lines.append(f"| {r['run']} | {r['samples']} | {output} | {r['rms_r_ohm']:.3g} | "
+                     f"{t_rms} |")
     lines += ["", f"Stroke tolerance written for the estimators' band (D29): "
               f"{result.metrics['stroke_tolerance']:.3g}.", "",
               "Figures: `fit_<run>.png` (measured, fitted, residuals), `correlation.png`, "
