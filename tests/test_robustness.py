@@ -310,6 +310,15 @@ ROBUSTNESS_QUICK_RMS_PCT = {
     ("W02/PH-L-natural", "pf-h (calibrated)"): 0.207, ("W02/PH-L-natural", "ekf (calibrated)"):
         0.148, ("W02/PC-L-II-high", "pf-h (calibrated)"): 0.837,
     ("W02/PC-L-II-high", "ekf (calibrated)"): 5.814,
+    # ... and with the preset fitted on that run's resistance alone (--no-sensor, D37)
+    ("W01/PH-L-natural", "pf-h (self-calibrated)"): 6.884,
+    ("W01/PH-L-natural", "ekf (self-calibrated)"): 5.211,
+    ("W01/PC-L-II-high", "pf-h (self-calibrated)"): 10.062,
+    ("W01/PC-L-II-high", "ekf (self-calibrated)"): 10.053,
+    ("W02/PH-L-natural", "pf-h (self-calibrated)"): 0.747,
+    ("W02/PH-L-natural", "ekf (self-calibrated)"): 0.586,
+    ("W02/PC-L-II-high", "pf-h (self-calibrated)"): 1.617,
+    ("W02/PC-L-II-high", "ekf (self-calibrated)"): 6.151,
 }
 
 
@@ -323,6 +332,8 @@ ROBUSTNESS_QUICK_COVERAGE_PCT = {
     ("W01/PC-L-II-high", "poly-map"): 98.2, ("W02/PH-L-natural", "poly-map"): 89.6,
     ("W01/PC-L-II-high", "pf-h (calibrated)"): 98.6, ("W02/PC-L-II-high", "ekf (calibrated)"):
         96.6,
+    ("W01/PH-L-natural", "pf-h (self-calibrated)"): 93.8,
+    ("W01/PC-L-II-high", "ekf (self-calibrated)"): 97.1,
 }
 
 
@@ -331,7 +342,7 @@ def test_reproduce_robustness_quick(tmp_path):
 
     rep = reproduce_robustness(tmp_path, quick=True, workers=2)
     table = pd.read_csv(tmp_path / "table_all.csv")
-    assert len(table) == 2 * 2 * (8 + 2) and not (tmp_path / "failed_tasks.csv").exists()
+    assert len(table) == 2 * 2 * (8 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
     steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
     assert_rms_within_bands(steady, ROBUSTNESS_QUICK_RMS_PCT)
     coverage = pd.read_csv(tmp_path / "coverage_all.csv")
@@ -345,4 +356,19 @@ def test_reproduce_robustness_quick(tmp_path):
     assert (tmp_path / "worst_L.png").stat().st_size > 10_000
     assert (tmp_path / "maps" / "poly-map_L_W02.toml").is_file()  # each wire's own map
     assert (tmp_path / "presets" / "calibrated_L_W02.toml").is_file()  # and its own preset
+    self_preset = load_preset(tmp_path / "presets" / "self-calibrated_L_W02.toml")
+    assert "--no-sensor" in self_preset.calibration["command"]
+    assert self_preset["stroke_tolerance"] == 0.06 and "H" not in self_preset.calibration[
+        "std_error"]
     assert any("PF-h-wire" in line for line in rep.lines())
+
+
+@pytest.mark.parametrize("wires", ["0", "21"])
+def test_reproduce_robustness_refuses_wires_outside_the_judged_ones(tmp_path, capsys, wires):
+    from smasense.cli import main
+
+    out = tmp_path / "rob"
+    code = main(["reproduce", "robustness", "--out", str(out), "--wires", wires])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "--wires" in err and "1 to 20" in err
+    assert not out.exists()

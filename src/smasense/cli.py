@@ -1092,7 +1092,9 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
                    "smasense train-lstm, with or without --population-wires.")
 @click.option("--estimators", "only", default=None, metavar="LIST",
               help="Only these estimators of the grid, comma-separated (default: all).")
-def reproduce_robustness(out, quick, workers, particles, lstm_models, only) -> None:
+@click.option("--wires", type=int, default=None,
+              help="The first N wires of the population, 1-20 (default 20; 2 with --quick).")
+def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wires) -> None:
     """Every estimator on 20 wires drawn from tolerance bands (the V-wire's 6 cases, the
     manipulator's 4): mean and worst RMS, and how often each ±2σ band holds the truth."""
     from .estimators import estimator_names
@@ -1106,12 +1108,15 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only) -> N
             raise InputError("--estimators", name, f"unknown estimator; valid: "
                              f"{', '.join(estimator_names())}")
 
+    if wires is not None and not 1 <= wires <= 20:
+        # W21 on are the population LSTM's training wires (train-lstm --population-wires)
+        raise InputError("--wires", None, f"must be 1 to 20, got {wires}")
     for path in lstm_models:
         LSTMModel.load(path)  # checked before any work
     _check_grid(out, workers, particles, inputs=lstm_models,
-                tasks=len(jobs(quick, particles)))
+                tasks=len(jobs(quick, particles, wires=wires)))
     for line in run(out, quick=quick, workers=workers, particles=particles,
-                    lstm_models=tuple(lstm_models), only=only).lines():
+                    lstm_models=tuple(lstm_models), only=only, wires=wires).lines():
         click.echo(line)
 
 

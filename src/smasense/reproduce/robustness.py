@@ -37,6 +37,9 @@ QUICK = {"wires": 2, "cases": {"v-wire": ("PH-L-natural", "PC-L-II-high")}, "par
 # the estimators that also run with each wire's own calibrated preset (issue 14, D29)
 CALIBRATED = ("pf-h", "ekf")
 CALIBRATED_LABEL = "(calibrated)"
+# ... and with the preset fitted on that run's resistance alone, no sensor (D37)
+SELF_CALIBRATED_LABEL = "(self-calibrated)"
+SELF_PREFIX = "self-calibrated"
 TAGS = {"v-wire": "L", "manipulator": "NL"}
 
 
@@ -60,10 +63,12 @@ def wire_map(out_dir: Path, system: str, wire: int) -> Path:
     return pmap.save(Path(out_dir) / "maps" / f"poly-map_{TAGS[system]}_{wire_name(wire)}.toml")
 
 
-def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False) -> Path:
+def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False,
+                sensor: bool = True) -> Path:
     """The preset of ``smasense calibrate`` fitted on the wire's own natural partial-heating
-    run with its laser (encoder): the user's one run with the sensor. ``quick``: the base's
-    model form kept (one search instead of two)."""
+    run with its laser (encoder): the user's one run with the sensor; ``sensor=False``: on
+    the same run's resistance alone (``--no-sensor``, D37). ``quick``: the base's model
+    form kept (one search instead of two)."""
     from ..calibration import calibrate_actuator, load_run
     from ..calibration.presetfile import write_preset
     from ..parameters import load_preset
@@ -72,28 +77,34 @@ def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False) -> P
     run = run_scenario(case_scenario(name))
     base_name = run.rig["preset"]
     kwargs = {"switches": ()} if quick else {}
-    result = calibrate_actuator([load_run(run, source=name)], load_preset(base_name),
-                                **kwargs)
-    target = Path(out_dir) / "presets" / f"calibrated_{TAGS[system]}_{wire_name(wire)}.toml"
+    result = calibrate_actuator([load_run(run, source=name, use_sensor=sensor)],
+                                load_preset(base_name), **kwargs)
+    prefix = "calibrated" if sensor else SELF_PREFIX
+    target = (Path(out_dir) / "presets"
+              / f"{prefix}_{TAGS[system]}_{wire_name(wire)}.toml")
     target.parent.mkdir(parents=True, exist_ok=True)
+    flag = "" if sensor else " --no-sensor"
     return write_preset(result, base_name, target,
-                        f"smasense calibrate {name} (in reproduce robustness)")
+                        f"smasense calibrate {name}{flag} (in reproduce robustness)")
 
 
 def _calibrate_one(args) -> tuple:
-    out_dir, system, wire, quick = args
-    return (system, wire), wire_preset(out_dir, system, wire, quick)
+    out_dir, system, wire, quick, sensor = args
+    return (system, wire, sensor), wire_preset(out_dir, system, wire, quick, sensor)
 
 
-def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None) -> dict:
-    """Every wire's calibrated preset, fitted in parallel (one process per fit)."""
+def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
+                wires: int | None = None) -> dict:
+    """Every wire's calibrated presets, with and without the sensor (keyed (system, wire,
+    sensor)), fitted in parallel (one process per fit)."""
     from concurrent.futures import ProcessPoolExecutor
 
     from ..progress import track
     from .grid import default_workers
 
-    tasks = [(out_dir, system, wire, quick) for system, (wires, _, _) in plan(quick).items()
-             for wire in range(1, wires + 1)]
+    tasks = [(out_dir, system, wire, quick, sensor)
+             for system, (n, _, _) in plan(quick, wires).items()
+             for wire in range(1, n + 1) for sensor in (True, False)]
     n = max(1, min(workers or default_workers(), len(tasks)))
     if n == 1:
         return dict(_calibrate_one(t) for t in track(tasks, "calibrating wires"))
@@ -102,11 +113,13 @@ def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None) 
                           total=len(tasks)))
 
 
-def plan(quick: bool = False) -> dict:
-    """(system -> (wires, cases, estimators)) of the full or the quick grid."""
+def plan(quick: bool = False, wires: int | None = None) -> dict:
+    """(system -> (wires, cases, estimators)) of the full or the quick grid; ``wires``: the
+    first that many wires instead of the grid's."""
     if quick:
-        return {s: (QUICK["wires"], cases, ESTIMATORS[s]) for s, cases in QUICK["cases"].items()}
-    return {s: (WIRES, CASES[s], ESTIMATORS[s]) for s in CASES}
+        return {s: (wires or QUICK["wires"], cases, ESTIMATORS[s])
+                for s, cases in QUICK["cases"].items()}
+    return {s: (wires or WIRES, CASES[s], ESTIMATORS[s]) for s in CASES}
 
 
 def label(job: EstimationJob) -> str:
@@ -115,16 +128,20 @@ def label(job: EstimationJob) -> str:
     if job.estimator == "lstm" and job.model_file:
         return f"lstm ({Path(job.model_file).stem})"
     if job.preset:
-        return f"{job.estimator} {CALIBRATED_LABEL}"
+        own = SELF_CALIBRATED_LABEL if Path(job.preset).stem.startswith(SELF_PREFIX) else \
+            CALIBRATED_LABEL
+        return f"{job.estimator} {own}"
     return job.estimator
 
 
 def jobs(quick: bool = False, particles: int | None = None,
          maps: dict | None = None, lstm_models: tuple = (),
-         only: tuple[str, ...] = (), presets: dict | None = None) -> list[EstimationJob]:
+         only: tuple[str, ...] = (), presets: dict | None = None,
+         wires: int | None = None) -> list[EstimationJob]:
     """Every (wire, case, estimator); the maps' jobs only with their files (:func:`wire_map`,
     by (system, wire)); each trained network of ``lstm_models`` on its system's runs; the
-    ``CALIBRATED`` filters again with each wire's calibrated preset (``presets``)."""
+    ``CALIBRATED`` filters again with each wire's calibrated presets (``presets``, by
+    (system, wire, sensor): with the sensor and on R alone)."""
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
     networks = {}
     if lstm_models:
@@ -133,8 +150,8 @@ def jobs(quick: bool = False, particles: int | None = None,
         for path in lstm_models:
             networks.setdefault(LSTMModel.load(path).system, []).append(str(path))
     out = []
-    for system, (wires, cases, estimators) in plan(quick).items():
-        for wire in range(1, wires + 1):
+    for system, (n, cases, estimators) in plan(quick, wires).items():
+        for wire in range(1, n + 1):
             for case in cases:
                 for est in estimators:
                     if only and est not in only:
@@ -148,7 +165,8 @@ def jobs(quick: bool = False, particles: int | None = None,
                         out.append(EstimationJob(f"{wire_name(wire)}/{case}", est, n_part))
                 if presets is not None:
                     out += [EstimationJob(f"{wire_name(wire)}/{case}", est, n_part,
-                                          preset=str(presets[(system, wire)]))
+                                          preset=str(presets[(system, wire, sensor)]))
+                            for sensor in (True, False)
                             for est in CALIBRATED if not only or est in only]
                 for path in networks.get(system, ()):
                     out.append(EstimationJob(f"{wire_name(wire)}/{case}", "lstm", n_part,
@@ -156,9 +174,9 @@ def jobs(quick: bool = False, particles: int | None = None,
     return out
 
 
-def all_maps(out_dir: Path, quick: bool = False) -> dict:
+def all_maps(out_dir: Path, quick: bool = False, wires: int | None = None) -> dict:
     return {(system, wire): wire_map(out_dir, system, wire)
-            for system, (wires, _, _) in plan(quick).items() for wire in range(1, wires + 1)}
+            for system, (n, _, _) in plan(quick, wires).items() for wire in range(1, n + 1)}
 
 
 def summarise(table: pd.DataFrame) -> pd.DataFrame:
@@ -210,20 +228,22 @@ def plot_worst(table: pd.DataFrame, results: dict, out: Path) -> list[Path]:
 
 def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int | None = None,
                          particles: int | None = None, lstm_models: tuple = (),
-                         only: tuple[str, ...] = ()) -> Reproduction:
+                         only: tuple[str, ...] = (), wires: int | None = None
+                         ) -> Reproduction:
     """The table and figures; ``lstm_models``: trained networks to judge beside the filters
     (``smasense train-lstm``, with or without ``--population-wires``); ``only``: these
-    estimators of the grid alone (the networks are always judged)."""
+    estimators of the grid alone (the networks are always judged); ``wires``: the first
+    that many wires of the population."""
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
-    maps = all_maps(out, quick) if not only or "poly-map" in only else None
-    presets = (all_presets(out, quick, workers)
+    maps = all_maps(out, quick, wires) if not only or "poly-map" in only else None
+    presets = (all_presets(out, quick, workers, wires)
                if not only or set(only) & set(CALIBRATED) else None)
     results = {(r.job.case, label(r.job)): r
-               for r in run_grid(jobs(quick, particles, maps, lstm_models, only, presets),
-                                 workers, "population runs")}
+               for r in run_grid(jobs(quick, particles, maps, lstm_models, only, presets,
+                                      wires), workers, "population runs")}
     rows = []
     for (case, name), r in results.items():
         system = "manipulator" if "-NL-" in case else "v-wire"
@@ -232,14 +252,17 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
         row["coverage_pct"] = np.nan if cov is None else 100 * cov
         rows.append(row)
     table = pd.DataFrame(rows)
-    cmd = "`smasense reproduce robustness --out DIR" + (" --quick" if quick else "") + "`"
+    cmd = ("`smasense reproduce robustness --out DIR" + (" --quick" if quick else "")
+           + (f" --wires {wires}" if wires else "")
+           + (f" --estimators {','.join(only)}" if only else "") + "`")
     note = (f"Truth: wires of the populations `tolerance` / `tolerance-manipulator` (seed "
             f"{POPULATION_SEED}, docs/populations.md); every filter has the nominal preset. "
             "RMS: true root mean square in % of δ_max (θ_span); coverage: share of samples "
             "whose truth lies inside the estimate's ±2σ band (– : no band). poly-map is fitted "
             "on each wire's own calibration run; '(calibrated)': the filter carries the preset "
             "smasense calibrate fitted on the wire's own PH-natural run with its laser "
-            f"(encoder). Command: {cmd} ({n_part} particles).")
+            "(encoder); '(self-calibrated)': fitted on the same run's resistance alone "
+            f"(--no-sensor). Command: {cmd} ({n_part} particles).")
     cols = ["system", "case", "estimator", "rms_pct", "max_pct", "coverage_pct", "seconds",
             "error"]
     ok = table[table.error.fillna("") == ""]
