@@ -196,7 +196,8 @@ def plot_worst(table: pd.DataFrame, results: dict, out: Path) -> list[Path]:
     ok = table[table.error.fillna("") == ""]
     for system, rows in ok.groupby("system", sort=False):
         worst = rows.loc[rows.groupby("estimator", sort=False).rms_pct.idxmax()]
-        fig, axes = plt.subplots(len(worst), 1, figsize=(10, 2.4 * len(worst)), squeeze=False)
+        fig, axes = plt.subplots(len(worst), 1, figsize=(10, 2.4 * len(worst)), squeeze=False,
+                                 layout="constrained")
         for ax, row in zip(axes[:, 0], worst.itertuples(), strict=True):
             run = run_scenario(case_scenario(row.case)).frame
             r = results[(row.case, row.estimator)]
