@@ -411,6 +411,87 @@ def test_sensorless_calibration_refuses_a_run_where_r_does_not_move(tmp_path, ca
     assert not (tmp_path / "o.toml").exists()
 
 
+# -- without the sensor, with one reading of the full stroke (D38) --------------------------
+S_TRUTH = (*R_TRUTH, ("H", 1.05))
+
+
+def _true_stroke(data) -> float:
+    from smasense.calibration.actuator import predicted_stroke
+
+    f = data.frame
+    x = f.true_delta_m.to_numpy()
+    return predicted_stroke("v-wire", x - x[f.time_s - f.time_s[0] < 0.5 - 1e-9].mean())
+
+
+def test_a_stroke_reading_sets_h_and_the_band():
+    """R cannot tell H (D37); one reading of the full stroke sets it, with the reading's
+    uncertainty as the standard error and in the band."""
+    data = run_scenario(dataclasses.replace(_sensorless_scenario(noise=False),
+                                            truth_overrides=S_TRUTH))
+    reading = _true_stroke(data)
+    run = load_run(data, source="noiseless", use_sensor=False, stroke=reading)
+    res = calibrate_actuator([run], BASE, free=R_FREE, switches=())
+    truth = truth_value("H", 1.05)
+    assert res.summary.values["H"] == pytest.approx(truth, rel=1e-3)
+    assert res.preset["H"] == res.summary.values["H"]
+    # the base was 5 % off; a 1 % reading gives H to about 1 %
+    assert 0.005 * truth < res.summary.std_errors["H"] < 0.02 * truth
+    row = res.metrics["runs"][0]
+    assert row["stroke_fitted"] == pytest.approx(reading, rel=1e-4)
+    assert res.metrics["stroke_tolerance"] == pytest.approx(0.01)
+    n = len(res.summary.values)
+    assert res.summary.correlation.shape == (n, n)
+    # without the reading, H stays the base's: the reading is what moved it
+    alone = calibrate_actuator([load_run(data, source="r", use_sensor=False)], BASE,
+                               free=R_FREE, switches=())
+    assert "H" not in alone.summary.values and alone.preset["H"] == BASE["H"]
+
+
+def test_cli_calibrate_with_a_stroke_reading(tmp_path, capsys):
+    from smasense.experiments import write_run
+
+    data = run_scenario(dataclasses.replace(_sensorless_scenario(noise=True),
+                                            truth_overrides=S_TRUTH))
+    path = write_run(data, tmp_path / "first_run.csv")
+    reading = _true_stroke(data) * 1.004  # a calliper a little off, within its 1 %
+    out, report = tmp_path / "read.toml", tmp_path / "report"
+    code, text, err = _cli(capsys, "calibrate", path, "--no-sensor", "--stroke",
+                           f"{reading:.6g}", "--free", ",".join(R_FREE), "--forms", "none",
+                           "--out", out, "--report", report)
+    assert code == 0, err
+    assert f"stroke: read {1e3 * reading:.3f} mm, fitted {1e3 * reading:.3f} mm, ±1 % in " \
+        "the band" in text
+    mine = load_preset(out)
+    se = mine.calibration["std_error"]["H"]
+    assert abs(mine["H"] - truth_value("H", 1.05)) < 3 * se < 0.04 * BASE["H"]
+    assert mine["stroke_tolerance"] == 0.01
+    assert "| H |" in (report / "summary.md").read_text()
+    assert (report / "identifiability.png").is_file()
+
+
+def test_cli_calibrate_refuses_a_bad_stroke_reading(tmp_path, capsys):
+    from smasense.experiments import write_run
+
+    data = run_scenario(_sensorless_scenario(noise=True))
+    path = write_run(data, tmp_path / "run.csv")
+    stroke = f"{_true_stroke(data):.6g}"
+    out = tmp_path / "o.toml"
+    bad = {
+        ("--stroke", stroke): "--stroke: only without the sensor",
+        ("--no-sensor", "--stroke", "-1e-3"): "--stroke: must be a positive number",
+        ("--no-sensor", "--stroke-sd", "1e-4"): "--stroke-sd: needs --stroke",
+        ("--no-sensor", "--stroke", stroke, "--stroke-sd", "0"): "--stroke-sd: must be above 0",
+        ("--no-sensor", "--stroke", stroke, "--free", "A_s_K,H"): "leave H out of --free",
+        # a reading in mm, not m: no H within ±50 % of the base's reaches it
+        ("--no-sensor", "--stroke", "9.5", "--free", "A_s_K", "--forms", "none"):
+            "check the reading and its unit",
+    }
+    for args, message in bad.items():
+        code, _, err = _cli(capsys, "calibrate", path, *args, "--out", out)
+        assert code == 2 and message in err and err.count("\n") == 1, (args, err)
+        assert "Traceback" not in err and not out.exists()
+
+
 def test_a_calibrated_manipulator_preset_keeps_its_geometry(tmp_path):
     """The wire's diameter belongs to both systems' tables: written in [v_wire], the file
     would read as a V-wire preset and lose the manipulator's link and pulley."""

@@ -763,14 +763,20 @@ def _fit_options(command):
 @click.option("--no-sensor", is_flag=True,
               help="Fit the resistance alone (no laser or encoder needed): what R tells of "
                    "the wire; the stroke stays the base's, with its tolerance in the band.")
+@click.option("--stroke", type=float, default=None, metavar="VALUE",
+              help="With --no-sensor: the full stroke read during the first RUN (calliper, "
+                   "protractor), in SI (m, rad): the largest displacement from rest, the "
+                   "range of the angle. It fits H, the stroke's scale.")
+@click.option("--stroke-sd", type=float, default=None, metavar="VALUE",
+              help="The stroke reading's standard deviation (default: 1 % of it).")
 @click.option("--step-s", type=float, default=0.01, show_default=True,
               help="The simulator's step during the fit (the supply interpolated between "
                    "samples).")
 @click.option("--thermocouple-tau-s", type=float, default=0.1, show_default=True,
               help="Time constant of the thermocouple's lag.")
 @_fit_options
-def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor, step_s,
-              thermocouple_tau_s, sd_limit, report_dir, as_json) -> None:
+def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor, stroke,
+              stroke_sd, step_s, thermocouple_tau_s, sd_limit, report_dir, as_json) -> None:
     """Fit the model to your wire from runs with the laser (encoder), or with --no-sensor
     from the resistance alone: a preset that extends the base, with standard errors and an
     identifiability report."""
@@ -788,8 +794,15 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor,
                                 ("--sd-limit", sd_limit, 1e-6, 1e3)):
         if not (math.isfinite(value) and lo <= value <= hi):
             raise InputError(name, None, f"must be {lo:g} to {hi:g}, got {value:g}")
-    runs = [load_run(path, use_temperature=not no_temperature, use_sensor=not no_sensor)
-            for path in run_files]
+    if stroke is None and stroke_sd is not None:
+        raise InputError("--stroke-sd", None, "needs --stroke (the reading it belongs to)")
+    if stroke is not None:  # checked before any run is read
+        from .calibration.actuator import check_stroke_reading
+
+        check_stroke_reading(stroke, stroke_sd, use_sensor=not no_sensor)
+    runs = [load_run(path, use_temperature=not no_temperature, use_sensor=not no_sensor,
+                     **({"stroke": stroke, "stroke_sd": stroke_sd} if k == 0 else {}))
+            for k, path in enumerate(run_files)]
     if base_name is None:
         recorded = runs[0].rig.get("preset")
         if recorded not in shipped_preset_names():
@@ -828,9 +841,21 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor,
                 + (f"output RMS {row['rms_pct']:.3f} % of its span, " if "rms_pct" in row
                    else "") + f"R RMS {row['rms_r_ohm']:.3g} Ω"
                 for row in result.metrics["runs"]]
-               + ([f"stroke: the base's, ±{100 * result.metrics['stroke_tolerance']:.3g} % "
-                   "in the band (no sensor)"] if no_sensor else [])
+               + ([_stroke_line(result)] if no_sensor else [])
                + ([f"report: {report_dir}/summary.md"] if report_dir is not None else []))
+
+
+def _stroke_line(result) -> str:
+    """Where a sensorless fit's stroke comes from, and its term in the band."""
+    band = f"±{100 * result.metrics['stroke_tolerance']:.3g} % in the band"
+    row = result.metrics["runs"][0]
+    if "stroke_read" not in row:
+        return f"stroke: the base's, {band} (no sensor)"
+    from .systems import system_spec
+
+    coord = system_spec(result.runs[0].system).coordinate
+    return (f"stroke: read {coord.shown(row['stroke_read'], 3)}, fitted "
+            f"{coord.shown(row['stroke_fitted'], 3)}, {band} (no sensor)")
 
 
 def _free_keys(free: str | None) -> list[str] | None:

@@ -108,6 +108,9 @@ def temperature_parameters(base: Preset) -> tuple[FreeParameter, ...]:
 # were 85-4600 tolerances; H's looked confident, but on the four wires of ten where it was
 # kept it moved away from the truth (8-14 % off, the base 1-7 %).
 STROKE_ONLY = ("H", "E_A_Pa", "calibration_stress_Pa")
+# One reading of the full stroke (D38) tells one scale, the transformation strain's; it is
+# set from the reading after the fit to R, which would otherwise pull it to R's model error.
+STROKE_SCALE = "H"
 
 
 def candidates(system: str, base: Preset, sensor: bool = True) -> list[FreeParameter]:
@@ -168,6 +171,10 @@ class CalibrationRun:
     temperature: np.ndarray | None
     temperature_sd: float
     zero: np.ndarray  # the samples of the zeroing window
+    # without the sensor: one reading of the run's full stroke (its span: δ_max, θ_span)
+    # and that reading's standard deviation (D38); None: not read
+    stroke: float | None = None
+    stroke_sd: float = math.nan
 
     @property
     def dt(self) -> float:
@@ -177,18 +184,23 @@ class CalibrationRun:
     def span(self) -> float:
         """The reference's span the errors are normalised by (δ_max, θ_span)."""
         if self.y is None:
-            return math.nan
-        coord = system_spec(self.system).coordinate
-        return float(np.ptp(self.y)) if coord.span == "range" else float(np.max(np.abs(self.y)))
+            return math.nan if self.stroke is None else self.stroke
+        return predicted_stroke(self.system, self.y)
 
 
 def load_run(path_or_run, use_temperature: bool = True, source: str | None = None,
-             use_sensor: bool = True) -> CalibrationRun:
+             use_sensor: bool = True, stroke: float | None = None,
+             stroke_sd: float | None = None) -> CalibrationRun:
     """Read and check a calibration run; one error naming the run and what is wrong.
     ``use_sensor=False``: the coordinate's sensor is ignored (or absent) and the fit sees the
-    resistance alone, with the thermocouple if the run has one (D37)."""
+    resistance alone, with the thermocouple if the run has one (D37); ``stroke``: and one
+    reading of the run's full stroke (the coordinate's SI unit: the largest displacement
+    from rest, the range of the angle) with its standard deviation ``stroke_sd`` (default
+    STROKE_READING_SD of the value, D38)."""
     run: RunData = path_or_run if isinstance(path_or_run, RunData) else read_run(path_or_run)
     src = source or str(path_or_run if not isinstance(path_or_run, RunData) else "run")
+    if stroke is not None:
+        stroke, stroke_sd = check_stroke_reading(stroke, stroke_sd, use_sensor)
     rig = check_rig_meta(run.rig, src)
     system = system_spec(rig["system"]).name
     coord = system_spec(system).coordinate
@@ -244,7 +256,36 @@ def load_run(path_or_run, use_temperature: bool = True, source: str | None = Non
         if not np.all(np.isfinite(temp)):
             raise InputError(src, "measured_temperature_K", "NaN in the thermocouple channel")
         temp_sd = _noise_sd(temp, 0.01)
-    return CalibrationRun(src, system, rig, t, v_t, r, r_sd, y, y_sd, temp, temp_sd, zero)
+    return CalibrationRun(src, system, rig, t, v_t, r, r_sd, y, y_sd, temp, temp_sd, zero,
+                          stroke, math.nan if stroke is None else stroke_sd)
+
+
+# a calliper's or a protractor's reading of the full stroke: 1 % of it (D38)
+STROKE_READING_SD = 0.01
+
+
+def check_stroke_reading(stroke, stroke_sd, use_sensor: bool) -> tuple[float, float]:
+    """The stroke reading and its standard deviation, checked (one error naming the
+    flag)."""
+    if use_sensor:
+        raise InputError("--stroke", None, "only without the sensor (--no-sensor): the "
+                         "sensor's channel already gives the stroke")
+    stroke = float(stroke)
+    if not (math.isfinite(stroke) and stroke > 0.0):
+        raise InputError("--stroke", None, f"must be a positive number in the coordinate's "
+                         f"SI unit (m, rad), got {stroke:g}")
+    sd = STROKE_READING_SD * stroke if stroke_sd is None else float(stroke_sd)
+    if not (math.isfinite(sd) and 0.0 < sd <= 0.5 * stroke):
+        raise InputError("--stroke-sd", None, f"must be above 0 and at most half the stroke "
+                         f"({0.5 * stroke:g}), got {sd:g}")
+    return stroke, sd
+
+
+def predicted_stroke(system: str, y: np.ndarray) -> float:
+    """The full stroke of a zeroed coordinate as the reading and the errors' normalisation
+    take it: the largest |x| (δ_max) or the range (θ_span)."""
+    coord = system_spec(system).coordinate
+    return float(np.ptp(y)) if coord.span == "range" else float(np.max(np.abs(y)))
 
 
 @dataclass
@@ -425,6 +466,10 @@ def calibrate_actuator(runs: Sequence[CalibrationRun], base: Preset,
         params = parameters_for(among, system, base, where="candidates")
     else:
         params = candidates(system, base, sensor=runs[0].y is not None)
+    read = [k for k, r in enumerate(runs) if r.stroke is not None]
+    if read and (read != [0] or STROKE_SCALE in [p.key for p in params]):
+        raise InputError("--stroke", None, f"sets {STROKE_SCALE} from a reading on the first "
+                         f"run alone: leave {STROKE_SCALE} out of --free")
     # the search (global stage, model forms, identifiability) at the sample period, five
     # times cheaper; then the chosen form refined at ``step_s`` from there
     coarse_step = max(step_s, max(r.dt for r in runs))
@@ -480,14 +525,59 @@ def calibrate_actuator(runs: Sequence[CalibrationRun], base: Preset,
                                              "tolerance": {p.key: p.tolerance
                                                            for p in params}})
     result = CalibrationResult(base, preset, summary, list(runs), problem, forms)
+    if read:
+        _scale_to_the_stroke(result)
     result.metrics = fit_metrics(result, a)
     result.metrics["sd_limit"] = sd_limit
     stroke = result.metrics["stroke_tolerance"]
-    result.preset = preset.with_overrides({"stroke_tolerance": stroke},
-                                          where="calibration")
+    result.preset = result.preset.with_overrides({"stroke_tolerance": stroke},
+                                                 where="calibration")
     result.seconds = time.perf_counter() - t0
     result.metrics["seconds"] = result.seconds
     return result
+
+
+def _scale_to_the_stroke(result: CalibrationResult, iterations: int = 8) -> None:
+    """STROKE_SCALE set so that the fitted model's stroke on the first run is the reading
+    (D38): a secant in H, the rest as fitted to R; its standard error is the reading's
+    through the stroke's slope in H. The correlations get H's row, zero: H is set given
+    the others."""
+    problem, run, key = result.problem, result.runs[0], STROKE_SCALE
+    base_h = float(result.preset[key])
+
+    def stroke_at(h: float) -> float:
+        problem.evaluations += 1
+        preset = result.preset.with_overrides({key: h}, where="stroke reading")
+        return predicted_stroke(run.system, problem.predict(preset, 0).y)
+
+    shown = system_spec(run.system).coordinate.shown
+    h0, s0 = base_h, stroke_at(base_h)
+    h1 = base_h * run.stroke / max(s0, 1e-12)  # the stroke is about proportional to H
+    for _ in range(iterations):
+        if not (0.5 * base_h <= h1 <= 1.5 * base_h):
+            raise InputError(run.source, "--stroke", f"the reading {shown(run.stroke, 3)} "
+                             f"needs {key} {h1 / base_h:.2f} times the base's (fitted stroke "
+                             f"{shown(s0, 3)}): check the reading and its unit (SI: m, rad)")
+        s1 = stroke_at(h1)
+        slope = (s1 - s0) / (h1 - h0) if h1 != h0 else s1 / h1
+        if abs(s1 - run.stroke) <= 1e-5 * run.stroke:
+            break
+        h0, s0, h1 = h1, s1, h1 + (run.stroke - s1) / slope
+    else:
+        raise InputError(run.source, "--stroke", f"no {key} gives the reading "
+                         f"{shown(run.stroke, 3)} within 1e-5 in {iterations} steps (last "
+                         f"{shown(s1, 3)})")
+    result.preset = result.preset.with_overrides({key: h1}, where="stroke reading")
+    s = result.summary
+    s.values[key] = h1
+    s.std_errors[key] = run.stroke_sd / abs(slope)
+    n = s.correlation.shape[0]
+    corr = np.eye(n + 1)
+    corr[:n, :n] = s.correlation
+    s.correlation = corr
+    coord = next(c for c in MATERIAL_CANDIDATES if c.key == key)
+    s.extra.setdefault("sd_u", {})[key] = s.std_errors[key] / abs(coord.slope(base_h, 0.0))
+    s.extra.setdefault("tolerance", {})[key] = coord.tolerance
 
 
 def fit_metrics(result: CalibrationResult, a) -> dict:
@@ -522,6 +612,11 @@ def fit_metrics(result: CalibrationResult, a) -> dict:
         var = np.einsum("ij,jk,ik->i", jy, cov, jy) if jy.size else np.zeros(1)
         rel_param = float(np.mean(var)) / run0.span ** 2
         stroke = math.sqrt(float(np.mean(rel_misfit)) + rel_param)
+    elif run0.stroke is not None:
+        # the stroke is the reading's (D38): its relative uncertainty goes in the band
+        per_run[0].update({"stroke_read": run0.stroke, "stroke_sd": run0.stroke_sd,
+                           "stroke_fitted": predicted_stroke(run0.system, preds[0].y)})
+        stroke = run0.stroke_sd / run0.stroke
     else:
         # R alone cannot tell the stroke: the datasheet's spread stays in the band (D37)
         stroke = float(result.base.get("stroke_tolerance", STROKE_TOLERANCE))
