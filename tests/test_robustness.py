@@ -304,7 +304,7 @@ ROBUSTNESS_QUICK_RMS_PCT = {
     ("W02/PC-L-II-high", "brinson-ekf"): 32.32, ("W02/PC-L-II-high", "poly-map"): 9.325,
     # with each wire's own calibrated preset (smasense calibrate on its PH-L-natural run, the
     # base's model form in --quick)
-    ("W01/PH-L-natural", "pf-h (calibrated)"): 0.249, ("W01/PH-L-natural", "ekf (calibrated)"):
+    ("W01/PH-L-natural", "pf-h (calibrated)"): 0.162, ("W01/PH-L-natural", "ekf (calibrated)"):
         0.277, ("W01/PC-L-II-high", "pf-h (calibrated)"): 1.326,
     ("W01/PC-L-II-high", "ekf (calibrated)"): 2.516,
     ("W02/PH-L-natural", "pf-h (calibrated)"): 0.207, ("W02/PH-L-natural", "ekf (calibrated)"):
@@ -319,6 +319,15 @@ ROBUSTNESS_QUICK_RMS_PCT = {
     ("W02/PH-L-natural", "ekf (self-calibrated)"): 0.586,
     ("W02/PC-L-II-high", "pf-h (self-calibrated)"): 1.617,
     ("W02/PC-L-II-high", "ekf (self-calibrated)"): 6.151,
+    # ... and on R with one (virtual) calliper reading of that run's full stroke (D38)
+    ("W01/PH-L-natural", "pf-h (self-calibrated + stroke)"): 7.321,
+    ("W01/PH-L-natural", "ekf (self-calibrated + stroke)"): 3.003,
+    ("W01/PC-L-II-high", "pf-h (self-calibrated + stroke)"): 4.55,
+    ("W01/PC-L-II-high", "ekf (self-calibrated + stroke)"): 2.922,
+    ("W02/PH-L-natural", "pf-h (self-calibrated + stroke)"): 0.429,
+    ("W02/PH-L-natural", "ekf (self-calibrated + stroke)"): 0.217,
+    ("W02/PC-L-II-high", "pf-h (self-calibrated + stroke)"): 1.024,
+    ("W02/PC-L-II-high", "ekf (self-calibrated + stroke)"): 5.647,
 }
 
 
@@ -334,6 +343,8 @@ ROBUSTNESS_QUICK_COVERAGE_PCT = {
         96.6,
     ("W01/PH-L-natural", "pf-h (self-calibrated)"): 93.8,
     ("W01/PC-L-II-high", "ekf (self-calibrated)"): 97.1,
+    ("W01/PH-L-natural", "pf-h (self-calibrated + stroke)"): 84.1,
+    ("W01/PH-L-natural", "ekf (self-calibrated + stroke)"): 73.8,
 }
 
 
@@ -342,7 +353,7 @@ def test_reproduce_robustness_quick(tmp_path):
 
     rep = reproduce_robustness(tmp_path, quick=True, workers=2)
     table = pd.read_csv(tmp_path / "table_all.csv")
-    assert len(table) == 2 * 2 * (8 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
+    assert len(table) == 2 * 2 * (8 + 2 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
     steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
     assert_rms_within_bands(steady, ROBUSTNESS_QUICK_RMS_PCT)
     coverage = pd.read_csv(tmp_path / "coverage_all.csv")
@@ -360,6 +371,11 @@ def test_reproduce_robustness_quick(tmp_path):
     assert "--no-sensor" in self_preset.calibration["command"]
     assert self_preset["stroke_tolerance"] == 0.06 and "H" not in self_preset.calibration[
         "std_error"]
+    read = load_preset(tmp_path / "presets" / "stroke-calibrated_L_W01.toml")
+    assert "--no-sensor --stroke " in read.calibration["command"]
+    assert read["stroke_tolerance"] == 0.01  # the reading's, not the datasheet's
+    # W01's H is 0.900 of the preset's: the reading sets it within its 1 % (D38)
+    assert read["H"] / load_preset("wire-table4.3")["H"] == pytest.approx(0.900, abs=0.015)
     assert any("PF-h-wire" in line for line in rep.lines())
 
 

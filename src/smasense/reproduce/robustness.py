@@ -4,8 +4,10 @@ drawn from tolerance bands (docs/populations.md, docs/robustness.md).
 The filters keep the nominal preset; the truth of each run is wire ``Wnn`` of the
 population (``tolerance`` for the V-wire, ``tolerance-manipulator`` for the manipulator),
 drawn with seed 0. The empirical map is fitted on each wire's own calibration run
-(``Wnn/CAL-L``, with the laser), as a user would. The table gives, per estimator, the mean
-and worst RMS (% of δ_max, or of θ_span) and how often its ±2σ band holds the truth.
+(``Wnn/CAL-L``, with the laser), as a user would; PF-h and the EKF also run with each
+wire's own presets (VARIANTS: fitted with the laser, on R alone, on R and a stroke reading).
+The table gives, per estimator, the mean and worst RMS (% of δ_max, or of θ_span) and how
+often its ±2σ band holds the truth.
 """
 
 from __future__ import annotations
@@ -36,10 +38,17 @@ ESTIMATORS = {
 QUICK = {"wires": 2, "cases": {"v-wire": ("PH-L-natural", "PC-L-II-high")}, "particles": 200}
 # the estimators that also run with each wire's own calibrated preset (issue 14, D29)
 CALIBRATED = ("pf-h", "ekf")
-CALIBRATED_LABEL = "(calibrated)"
-# ... and with the preset fitted on that run's resistance alone, no sensor (D37)
-SELF_CALIBRATED_LABEL = "(self-calibrated)"
-SELF_PREFIX = "self-calibrated"
+# how each wire's own preset is fitted on its PH-natural run: the file prefix, the table's
+# label, and what the fit sees -- the laser (encoder, D29); the resistance alone (D37); the
+# resistance and one calliper (protractor) reading of the full stroke (D38)
+VARIANTS = {
+    "calibrated": ("(calibrated)", {"sensor": True}),
+    "self-calibrated": ("(self-calibrated)", {"sensor": False}),
+    "stroke-calibrated": ("(self-calibrated + stroke)", {"sensor": False, "stroke": True}),
+}
+# the virtual calliper: the true full stroke read with 1 % noise (STROKE_READING_SD), one
+# draw per wire from this seed
+READING_SEED = 38
 TAGS = {"v-wire": "L", "manipulator": "NL"}
 
 
@@ -63,12 +72,28 @@ def wire_map(out_dir: Path, system: str, wire: int) -> Path:
     return pmap.save(Path(out_dir) / "maps" / f"poly-map_{TAGS[system]}_{wire_name(wire)}.toml")
 
 
+def stroke_reading(run, wire: int) -> float:
+    """The virtual calliper (protractor) on a run: its true full stroke, zeroed as the fit
+    zeroes, with the reading's 1 % noise (one seeded draw per wire)."""
+    from ..calibration.actuator import STROKE_READING_SD, ZERO_WINDOW_S, predicted_stroke
+    from ..systems import system_spec
+
+    system = system_spec(run.rig["system"]).name
+    f = run.frame
+    x = f[system_spec(system).coordinate.truth_column].to_numpy(float)
+    t = f.time_s.to_numpy(float)
+    x = x - x[t - t[0] < ZERO_WINDOW_S - 1e-9].mean()
+    z = np.random.default_rng([READING_SEED, wire]).standard_normal()
+    return predicted_stroke(system, x) * (1.0 + STROKE_READING_SD * z)
+
+
 def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False,
-                sensor: bool = True) -> Path:
+                variant: str = "calibrated") -> Path:
     """The preset of ``smasense calibrate`` fitted on the wire's own natural partial-heating
-    run with its laser (encoder): the user's one run with the sensor; ``sensor=False``: on
-    the same run's resistance alone (``--no-sensor``, D37). ``quick``: the base's model
-    form kept (one search instead of two)."""
+    run, as ``variant`` (VARIANTS) says: with its laser (encoder), the user's one run with
+    the sensor; on the same run's resistance alone (``--no-sensor``, D37); or on R and a
+    reading of the run's full stroke (``--no-sensor --stroke``, D38). ``quick``: the base's
+    model form kept (one search instead of two)."""
     from ..calibration import calibrate_actuator, load_run
     from ..calibration.presetfile import write_preset
     from ..parameters import load_preset
@@ -77,34 +102,38 @@ def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False,
     run = run_scenario(case_scenario(name))
     base_name = run.rig["preset"]
     kwargs = {"switches": ()} if quick else {}
-    result = calibrate_actuator([load_run(run, source=name, use_sensor=sensor)],
+    sees = VARIANTS[variant][1]
+    reading = stroke_reading(run, wire) if sees.get("stroke") else None
+    result = calibrate_actuator([load_run(run, source=name, use_sensor=sees["sensor"],
+                                          stroke=reading)],
                                 load_preset(base_name), **kwargs)
-    prefix = "calibrated" if sensor else SELF_PREFIX
     target = (Path(out_dir) / "presets"
-              / f"{prefix}_{TAGS[system]}_{wire_name(wire)}.toml")
+              / f"{variant}_{TAGS[system]}_{wire_name(wire)}.toml")
     target.parent.mkdir(parents=True, exist_ok=True)
-    flag = "" if sensor else " --no-sensor"
+    flag = ("" if sees["sensor"] else " --no-sensor") + (
+        f" --stroke {reading:.6g}" if reading is not None else "")
     return write_preset(result, base_name, target,
                         f"smasense calibrate {name}{flag} (in reproduce robustness)")
 
 
 def _calibrate_one(args) -> tuple:
-    out_dir, system, wire, quick, sensor = args
-    return (system, wire, sensor), wire_preset(out_dir, system, wire, quick, sensor)
+    out_dir, system, wire, quick, variant = args
+    return (system, wire, variant), wire_preset(out_dir, system, wire, quick, variant)
 
 
 def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
-                wires: int | None = None) -> dict:
-    """Every wire's calibrated presets, with and without the sensor (keyed (system, wire,
-    sensor)), fitted in parallel (one process per fit)."""
+                wires: int | None = None, variants: tuple[str, ...] = tuple(VARIANTS)
+                ) -> dict:
+    """Every wire's own presets, one per variant (keyed (system, wire, variant)), fitted in
+    parallel (one process per fit)."""
     from concurrent.futures import ProcessPoolExecutor
 
     from ..progress import track
     from .grid import default_workers
 
-    tasks = [(out_dir, system, wire, quick, sensor)
+    tasks = [(out_dir, system, wire, quick, variant)
              for system, (n, _, _) in plan(quick, wires).items()
-             for wire in range(1, n + 1) for sensor in (True, False)]
+             for wire in range(1, n + 1) for variant in variants]
     n = max(1, min(workers or default_workers(), len(tasks)))
     if n == 1:
         return dict(_calibrate_one(t) for t in track(tasks, "calibrating wires"))
@@ -128,9 +157,7 @@ def label(job: EstimationJob) -> str:
     if job.estimator == "lstm" and job.model_file:
         return f"lstm ({Path(job.model_file).stem})"
     if job.preset:
-        own = SELF_CALIBRATED_LABEL if Path(job.preset).stem.startswith(SELF_PREFIX) else \
-            CALIBRATED_LABEL
-        return f"{job.estimator} {own}"
+        return f"{job.estimator} {VARIANTS[Path(job.preset).stem.split('_')[0]][0]}"
     return job.estimator
 
 
@@ -140,8 +167,8 @@ def jobs(quick: bool = False, particles: int | None = None,
          wires: int | None = None) -> list[EstimationJob]:
     """Every (wire, case, estimator); the maps' jobs only with their files (:func:`wire_map`,
     by (system, wire)); each trained network of ``lstm_models`` on its system's runs; the
-    ``CALIBRATED`` filters again with each wire's calibrated presets (``presets``, by
-    (system, wire, sensor): with the sensor and on R alone)."""
+    ``CALIBRATED`` filters again with each wire's own presets (``presets``, by (system,
+    wire, variant), VARIANTS)."""
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
     networks = {}
     if lstm_models:
@@ -165,8 +192,8 @@ def jobs(quick: bool = False, particles: int | None = None,
                         out.append(EstimationJob(f"{wire_name(wire)}/{case}", est, n_part))
                 if presets is not None:
                     out += [EstimationJob(f"{wire_name(wire)}/{case}", est, n_part,
-                                          preset=str(presets[(system, wire, sensor)]))
-                            for sensor in (True, False)
+                                          preset=str(path))
+                            for (s, w, _), path in presets.items() if (s, w) == (system, wire)
                             for est in CALIBRATED if not only or est in only]
                 for path in networks.get(system, ()):
                     out.append(EstimationJob(f"{wire_name(wire)}/{case}", "lstm", n_part,
@@ -263,7 +290,8 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
             "on each wire's own calibration run; '(calibrated)': the filter carries the preset "
             "smasense calibrate fitted on the wire's own PH-natural run with its laser "
             "(encoder); '(self-calibrated)': fitted on the same run's resistance alone "
-            f"(--no-sensor). Command: {cmd} ({n_part} particles).")
+            "(--no-sensor); '(self-calibrated + stroke)': and one calliper reading of that "
+            f"run's full stroke (--stroke, 1 % noise). Command: {cmd} ({n_part} particles).")
     cols = ["system", "case", "estimator", "rms_pct", "max_pct", "coverage_pct", "seconds",
             "error"]
     ok = table[table.error.fillna("") == ""]
