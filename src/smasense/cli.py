@@ -762,11 +762,12 @@ def _fit_options(command):
               help="Ignore the runs' thermocouple channel.")
 @click.option("--no-sensor", is_flag=True,
               help="Fit the resistance alone (no laser or encoder needed): what R tells of "
-                   "the wire; the stroke stays the base's, with its tolerance in the band.")
+                   "the wire; the stroke stays the base's, with its tolerance in the band "
+                   "(unless --stroke reads it).")
 @click.option("--stroke", type=float, default=None, metavar="VALUE",
               help="With --no-sensor: the full stroke read during the first RUN (calliper, "
                    "protractor), in SI (m, rad): the largest displacement from rest, the "
-                   "range of the angle. It fits H, the stroke's scale.")
+                   "range of the angle. It sets H, the stroke's scale.")
 @click.option("--stroke-sd", type=float, default=None, metavar="VALUE",
               help="The stroke reading's standard deviation (default: 1 % of it).")
 @click.option("--step-s", type=float, default=0.01, show_default=True,
