@@ -284,9 +284,10 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
            + (f" --wires {wires}" if wires else "")
            + (f" --estimators {','.join(only)}" if only else "") + "`")
     note = (f"Truth: wires of the populations `tolerance` / `tolerance-manipulator` (seed "
-            f"{POPULATION_SEED}, docs/populations.md); every filter has the nominal preset. "
-            "RMS: true root mean square in % of δ_max (θ_span); coverage: share of samples "
-            "whose truth lies inside the estimate's ±2σ band (– : no band). poly-map is fitted "
+            f"{POPULATION_SEED}, docs/populations.md); the filters have the nominal preset "
+            "unless their name says otherwise (below). RMS: true root mean square in % of "
+            "δ_max (θ_span); coverage: share of samples whose truth lies inside the "
+            "estimate's ±2σ band (– : no band). poly-map is fitted "
             "on each wire's own calibration run; '(calibrated)': the filter carries the preset "
             "smasense calibrate fitted on the wire's own PH-natural run with its laser "
             "(encoder); '(self-calibrated)': fitted on the same run's resistance alone "
