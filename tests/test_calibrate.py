@@ -416,11 +416,10 @@ S_TRUTH = (*R_TRUTH, ("H", 1.05))
 
 
 def _true_stroke(data) -> float:
-    from smasense.calibration.actuator import predicted_stroke
+    from smasense.calibration.actuator import predicted_stroke, zero_window
 
-    f = data.frame
-    x = f.true_delta_m.to_numpy()
-    return predicted_stroke("v-wire", x - x[f.time_s - f.time_s[0] < 0.5 - 1e-9].mean())
+    x = data.frame.true_delta_m.to_numpy()
+    return predicted_stroke("v-wire", x - x[zero_window(data.frame.time_s.to_numpy())].mean())
 
 
 def test_a_stroke_reading_sets_h_and_the_band():

@@ -222,7 +222,7 @@ def load_run(path_or_run, use_temperature: bool = True, source: str | None = Non
         k = int(np.argmax(np.abs(dt - period)))
         raise InputError(src, "time_s", f"not sampled evenly at {rig['sample_rate_Hz']:g} Hz "
                          f"(step {dt[k]:.4g} s at row {k + 1}); resample the run first")
-    zero = t - t[0] < ZERO_WINDOW_S - 1e-9
+    zero = zero_window(t)
     y, y_sd = None, math.nan
     if use_sensor:
         y_raw = f[coord.sensor_column].to_numpy(float)
@@ -258,6 +258,11 @@ def load_run(path_or_run, use_temperature: bool = True, source: str | None = Non
         temp_sd = _noise_sd(temp, 0.01)
     return CalibrationRun(src, system, rig, t, v_t, r, r_sd, y, y_sd, temp, temp_sd, zero,
                           stroke, math.nan if stroke is None else stroke_sd)
+
+
+def zero_window(t: np.ndarray) -> np.ndarray:
+    """The samples the rig zeroes its sensor on: the first ZERO_WINDOW_S of the run."""
+    return t - t[0] < ZERO_WINDOW_S - 1e-9
 
 
 # a calliper's or a protractor's reading of the full stroke: 1 % of it (D38)

@@ -75,14 +75,14 @@ def wire_map(out_dir: Path, system: str, wire: int) -> Path:
 def stroke_reading(run, wire: int) -> float:
     """The virtual calliper (protractor) on a run: its true full stroke, zeroed as the fit
     zeroes, with the reading's 1 % noise (one seeded draw per wire)."""
-    from ..calibration.actuator import STROKE_READING_SD, ZERO_WINDOW_S, predicted_stroke
+    from ..calibration.actuator import STROKE_READING_SD, predicted_stroke, zero_window
     from ..systems import system_spec
 
     system = system_spec(run.rig["system"]).name
     f = run.frame
     x = f[system_spec(system).coordinate.truth_column].to_numpy(float)
     t = f.time_s.to_numpy(float)
-    x = x - x[t - t[0] < ZERO_WINDOW_S - 1e-9].mean()
+    x = x - x[zero_window(t)].mean()
     z = np.random.default_rng([READING_SEED, wire]).standard_normal()
     return predicted_stroke(system, x) * (1.0 + STROKE_READING_SD * z)
 
