@@ -194,6 +194,48 @@ def test_random_stress_temperature_paths(points, which, steps):
             assert abs(K.active_phi(m.p, path.states[k])) <= tol, k
 
 
+def _check_trial_against_the_update(m, path, strain_driven):
+    out, tan = np.empty(K.NS), np.empty(K.NT)
+    handed = [K.S_LAM, K.S_XI_R, K.S_AMP]
+    kept = [i for i in range(K.NS) if i not in handed]
+    transforming = 0
+    for k in range(len(path.branch) - 1):
+        s, nxt = path.states[k], path.states[k + 1]
+        x_in = nxt[K.S_EPS] if strain_driven else nxt[K.S_SIG]
+        b = K.material_update(m.p, s, x_in, nxt[K.S_T], out, tan, strain_driven, K.TRIAL)
+        assert b == path.branch[k + 1], k
+        assert np.array_equal(out[kept], s[kept]), k
+        if b == K.ELASTIC:
+            assert np.array_equal(out[handed], s[handed]), k
+        else:
+            transforming += 1
+            assert np.array_equal(out[handed], nxt[handed]), k
+    return transforming
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(points=turning, which=st.integers(0, len(VARIANTS) - 1), steps=st.integers(3, 40))
+def test_the_trial_names_the_branch_the_update_takes(points, which, steps):
+    """D39: ``allowed=TRIAL`` (the actuator step's predictor) returns the branch the full
+    update takes from the same state and input, leaves the state as it was, and hands over
+    the Λ, ξ_r and Y_f amplitude the transforming step then uses."""
+    m = MATERIALS[which]
+    path = run_strain_path(m, [p[0] for p in points], [p[1] for p in points],
+                           steps_per_segment=steps)
+    _check_trial_against_the_update(m, path, True)
+
+
+@pytest.mark.parametrize("which", [0, 3, 4])
+def test_the_trial_on_stress_driven_thermal_cycles(which):
+    """D39, stress held: a thermal cycle with a partial reversal transforms on both branches
+    and the trial agrees with the update at every step."""
+    m = MATERIALS[which]
+    t = m.constants.transformation_temperatures(150e6)
+    temps = [t["M_f"] - 10, t["A_f"] + 10, 0.5 * (t["M_s"] + t["M_f"]), t["A_f"] + 10]
+    path = run_stress_path(m, [150e6], temps, steps_per_segment=120)
+    assert _check_trial_against_the_update(m, path, False) > 100
+
+
 def test_a_replaced_material_packs_its_own_values():
     """The packed array is derived from the fields: a copy with another tolerance (as the
     Gaussian filters make of their model) packs the new tolerance, not the cached old one."""

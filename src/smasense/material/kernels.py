@@ -95,6 +95,7 @@ FORWARD = 1
 REVERSE = 2
 ELASTIC_ONLY = 3  # value of ``allowed``: no transformation in this update (a predictor)
 ANY = 0  # value of ``allowed``: either branch
+TRIAL = 4  # value of ``allowed``: only the branch the trial would take, the state unchanged
 ERR_NO_CONVERGENCE = -1
 ERR_INPUT = -2
 
@@ -308,40 +309,50 @@ def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, 
     hi = x_end  # side where φ < 0 once the end is known not to be saturated
     end_checked = False
     x = lo
+    x_new = lo
     step_old = 1.0
-    for it in range(maxit):
-        if it == 0:
+    # one evaluation of φ per pass, at x or (``probing``) at the end of the branch: one
+    # inlined copy of the residual, not two (D39)
+    probing = False
+    it = 0
+    while it < maxit:
+        if it == 0 and not probing:
             # the trial already evaluated φ and its slope at ξ_n
             f, dfdx = f0, dfdx0
             sig = 0.0
             fs = ft = fx = dth = 0.0
         else:
             f, dfdx, sig, fs, ft, fx, dth = _branch_residual(
-                p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x)
-        if it > 0 and abs(f) <= tol:
-            return 0, x, sig, f, fs, ft, fx, dth, False
-        if f > 0.0:
-            lo = x
+                p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp,
+                x_end if probing else x)
+        if probing:
+            probing = False
+            if f >= 0.0:
+                return 0, x_end, sig, f, fs, ft, fx, dth, True
+            end_checked = True
         else:
-            hi = x
-            end_checked = True
-        if it > 0 and abs(hi - lo) <= 4e-16 * max(1.0, abs(x)):
-            return 0, x, sig, f, fs, ft, fx, dth, False
-        x_new = x - f / dfdx if dfdx != 0.0 and math.isfinite(dfdx) else 0.5 * (lo + hi)
-        if not end_checked and ((x_new - x_end) * (x_end - s[S_XI]) >= 0.0 or it >= 2):
-            # the step reaches past the end of the branch (or progress is slow, as near the
-            # cosine form's infinite slope): is the branch saturated?
-            f_e, _, sig_e, fs_e, ft_e, fx_e, dth_e = _branch_residual(
-                p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x_end)
-            if f_e >= 0.0:
-                return 0, x_end, sig_e, f_e, fs_e, ft_e, fx_e, dth_e, True
-            end_checked = True
+            if it > 0 and abs(f) <= tol:
+                return 0, x, sig, f, fs, ft, fx, dth, False
+            if f > 0.0:
+                lo = x
+            else:
+                hi = x
+                end_checked = True
+            if it > 0 and abs(hi - lo) <= 4e-16 * max(1.0, abs(x)):
+                return 0, x, sig, f, fs, ft, fx, dth, False
+            x_new = x - f / dfdx if dfdx != 0.0 and math.isfinite(dfdx) else 0.5 * (lo + hi)
+            if not end_checked and ((x_new - x_end) * (x_end - s[S_XI]) >= 0.0 or it >= 2):
+                # the step reaches past the end of the branch (or progress is slow, as near
+                # the cosine form's infinite slope): is the branch saturated?
+                probing = True
+                continue
         a = min(lo, hi)
         b = max(lo, hi)
         if not (a < x_new < b) or abs(x_new - x) > 0.5 * step_old:
             x_new = 0.5 * (lo + hi)
         step_old = abs(x_new - x)
         x = x_new
+        it += 1
     return ERR_NO_CONVERGENCE, x, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
 
 
@@ -365,40 +376,16 @@ def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_
     whose φ the step increased most from the state n, i.e. the direction of loading."""
     t_n = s[S_T] if s[S_T] > 0.0 else temp
     xi = s[S_XI]
-    fn_fwd = _phi(p, True, s[S_SIG], t_n, xi, lam_f, xr_f, amp_f)[0]
-    fn_rev = _phi(p, False, s[S_SIG], t_n, xi, lam_r, xr_r, amp_r)[0]
+    fn_fwd = fn_rev = 0.0
+    for k in range(2):  # one inlined copy of φ, not two (D39)
+        fwd = k == 0
+        fn = _phi(p, fwd, s[S_SIG], t_n, xi, lam_f if fwd else lam_r, xr_f if fwd else xr_r,
+                  amp_f if fwd else amp_r)[0]
+        if fwd:
+            fn_fwd = fn
+        else:
+            fn_rev = fn
     return (f_fwd - fn_fwd) >= (f_rev - fn_rev)
-
-
-@njit(cache=True)
-def trial_branch(p, s, x_in, temp, strain_driven):
-    """The branch a thermo-elastic trial at (x_in, temp) from state s would take:
-    ELASTIC, FORWARD or REVERSE (the predictor step of the return mapping)."""
-    xi = s[S_XI]
-    et = s[S_EPS_T]
-    if strain_driven:
-        s_x = p[P_S_A] + xi * p[P_DS]
-        alpha = p[P_ALPHA_A] + xi * p[P_DALPHA]
-        sig_tr = (x_in - alpha * (temp - p[P_T0]) - et) / s_x
-    else:
-        sig_tr = x_in
-    tol = p[P_TOL] * p[P_PHI_SCALE]
-    lam_f = _lambda(p, True, sig_tr, xi, et)
-    lam_r = _lambda(p, False, sig_tr, xi, et)
-    xr_f, amp_f = _branch_history(p, True, s)
-    xr_r, amp_r = _branch_history(p, False, s)
-    f_fwd = -math.inf
-    f_rev = -math.inf
-    if xi < 1.0 - _XI_EDGE:
-        f_fwd = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)[0]
-    if xi > _XI_EDGE:
-        f_rev = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)[0]
-    if f_fwd <= tol and f_rev <= tol:
-        return ELASTIC
-    if f_fwd > tol and f_rev > tol:
-        fwd = _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_r, temp)
-        return FORWARD if fwd else REVERSE
-    return FORWARD if f_fwd > tol else REVERSE
 
 
 @njit(cache=True)
@@ -435,7 +422,10 @@ def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
 def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     """The material update; ``allowed`` restricts it to one branch (FORWARD, REVERSE) or
     to no transformation (ELASTIC_ONLY), for system solvers that pick the branch first;
-    ANY: either.
+    ANY: either. TRIAL returns the branch a thermo-elastic trial at (x_in, temp) would
+    take (ELASTIC, FORWARD or REVERSE: the predictor of the return mapping); ``out`` is
+    then a copy of ``s`` with, for a transforming branch, the Λ, ξ_r and Y_f amplitude a
+    step on it uses in S_LAM, S_XI_R and S_AMP (one function, not a second copy, D39).
 
     Callers in compiled code pass ``strain_driven`` and ``allowed`` as variables
     (``np.bool_(True)``, ``np.int64(ANY)``), never as literals: numba compiles one version
@@ -469,16 +459,20 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     lam_f = _lambda(p, True, sig_tr, xi, et)
     lam_r = _lambda(p, False, sig_tr, xi, et)
     xr_f = xr_r = amp_f = amp_r = 0.0
-    if xi < 1.0 - _XI_EDGE and (allowed == ANY or allowed == FORWARD):
+    both = allowed == ANY or allowed == TRIAL
+    # the two branches written out: in a loop the branch is no constant inside φ (D39)
+    if xi < 1.0 - _XI_EDGE and (both or allowed == FORWARD):
         xr_f, amp_f = _branch_history(p, True, s)
         f_fwd, fs, ft, fx, dth = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)
         d_fwd = fs * (-dth / s_x) + fx if strain_driven else fx
-    if xi > _XI_EDGE and (allowed == ANY or allowed == REVERSE):
+    if xi > _XI_EDGE and (both or allowed == REVERSE):
         xr_r, amp_r = _branch_history(p, False, s)
         f_rev, fs, ft, fx, dth = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)
         d_rev = fs * (-dth / s_x) + fx if strain_driven else fx
 
     if f_fwd <= tol and f_rev <= tol:
+        if allowed == TRIAL:
+            return ELASTIC
         out[S_SIG] = sig_tr
         out[S_EPS] = sig_tr * s_x + alpha * dt + et if not strain_driven else x_in
         out[S_T] = temp
@@ -494,6 +488,10 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
         lam, xi_r, amp, f0, dfdx0 = lam_f, xr_f, amp_f, f_fwd, d_fwd
     else:
         lam, xi_r, amp, f0, dfdx0 = lam_r, xr_r, amp_r, f_rev, d_rev
+    if allowed == TRIAL:
+        # what a step on that branch uses: Λ and the branch's history (ξ_r, amplitude)
+        out[S_LAM], out[S_XI_R], out[S_AMP] = lam, xi_r, amp
+        return FORWARD if forward else REVERSE
     status, xi_new, sig, f, fs, ft, fx, dth, saturated = _solve_branch(
         p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, dfdx0
     )
@@ -573,7 +571,8 @@ def run_path(p, s0, drive, temps, strain_driven):
     states = np.zeros((n + 1, NS))
     tangents = np.zeros((n + 1, NT))
     branch = np.zeros(n + 1, dtype=np.int64)
-    states[0, :] = s0
+    for i in range(NS):  # a loop, not a slice: no shape check to compile (D39)
+        states[0, i] = s0[i]
     for k in range(n):
         st = material_update(
             p, states[k], drive[k], temps[k], states[k + 1], tangents[k + 1], strain_driven,
@@ -604,5 +603,6 @@ def count_cycle_updates(p, s0, drive, temps, strain_driven):
         if st < 0:
             errors += 1
         else:
-            s[:] = out
+            for i in range(NS):
+                s[i] = out[i]
     return s[S_XI], errors

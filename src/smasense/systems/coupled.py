@@ -311,8 +311,10 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
 
 
 @njit(cache=True)
-def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, temp, delta, out):
-    """A transforming step as one Newton iteration in (T, x, ξ).
+def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, xi_r, amp, temp,
+                      delta, out):
+    """A transforming step as one Newton iteration in (T, x, ξ), on the branch the trial
+    chose with its Λ, ξ_r and Y_f amplitude (``material_update`` with TRIAL, D39).
 
     Residuals: the heat balance, the equilibrium σ_material(ε(δ), T, ξ) = σ_eq(δ) and the
     transformation function φ(σ, T, ξ) = 0 of the branch, all with analytic derivatives:
@@ -327,10 +329,6 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, temp, de
     xp, vp, ap = s[W_X], s[W_VEL], s[W_ACC]
     s_a, ds = p[K.P_S_A], p[K.P_DS]
     a_a, da = p[K.P_ALPHA_A], p[K.P_DALPHA]
-    eps0 = kinematics(q, delta, xp, vp, ap, dt)[0]
-    sig_tr = (eps0 - (a_a + xi_n * da) * (temp - t0) - et_n) / (s_a + xi_n * ds)
-    lam = K._lambda(p, forward, sig_tr, xi_n, et_n)
-    xi_r, amp = K._branch_history(p, forward, s)
     lo, hi = (xi_n, 1.0) if forward else (0.0, xi_n)
     cv = q[Q_CVA] + xi_n * (q[Q_CVM] - q[Q_CVA])
     vol, a_s, t_a, lat = q[Q_VOL], q[Q_ASURF], q[Q_TA], q[Q_LATENT]
@@ -417,12 +415,15 @@ def system_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
     if st < 0:
         return st
     eps_e = kinematics(q, out[W_X], s[W_X], s[W_VEL], s[W_ACC], dt)[0]
-    branch = K.trial_branch(p, s, eps_e, out[K.S_T], True)
+    branch = K.material_update(p, s, eps_e, out[K.S_T], mat, tan, np.bool_(True),
+                               np.int64(K.TRIAL))
+    if branch < 0:
+        return branch
     if branch != K.ELASTIC:
         t_e, d_e = out[K.S_T], out[W_X]
         out[W_SOLVER] = SOLVED_MONOLITHIC
         if _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, branch == K.FORWARD,
-                             t_e, d_e, out) != OK:
+                             mat[K.S_LAM], mat[K.S_XI_R], mat[K.S_AMP], t_e, d_e, out) != OK:
             out[W_SOLVER] = SOLVED_NESTED
             st = _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, branch, t_e, d_e,
                                 out, mat, tan)
@@ -437,7 +438,8 @@ def simulate_system(p, q, s0, volts, air_speed, h_scale, dt, mode):
     """Run ``system_step`` over input arrays; returns (states[n+1, NW], status, failed step)."""
     n = volts.shape[0]
     states = np.zeros((n + 1, NW))
-    states[0, :] = s0
+    for i in range(NW):  # a loop, not a slice: no shape check to compile (D39)
+        states[0, i] = s0[i]
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
     for k in range(n):
