@@ -164,13 +164,13 @@ SM_FLOOR2 = 5  # the model-error floor's variance in SM_VAR_R [ohm^2] (D35)
 NSM = 6
 
 
-@njit(cache=True)
 def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
                         out_pars, loglik):
-    """Step every particle on one core (:func:`propagate_block` over all of them)."""
-    lo = np.int64(0)  # a variable, as the parallel blocks': one compiled propagate_block
+    """Step every particle on one core: the compiled :func:`propagate_block` over all of
+    them, called from Python. Not a compiled kernel of its own: that would be one more
+    library linking the whole actuator model, compiled (about 5 s) for one call (D39)."""
     return propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
-                           out_states, out_pars, loglik, lo, states.shape[0])
+                           out_states, out_pars, loglik, 0, states.shape[0])
 
 
 BLOCK = 32  # particles per parallel task: enough work to hide the scheduling
