@@ -112,9 +112,12 @@ def test_no_function_inlined_by_numba_has_a_loop():
     straight-line helpers may be inlined; a function with a loop is left to LLVM."""
     import ast
 
-    # the one exception, measured: the walks' reflection sits on the particle loop, where
-    # inlined it is 3 % faster, and it compiles into the particle kernels alone
-    allowed = {("particle.py", "_reflect")}
+    # the exceptions, measured: the walks' reflection sits on the particle loop, where
+    # inlined it is 3 % faster, and it compiles into the particle kernels alone; the EKF's
+    # time and measurement updates have one call site, the EKF step, where inlined they
+    # are one library less to optimise (D39: the Kalman group 9 -> 7.6 s of compiling)
+    allowed = {("particle.py", "_reflect"), ("kalman.py", "ekf_time_update"),
+               ("kalman.py", "ekf_measurement")}
     inlined = list(_numba_inlined_functions())
     assert len(inlined) > 10  # the scan sees the kernels
     looping = [f"{file}:{name}" for file, name, node in inlined

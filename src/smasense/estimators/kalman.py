@@ -190,7 +190,7 @@ class EKF(_GaussianEstimator):
         return est
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # one call site, ekf_step: no library of its own (D39)
 def ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred):
     """(3.47) from the mean ``x`` on its history ``s``: fills ``x_pred``, the forward
     differences ``jac`` in T, σ and c (column ``ic``, if >= 0: it returns to 1 at the rate
@@ -227,7 +227,7 @@ def ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_p
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # one call site, ekf_step: no library of its own (D39)
 def ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm):
     """(3.49): the predicted resistance at ``x_pred`` rebuilt on ``s_pred``; fills ``hm``
     with its forward differences in T, σ and k_A (column ``ik``, if >= 0)."""
