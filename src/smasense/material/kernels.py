@@ -236,13 +236,12 @@ def _new_branch_amp(p, forward, xi_start, s):
             return s[S_AMP_OPP]
         return 0.0
     kind = int(p[P_HARD])
-    if forward:
-        b = P_FWD
-        c, na, nb = p[b + B_C], p[b + B_NA], p[b + B_NB]
-        return hardening_slope(kind, c, na, nb, 0.0) - hardening_slope(kind, c, na, nb, xi_start)
-    b = P_REV
+    # g(0) - g(ξ_r) forward, g(ξ_r) - g(1) reverse: written once, not per branch (D39)
+    b = P_FWD if forward else P_REV
     c, na, nb = p[b + B_C], p[b + B_NA], p[b + B_NB]
-    return hardening_slope(kind, c, na, nb, xi_start) - hardening_slope(kind, c, na, nb, 1.0)
+    x_a = 0.0 if forward else xi_start
+    x_b = xi_start if forward else 1.0
+    return hardening_slope(kind, c, na, nb, x_a) - hardening_slope(kind, c, na, nb, x_b)
 
 
 @njit(cache=True, inline="always")
@@ -264,10 +263,9 @@ def _branch_history(p, forward, s):
     ykind = int(p[P_YIELD])
     if (ykind == YIELD_LINEAR or ykind == YIELD_EXPONENTIAL) and _XI_EDGE < xi < 1.0 - _XI_EDGE:
         lam = _lambda(p, forward, s[S_SIG], xi, s[S_EPS_T])
-        if forward:
-            need = theta(p, P_FWD, s[S_SIG], s[S_T], xi, lam)[0] - p[P_FWD + B_K]
-        else:
-            need = -theta(p, P_REV, s[S_SIG], s[S_T], xi, lam)[0] - p[P_REV + B_K]
+        base = P_FWD if forward else P_REV
+        th = theta(p, base, s[S_SIG], s[S_T], xi, lam)[0]  # one copy of Θ (D39)
+        need = (th if forward else -th) - p[base + B_K]
         if need > amp:
             amp = need
     return xi, amp
@@ -408,14 +406,11 @@ def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
         out[S_AMP] = amp
     if int(p[P_YIELD]) == YIELD_BRANCO:
         # anchor the opposite branch at this state: φ_opposite(this state) = 0
-        if forward:
-            lam_o = _lambda(p, False, sig, xi_new, et_new)
-            th = theta(p, P_REV, sig, temp, xi_new, lam_o)[0]
-            out[S_AMP_OPP] = -th - p[P_REV + B_K]
-        else:
-            lam_o = _lambda(p, True, sig, xi_new, et_new)
-            th = theta(p, P_FWD, sig, temp, xi_new, lam_o)[0]
-            out[S_AMP_OPP] = th - p[P_FWD + B_K]
+        opposite = not forward
+        base = P_FWD if opposite else P_REV
+        lam_o = _lambda(p, opposite, sig, xi_new, et_new)
+        th = theta(p, base, sig, temp, xi_new, lam_o)[0]  # one copy of Θ (D39)
+        out[S_AMP_OPP] = (th if opposite else -th) - p[base + B_K]
 
 
 @njit(cache=True)
