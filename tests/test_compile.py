@@ -125,3 +125,18 @@ def test_no_function_inlined_by_numba_has_a_loop():
                and any(isinstance(n, (ast.For, ast.While)) for n in ast.walk(node))]
     assert looping == [], "inline='always' on a function with a loop (D36): " + \
         ", ".join(looping)
+
+
+def test_the_per_step_kernels_run_without_reference_counting():
+    """D40: the material update and the actuator step, and every compiled function they
+    call, allocate nothing and are compiled without numba's reference counting; each array
+    passed to one otherwise costs an atomic increment and decrement per call (PF-h's
+    propagation kernel ran 13-20 % slower with it)."""
+    from smasense.material import kernels as K
+    from smasense.systems import coupled as W
+
+    per_step = [K.material_update, K._solve_branch, K._loading_direction,
+                K.finish_transformation, K._elastic_tangent, W.system_step, W._solve_coupled,
+                W._solve_monolithic, W.kinematics, W.resistance]
+    counted = [f.py_func.__name__ for f in per_step if f.targetoptions.get("_nrt", True)]
+    assert counted == [], "compiled with reference counting (D40): " + ", ".join(counted)

@@ -291,7 +291,10 @@ def _branch_residual(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x
     return f, dfdx, sig, fs, ft, fx, dth
 
 
-@njit(cache=True)
+# the functions on the update's path allocate nothing: compiled without numba's reference
+# counting (``_nrt=False``), they skip an atomic increment and decrement of every array they
+# are passed (D40)
+@njit(cache=True, _nrt=False)
 def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, dfdx0):
     """Find ξ on [ξ_n, 1] (forward) or [0, ξ_n] (reverse) where φ = 0.
 
@@ -354,7 +357,7 @@ def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, 
     return ERR_NO_CONVERGENCE, x, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _elastic_tangent(p, xi, out_tan, strain_driven):
     s_x = p[P_S_A] + xi * p[P_DS]
     alpha = p[P_ALPHA_A] + xi * p[P_DALPHA]
@@ -368,7 +371,7 @@ def _elastic_tangent(p, xi, out_tan, strain_driven):
     out_tan[T_DXI_DT] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_r, temp):
     """Both surfaces violated (possible where σ_As > σ_Ms, e.g. Table 2.1): take the branch
     whose φ the step increased most from the state n, i.e. the direction of loading."""
@@ -386,7 +389,7 @@ def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_
     return (f_fwd - fn_fwd) >= (f_rev - fn_rev)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
     """Write a transforming step's end state into ``out`` (a copy of ``s``): the new ξ,
     ε^t, σ, ε, T, the Λ of the step, and the reversal history (ξ_r, direction and Y_f
@@ -413,7 +416,7 @@ def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
         out[S_AMP_OPP] = (th if opposite else -th) - p[base + B_K]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     """The material update; ``allowed`` restricts it to one branch (FORWARD, REVERSE) or
     to no transformation (ELASTIC_ONLY), for system solvers that pick the branch first;

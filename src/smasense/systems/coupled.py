@@ -161,7 +161,8 @@ def _dynamic_kinematics(q, x, xp, vp, ap, dt):
     return eps, slope, load / ae, dload / ae
 
 
-@njit(cache=True)
+# the step's functions allocate nothing: no reference counting (``_nrt=False``, D40)
+@njit(cache=True, _nrt=False)
 def kinematics(q, x, xp, vp, ap, dt):
     """(ε, dε/dx, σ_eq, dσ_eq/dx) of the system at coordinate x; (xp, vp, ap) are x and its
     rates at the previous step of length dt (used by the manipulator's dynamics)."""
@@ -170,7 +171,7 @@ def kinematics(q, x, xp, vp, ap, dt):
     return _vwire_kinematics(q, x)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def coordinate_from_stress(q, sigma, guess, xp, vp, ap, dt):
     """x with σ_eq(x) = σ (Newton from ``guess``): what an estimator derives from its σ."""
     x = guess
@@ -203,7 +204,7 @@ def _power(v, r, r0, mode):
     return v * v / r, -v * v / (r * r)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def resistance(q, xi, temp, eps):
     """R = ρ(ξ, T) L_wire (1 + ε) / A, Eqs (4.8) and (5.11), and its partial derivatives
     (ξ, T, ε); L_wire is the unstretched length of the whole wire."""
@@ -231,7 +232,7 @@ def _heat_balance(q, v, mode, h_forced, h_scale, temp, xi, eps, t_n, xi_n, cv, d
     return f1, r, r_xi, r_t, r_eps, power, dp_dr, h, dh
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta, out, mat,
                    tan):
     """Newton on (T, x) with the material update restricted to ``allowed``."""
@@ -310,7 +311,7 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
     return ERR_SYSTEM_NO_CONVERGENCE
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, xi_r, amp, temp,
                       delta, out):
     """A transforming step as one Newton iteration in (T, x, ξ), on the branch the trial
@@ -386,7 +387,7 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, xi_
     return 1
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def system_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
     """Advance the actuator by one time step (see the module docstring).
 
