@@ -1,7 +1,7 @@
 """Speed of the particle filters on a forced-cooling case, on 1 and on all cores.
 
 Run:  python benchmarks/bench_particle.py [--case PC-L-III-high] [--particles 20,200,1000,5000]
-      [--threads 1,2] [--estimator pf-h] [--repeat 2] [--json]
+      [--threads 1,2] [--estimator pf-h] [--repeat 2] [--json] [--kernel-only]
 
 Reported for each N and thread count:
 - the whole filter (online, one ``step`` per sample: propagation, weights, resampling, the
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 import tracemalloc
 
@@ -46,10 +47,11 @@ def time_filter(est, run: RunData) -> float:
     return time.perf_counter() - t0
 
 
-def time_kernel(est, run: RunData, steps: int = 200) -> float:
+def time_kernel(est, run: RunData, steps: int = 200, passes: int = 3) -> float:
     """Particle-steps per second of the propagation kernel alone (serial, or parallel on the
-    filter's threads), along the run's first ``steps`` transforming samples (the filter's own
-    cloud, kept on the data by its own steps)."""
+    filter's threads): the inputs of the run's first ``steps`` transforming samples are
+    recorded along the filter's own run (its cloud, its draws), then the kernel is timed over
+    them alone, best of ``passes`` passes -- nothing else in the timed loop."""
     f = run.without_truth().frame
     v, r = f.v_sma_V.to_numpy(), f.r_sma_ohm.to_numpy()
     est.reset()
@@ -58,20 +60,23 @@ def time_kernel(est, run: RunData, steps: int = 200) -> float:
     kernel = propagate_particles if est.threads == 1 else propagate_particles_parallel
     numba.set_num_threads(est.threads)
     start = int(np.argmax(v > 2.0))  # from the first heating: transforming steps included
-    spent = 0.0
-    out_states, out_pars, loglik = (np.empty_like(est.states), np.empty_like(est.pars),
-                                    np.empty(n))
+    recorded = []
     for k in range(start, min(start + steps, len(v))):
-        noise = est.rng.standard_normal(est._noise.shape)
-        uniforms = est.rng.random((n, 2))
         sample = est._sample.copy()
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v[k], r[k], 0.05
-        t0 = time.perf_counter()
-        kernel(m.p, m.q, est.states, est.pars, est._prior, sample, noise, uniforms, est.q_std,
-               out_states, out_pars, loglik)
-        spent += time.perf_counter() - t0
+        recorded.append((est.states.copy(), est.pars.copy(), sample,
+                         est.rng.standard_normal(est._noise.shape), est.rng.random((n, 2))))
         est.step(v[k], r[k])  # keep the cloud on the data
-    return n * (min(start + steps, len(v)) - start) / spent
+    out_states, out_pars, loglik = (np.empty_like(est.states), np.empty_like(est.pars),
+                                    np.empty(n))
+    best = math.inf
+    for _ in range(passes):
+        t0 = time.perf_counter()
+        for states, pars, sample, noise, uniforms in recorded:
+            kernel(m.p, m.q, states, pars, est._prior, sample, noise, uniforms, est.q_std,
+                   out_states, out_pars, loglik)
+        best = min(best, time.perf_counter() - t0)
+    return n * len(recorded) / best
 
 
 def companion_cost(model, run: RunData) -> float:
@@ -117,6 +122,8 @@ def main() -> None:
     ap.add_argument("--threads", default=f"1,{numba.config.NUMBA_NUM_THREADS}")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--json", action="store_true", help="one JSON object instead of text")
+    ap.add_argument("--kernel-only", action="store_true",
+                    help="only the propagation kernel's particle-steps/s (for A/B runs)")
     args = ap.parse_args()
     counts = [int(x) for x in args.particles.split(",")]
     thread_counts = list(dict.fromkeys(int(x) for x in args.threads.split(",")))
@@ -127,6 +134,14 @@ def main() -> None:
     duration = float(run.frame.time_s.iloc[-1] - run.frame.time_s.iloc[0])
     for th in thread_counts:  # compile and warm up both kernels
         make_estimator(args.estimator, model, particles=200, threads=th).run(half)
+    if args.kernel_only:
+        for n in counts:
+            print(f"N = {n}: kernel " + ", ".join(
+                f"{th} thread(s) {time_kernel(est, run) / 1e6:.3f} M particle-steps/s"
+                for th in thread_counts
+                for est in [make_estimator(args.estimator, model, particles=n, seed=1,
+                                           threads=th)]))
+        return
     rows = []
     for n in counts:
         for th in thread_counts:
