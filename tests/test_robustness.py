@@ -55,7 +55,7 @@ def test_shift_of_a_particle_is_the_shifted_wire(shift):
     # heat the wire through its reverse transformation and cool it back, step by step
     state = np.array(nominal.initial_state)
     ref = np.array(nominal.initial_state)
-    tmp, mat, tan = np.empty(W.NW), np.empty(K.NS), np.empty(K.NT)
+    tmp, mat, tan, sub = np.empty(W.NW), np.empty(K.NS), np.empty(K.NT), np.empty(W.NW)
     pars = np.zeros((1, NPP))
     pars[0, PP_C] = pars[0, PP_KA] = pars[0, PP_CN] = pars[0, PP_MN] = 1.0
     pars[0, PP_TS] = shift
@@ -72,7 +72,8 @@ def test_shift_of_a_particle_is_the_shifted_wire(shift):
                             np.zeros((1, 7)), np.zeros((1, 2)), q_std, out_s, out_p, loglik)
         state = out_s[0].copy()
         # the rig is the nominal one (q): the resistivity stays referred to the preset's A_f
-        assert step_state(shifted.p, nominal.q, ref, v, math.nan, 0.05, tmp, mat, tan) >= 0
+        assert step_state(shifted.p, nominal.q, ref, v, math.nan, 0.05, tmp, mat, tan,
+                          sub) >= 0
         reconstruct(shifted.p, nominal.q, tmp, tmp[K.S_T], tmp[K.S_SIG], ref, PURE_SNAP)
         assert state[K.S_T] == pytest.approx(ref[K.S_T], abs=1e-6)
         assert state[K.S_XI] == pytest.approx(ref[K.S_XI], abs=1e-7)

@@ -41,10 +41,11 @@ def propagate_points(p, q, s_ref, points, v_sma, dt, ic, out_states, status):
     tmp = np.empty(W.NW)
     mat = np.empty(K.NS)
     tan = np.empty(K.NT)
+    sub = np.empty(W.NW)
     for j in range(points.shape[0]):
         reconstruct(p, q, s_ref, points[j, IT], points[j, IS], tmp, 0.0)
         c_h = points[j, ic] if ic >= 0 else math.nan
-        status[j] = step_state(p, q, tmp, v_sma, c_h, dt, out_states[j], mat, tan)
+        status[j] = step_state(p, q, tmp, v_sma, c_h, dt, out_states[j], mat, tan, sub)
 
 
 @njit(cache=True)

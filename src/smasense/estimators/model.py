@@ -54,9 +54,11 @@ FILTER_TOLERANCES = (1e-4, 1e-3, 1000.0, 1e-7)
 PRECISE_TOLERANCES = (1e-8, 1e-9, 1.0, 1e-13)
 
 
-@njit(cache=True)
+# the filters' per-particle and per-point functions allocate nothing: compiled without
+# numba's reference counting, as the step they call (D40, D41)
+@njit(cache=True, _nrt=False)
 def reconstruct(p, q, s_ref, temp, sigma, out, snap):
-    """A consistent system state at (T, σ) with the history of ``s_ref`` (D16).
+    """A consistent system state at (T, σ) with the history of ``s_ref`` (D16), in ``out``.
 
     ``snap``: how far from a pure phase of ``s_ref`` a new ξ is still snapped to it (the
     particle filters' default; the Gaussian filters pass 0 so that their finite
@@ -98,10 +100,9 @@ def reconstruct(p, q, s_ref, temp, sigma, out, snap):
     if q[W.Q_KIND] == W.KIND_DYNAMIC and step_dt > 0.0:
         out[W.W_VEL], out[W.W_ACC] = W.newmark(x, xp, vp, ap, step_dt)[:2]
     out[W.W_R] = W.resistance(q, xi, temp, eps)[0]
-    return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def measured_resistance(q, s, k_a):
     """R of a state with its austenite resistivity scaled by k_a (1: the model's R).
 
@@ -117,21 +118,21 @@ def measured_resistance(q, s, k_a):
     return s[W.W_R] * (rho + (k_a - 1.0) * rho_a * (1.0 - s[K.S_XI])) / rho
 
 
-@njit(cache=True)
-def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan):
+@njit(cache=True, _nrt=False)
+def step_state(p, q, s, v_sma, h_scale, dt, out, mat, tan, sub):
     """One process-model step from a full state; returns the status of ``system_step``.
 
     ``h_scale``: NaN for the nominal convection h0 + h1 T², else the factor c of
     h = c (h0 + h1 T²) that the ``-h`` filters estimate. A perturbed state (a sigma point,
     a particle after process noise) can sit far off its transformation surface, and one
     long step from it may fail to converge: the step is then retried as 2, 4, ... 32 equal
-    sub-steps with the same input.
+    sub-steps with the same input, from ``sub`` (scratch of the state's size: the caller's,
+    so that nothing is allocated here, D41).
     """
     kind = np.int64(INPUT_WIRE)  # a variable, as the simulator's: one compiled system_step
     st = W.system_step(p, q, s, v_sma, kind, 0.0, h_scale, dt, out, mat, tan)
     if st >= 0:
         return st
-    sub = np.empty(W.NW)
     n = 2
     while n <= 32:
         for i in range(W.NW):

@@ -165,12 +165,23 @@ NSM = 6
 
 
 def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
-                        out_pars, loglik):
+                        out_pars, loglik, scratch=None):
     """Step every particle on one core: the compiled :func:`propagate_block` over all of
     them, called from Python. Not a compiled kernel of its own: that would be one more
-    library linking the whole actuator model, compiled (about 5 s) for one call (D39)."""
+    library linking the whole actuator model, compiled (about 5 s) for one call (D39).
+    ``scratch``: :func:`block_scratch` of one block, kept by the filter (else made here)."""
+    p_i, tmp, mat, tan, sub = block_scratch(p, 1) if scratch is None else scratch
     return propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
-                           out_states, out_pars, loglik, 0, states.shape[0])
+                           out_states, out_pars, loglik, 0, states.shape[0], p_i[0], tmp[0],
+                           mat[0], tan[0], sub[0])
+
+
+def block_scratch(p, n_blocks):
+    """Scratch of each block of particles: its parameter vector (a copy of ``p`` that takes
+    a particle's shift), the stepped state, the material's state and tangent, the state of
+    a retried step. The block kernel allocates nothing (D41)."""
+    return (np.empty((n_blocks, p.size)), np.empty((n_blocks, W.NW)),
+            np.empty((n_blocks, K.NS)), np.empty((n_blocks, K.NT)), np.empty((n_blocks, W.NW)))
 
 
 BLOCK = 32  # particles per parallel task: enough work to hide the scheduling
@@ -186,16 +197,23 @@ def propagate_particles_parallel(p, q, states, pars, prior, sample, noise, unifo
     n = states.shape[0]
     n_blocks = (n + BLOCK - 1) // BLOCK
     failed = np.zeros(n_blocks, dtype=np.int64)
+    p_i = np.empty((n_blocks, p.size))
+    tmp = np.empty((n_blocks, W.NW))
+    mat = np.empty((n_blocks, K.NS))
+    tan = np.empty((n_blocks, K.NT))
+    sub = np.empty((n_blocks, W.NW))
     for b in prange(n_blocks):
         failed[b] = propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
                                     out_states, out_pars, loglik, b * BLOCK,
-                                    min(n, (b + 1) * BLOCK))
+                                    min(n, (b + 1) * BLOCK), p_i[b], tmp[b], mat[b], tan[b],
+                                    sub[b])
     return failed.sum()
 
 
-@njit(cache=True)
+# allocates nothing (its scratch is the caller's): no reference counting (D41)
+@njit(cache=True, _nrt=False)
 def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
-                    out_pars, loglik, lo, hi):
+                    out_pars, loglik, lo, hi, p_i, tmp, mat, tan, sub):
     """Step particles lo..hi-1, add process noise, rebuild their states and weigh them by R_sma.
 
     ``states`` (N, NW) and ``pars`` (N, NPP) in, ``out_states``/``out_pars`` out; ``noise``
@@ -206,11 +224,10 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
     A particle's shift s of the transformation temperatures enters as ρΔu0 + ρΔs0 s on
     each branch (the transformation at T + s of the shifted wire is that at T of the
     preset's, D28). Returns the number of particles whose step failed (their
-    log-likelihood is -inf)."""
-    tmp = np.empty(W.NW)
-    mat = np.empty(K.NS)
-    tan = np.empty(K.NT)
-    p_i = p.copy()
+    log-likelihood is -inf). ``p_i``, ``tmp``, ``mat``, ``tan``, ``sub``: the block's scratch
+    (:func:`block_scratch`)."""
+    for j in range(p.size):
+        p_i[j] = p[j]
     fwd_u0, rev_u0 = K.P_FWD + K.B_RDU0, K.P_REV + K.B_RDU0
     fwd_s0, rev_s0 = p[K.P_FWD + K.B_RDS0], p[K.P_REV + K.B_RDS0]
     v_sma, dt, r_meas, var_r = sample[SM_V_SMA], sample[SM_DT], sample[SM_R], sample[SM_VAR_R]
@@ -250,7 +267,7 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
             c_h *= c_n
         elif c_n != 1.0:
             c_h = c_n
-        st = step_state(p_i, q, states[i], v_sma, c_h, dt, tmp, mat, tan)
+        st = step_state(p_i, q, states[i], v_sma, c_h, dt, tmp, mat, tan, sub)
         if st < 0:
             for j in range(W.NW):
                 out_states[i, j] = states[i, j]
@@ -557,6 +574,7 @@ class ParticleFilter(Estimator):
         wire = self.q_natural > 0 or self.q_shift > 0
         self._noise = np.empty((n, 7 if self.q_model_noise > 0 else 6 if wire else 4))
         self._uniforms = np.empty((n, 2))
+        self._scratch = block_scratch(self._p, 1)
         self._sample = np.zeros(NSM)
         self._sample[SM_DT] = m.dt
         self._sample[SM_WALK_H] = 1.0 if self.estimates_h else 0.0
@@ -682,7 +700,8 @@ class ParticleFilter(Estimator):
         else:
             failed = propagate_particles(self._p, self._q, self.states, self.pars, self._prior,
                                          sample, self._noise, self._uniforms, self.q_std,
-                                         self._out_states, self._out_pars, self._loglik)
+                                         self._out_states, self._out_pars, self._loglik,
+                                         self._scratch)
         self.failed_particle_steps += int(failed)
         self.states, self._out_states = self._out_states, self.states
         self.pars, self._out_pars = self._out_pars, self.pars

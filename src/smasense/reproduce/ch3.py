@@ -175,10 +175,11 @@ def open_loop_delta(model: FilterModel, v_sma: np.ndarray) -> np.ndarray:
     from ..systems import coupled as W
 
     s = np.array(model.initial_state, dtype=float)
-    nxt, mat, tan = np.empty(W.NW), np.empty(K.NS), np.empty(K.NT)
+    nxt, mat, tan, sub = np.empty(W.NW), np.empty(K.NS), np.empty(K.NT), np.empty(W.NW)
     out = [s[W.W_DELTA]]
     for v in v_sma[1:]:
-        if step_state(model.p, model.q, s, float(v), math.nan, model.dt, nxt, mat, tan) < 0:
+        if step_state(model.p, model.q, s, float(v), math.nan, model.dt, nxt, mat, tan,
+                      sub) < 0:
             raise SmasenseError("reproduce ch3: the open-loop model failed to converge")
         s[:] = nxt
         out.append(s[W.W_DELTA])
