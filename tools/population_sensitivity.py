@@ -1,20 +1,29 @@
 """How much each tolerance band moves the V-wire's truth on the same voltage (docs/robustness.md).
 
     python tools/population_sensitivity.py
+    python tools/population_sensitivity.py --stroke-spread [--wires 60 --seed 123]
 
 For PH-L-natural and PC-L-natural: the truth of the nominal wire against the truth with one
 group of preset keys at the edge of its band (the truth-override grammar of D27): the RMS and
 the largest difference of δ in % of δ_max, and the RMS difference of R_sma. What moves R
 the filters can follow; what moves δ and not R (H, C_A/C_M, the moduli) they cannot.
+
+``--stroke-spread``: the full stroke (largest |x - x_0| of the truth) of each of ``--wires``
+wires of ``tolerance`` on PH-L-natural and of ``tolerance-manipulator`` on PH-NL-natural,
+against the nominal wire's: the mean, the std and the RMS about 1 of the ratio, its range
+(the stroke tolerance of the estimators' band, D28, is the V-wire's; seed 123, never the
+seed the robustness table is judged on).
 """
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 
 import numpy as np
 
 from smasense.experiments import case_scenario, run_scenario
+from smasense.experiments.populations import stroke_spread
 
 GROUPS = {
     "T +5 K": {"M_f_K": "+5", "M_s_K": "+5", "A_s_K": "+5", "A_f_K": "+5"},
@@ -37,6 +46,21 @@ GROUPS = {
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--stroke-spread", action="store_true")
+    ap.add_argument("--wires", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=123)
+    args = ap.parse_args()
+    if args.stroke_spread:
+        print("| case | population | nominal stroke | ratio mean | std | RMS about 1 | range |"
+              "\n| --- | --- | --- | --- | --- | --- | --- |")
+        for case, pop in (("PH-L-natural", "tolerance"),
+                          ("PH-NL-natural", "tolerance-manipulator")):
+            r = stroke_spread(case, pop, args.wires, args.seed)
+            print(f"| {case} | {pop} ({args.wires} wires, seed {args.seed}) | "
+                  f"{r['nominal']:.4g} | {r['mean']:.3f} | {r['std']:.3f} | "
+                  f"{r['rms_about_1']:.3f} | {r['ratios'].min():.2f}-{r['ratios'].max():.2f} |")
+        return
     for case in ("PH-L-natural", "PC-L-natural"):
         nominal = replace(case_scenario(case), truth_overrides=())
         f0 = run_scenario(nominal).frame

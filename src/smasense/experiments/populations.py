@@ -194,3 +194,36 @@ register_population(Population(
     ),
     source="docs/populations.md"))
 
+
+
+def stroke_spread(case: str, population_name: str | None = None, wires: int = 60,
+                  seed: int = 123) -> dict:
+    """How the full stroke of a population's wires spreads against the nominal wire's.
+
+    The full stroke of a run is the largest |x - x_0| of its true coordinate (δ, θ); each of
+    ``wires`` wires of ``population_name`` (the system's default) runs ``case``, and its
+    stroke is divided by that of the nominal preset without truth overrides. Returns the
+    nominal stroke (SI unit of the coordinate), the ratios, their mean and std, and their
+    RMS about 1 -- the relative error of the nominal stroke for a wire of the population,
+    which is what the estimators' ``stroke_tolerance`` stands for (D28, D42). The default
+    seed is not the one the robustness table is judged on.
+    """
+    from dataclasses import replace
+
+    from ..systems import system_spec
+    from .cases import case_scenario
+    from .simulate import run_scenario
+
+    nominal_scenario = replace(case_scenario(case), truth_overrides=())
+    column = system_spec(nominal_scenario.system).coordinate.truth_column
+
+    def stroke(scenario) -> float:
+        x = run_scenario(scenario).frame[column].to_numpy(float)
+        return float(np.max(np.abs(x - x[0])))
+
+    nominal = stroke(nominal_scenario)
+    ratios = np.array([stroke(case_scenario(f"{wire_label(w)}/{case}", population_name, seed))
+                       for w in range(1, wires + 1)]) / nominal
+    return {"case": case, "wires": wires, "seed": seed, "nominal": nominal,
+            "ratios": ratios, "mean": float(ratios.mean()), "std": float(ratios.std()),
+            "rms_about_1": float(np.sqrt(np.mean((ratios - 1.0) ** 2)))}
