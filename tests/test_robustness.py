@@ -389,3 +389,28 @@ def test_reproduce_robustness_refuses_wires_outside_the_judged_ones(tmp_path, ca
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "--wires" in err and "1 to 20" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("args", [["--systems", "rotary"], ["--quick", "--systems",
+                                                            "manipulator"]])
+def test_reproduce_robustness_refuses_a_system_outside_its_grid(tmp_path, capsys, args):
+    from smasense.cli import main
+
+    out = tmp_path / "rob"
+    code = main(["reproduce", "robustness", "--out", str(out), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "--systems" in err and "v-wire" in err
+    assert not out.exists()
+
+
+def test_the_robustness_grid_of_one_system_without_fits():
+    """``--systems manipulator`` (D42's rerun): the manipulator's 20 wires x 4 NL cases for
+    each estimator asked, and nothing of the V-wire's; without presets (``--no-fits``
+    passes none) no job carries a wire's fitted preset."""
+    from smasense.reproduce.robustness import jobs, plan
+
+    assert list(plan(systems=("manipulator",))) == ["manipulator"]
+    grid = jobs(only=("ekf", "pf-h"), systems=("manipulator",))
+    assert len(grid) == 20 * 4 * 2
+    assert all("-NL-" in j.case and not j.preset for j in grid)
+    assert {j.case.split("/")[0] for j in grid} == {f"W{w:02d}" for w in range(1, 21)}

@@ -1120,7 +1120,12 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
               help="Only these estimators of the grid, comma-separated (default: all).")
 @click.option("--wires", type=int, default=None,
               help="The first N wires of the population, 1-20 (default 20; 2 with --quick).")
-def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wires) -> None:
+@click.option("--systems", default=None, metavar="LIST",
+              help="Only these systems, comma-separated: v-wire, manipulator (default: both).")
+@click.option("--no-fits", is_flag=True,
+              help="Skip the filters with each wire's own fitted preset (no calibration).")
+def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wires, systems,
+                         no_fits) -> None:
     """Every estimator on 20 wires drawn from tolerance bands (the V-wire's 6 cases, the
     manipulator's 4): mean and worst RMS, and how often each ±2σ band holds the truth."""
     from .estimators import estimator_names
@@ -1134,15 +1139,23 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wire
             raise InputError("--estimators", name, f"unknown estimator; valid: "
                              f"{', '.join(estimator_names())}")
 
+    systems = tuple(x.strip() for x in systems.split(",") if x.strip()) if systems else ()
+    from .reproduce.robustness import plan
+
+    for name in systems:
+        if name not in plan(quick):
+            raise InputError("--systems", name, f"not in the {'quick ' if quick else ''}grid; "
+                             f"valid: {', '.join(plan(quick))}")
     if wires is not None and not 1 <= wires <= 20:
         # W21 on are the population LSTM's training wires (train-lstm --population-wires)
         raise InputError("--wires", None, f"must be 1 to 20, got {wires}")
     for path in lstm_models:
         LSTMModel.load(path)  # checked before any work
     _check_grid(out, workers, particles, inputs=lstm_models,
-                tasks=len(jobs(quick, particles, wires=wires)))
+                tasks=len(jobs(quick, particles, wires=wires, systems=systems)))
     for line in run(out, quick=quick, workers=workers, particles=particles,
-                    lstm_models=tuple(lstm_models), only=only, wires=wires).lines():
+                    lstm_models=tuple(lstm_models), only=only, wires=wires, systems=systems,
+                    fits=not no_fits).lines():
         click.echo(line)
 
 

@@ -122,8 +122,8 @@ def _calibrate_one(args) -> tuple:
 
 
 def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
-                wires: int | None = None, variants: tuple[str, ...] = tuple(VARIANTS)
-                ) -> dict:
+                wires: int | None = None, variants: tuple[str, ...] = tuple(VARIANTS),
+                systems: tuple[str, ...] = ()) -> dict:
     """Every wire's own presets, one per variant (keyed (system, wire, variant)), fitted in
     parallel (one process per fit)."""
     from concurrent.futures import ProcessPoolExecutor
@@ -132,7 +132,7 @@ def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
     from .grid import default_workers
 
     tasks = [(out_dir, system, wire, quick, variant)
-             for system, (n, _, _) in plan(quick, wires).items()
+             for system, (n, _, _) in plan(quick, wires, systems).items()
              for wire in range(1, n + 1) for variant in variants]
     n = max(1, min(workers or default_workers(), len(tasks)))
     if n == 1:
@@ -142,13 +142,16 @@ def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
                           total=len(tasks)))
 
 
-def plan(quick: bool = False, wires: int | None = None) -> dict:
+def plan(quick: bool = False, wires: int | None = None, systems: tuple[str, ...] = ()
+         ) -> dict:
     """(system -> (wires, cases, estimators)) of the full or the quick grid; ``wires``: the
-    first that many wires instead of the grid's."""
+    first that many wires instead of the grid's; ``systems``: these systems alone."""
     if quick:
-        return {s: (wires or QUICK["wires"], cases, ESTIMATORS[s])
+        grid = {s: (wires or QUICK["wires"], cases, ESTIMATORS[s])
                 for s, cases in QUICK["cases"].items()}
-    return {s: (wires or WIRES, CASES[s], ESTIMATORS[s]) for s in CASES}
+    else:
+        grid = {s: (wires or WIRES, CASES[s], ESTIMATORS[s]) for s in CASES}
+    return {s: v for s, v in grid.items() if not systems or s in systems}
 
 
 def label(job: EstimationJob) -> str:
@@ -164,7 +167,7 @@ def label(job: EstimationJob) -> str:
 def jobs(quick: bool = False, particles: int | None = None,
          maps: dict | None = None, lstm_models: tuple = (),
          only: tuple[str, ...] = (), presets: dict | None = None,
-         wires: int | None = None) -> list[EstimationJob]:
+         wires: int | None = None, systems: tuple[str, ...] = ()) -> list[EstimationJob]:
     """Every (wire, case, estimator); the maps' jobs only with their files (:func:`wire_map`,
     by (system, wire)); each trained network of ``lstm_models`` on its system's runs; the
     ``CALIBRATED`` filters again with each wire's own presets (``presets``, by (system,
@@ -177,7 +180,7 @@ def jobs(quick: bool = False, particles: int | None = None,
         for path in lstm_models:
             networks.setdefault(LSTMModel.load(path).system, []).append(str(path))
     out = []
-    for system, (n, cases, estimators) in plan(quick, wires).items():
+    for system, (n, cases, estimators) in plan(quick, wires, systems).items():
         for wire in range(1, n + 1):
             for case in cases:
                 for est in estimators:
@@ -201,9 +204,11 @@ def jobs(quick: bool = False, particles: int | None = None,
     return out
 
 
-def all_maps(out_dir: Path, quick: bool = False, wires: int | None = None) -> dict:
+def all_maps(out_dir: Path, quick: bool = False, wires: int | None = None,
+             systems: tuple[str, ...] = ()) -> dict:
     return {(system, wire): wire_map(out_dir, system, wire)
-            for system, (n, _, _) in plan(quick, wires).items() for wire in range(1, n + 1)}
+            for system, (n, _, _) in plan(quick, wires, systems).items()
+            for wire in range(1, n + 1)}
 
 
 def summarise(table: pd.DataFrame) -> pd.DataFrame:
@@ -256,22 +261,23 @@ def plot_worst(table: pd.DataFrame, results: dict, out: Path) -> list[Path]:
 
 def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int | None = None,
                          particles: int | None = None, lstm_models: tuple = (),
-                         only: tuple[str, ...] = (), wires: int | None = None
-                         ) -> Reproduction:
+                         only: tuple[str, ...] = (), wires: int | None = None,
+                         systems: tuple[str, ...] = (), fits: bool = True) -> Reproduction:
     """The table and figures; ``lstm_models``: trained networks to judge beside the filters
     (``smasense train-lstm``, with or without ``--population-wires``); ``only``: these
     estimators of the grid alone (the networks are always judged); ``wires``: the first
-    that many wires of the population."""
+    that many wires of the population; ``systems``: these systems alone; ``fits=False``: no
+    filter with a wire's own fitted preset (the nominal preset's rows alone)."""
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
-    maps = all_maps(out, quick, wires) if not only or "poly-map" in only else None
-    presets = (all_presets(out, quick, workers, wires)
-               if not only or set(only) & set(CALIBRATED) else None)
+    maps = all_maps(out, quick, wires, systems) if not only or "poly-map" in only else None
+    presets = (all_presets(out, quick, workers, wires, systems=systems)
+               if fits and (not only or set(only) & set(CALIBRATED)) else None)
     results = {(r.job.case, label(r.job)): r
                for r in run_grid(jobs(quick, particles, maps, lstm_models, only, presets,
-                                      wires), workers, "population runs")}
+                                      wires, systems), workers, "population runs")}
     rows = []
     for (case, name), r in results.items():
         system = "manipulator" if "-NL-" in case else "v-wire"
@@ -282,7 +288,9 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     table = pd.DataFrame(rows)
     cmd = ("`smasense reproduce robustness --out DIR" + (" --quick" if quick else "")
            + (f" --wires {wires}" if wires else "")
-           + (f" --estimators {','.join(only)}" if only else "") + "`")
+           + (f" --estimators {','.join(only)}" if only else "")
+           + (f" --systems {','.join(systems)}" if systems else "")
+           + ("" if fits else " --no-fits") + "`")
     note = (f"Truth: wires of the populations `tolerance` / `tolerance-manipulator` (seed "
             f"{POPULATION_SEED}, docs/populations.md); the filters have the nominal preset "
             "unless their name says otherwise (below). RMS: true root mean square in % of "
