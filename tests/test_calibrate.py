@@ -358,6 +358,22 @@ def test_sensorless_fit_recovers_what_r_tells_and_never_reads_the_sensor():
     assert again.summary.values == res.summary.values
 
 
+def test_a_fit_on_r_alone_keeps_the_datasheet_stroke_term_or_a_narrower_one():
+    """D42: the manipulator's preset carries a stroke tolerance of 1.0 (what its nominal
+    stroke tells of a population wire's); after a fit on R alone the band keeps the
+    datasheet's 0.06, the scale R cannot tell; a base calibrated with its sensor keeps its
+    own narrower one."""
+    from smasense.calibration.actuator import sensorless_stroke_tolerance
+    from smasense.estimators.base import STROKE_TOLERANCE
+
+    manipulator = load_preset("manipulator-table5.3")
+    assert manipulator["stroke_tolerance"] == 1.0
+    assert sensorless_stroke_tolerance(manipulator) == STROKE_TOLERANCE == 0.06
+    assert sensorless_stroke_tolerance(BASE) == 0.06  # the V-wire's: no key
+    assert sensorless_stroke_tolerance(BASE.with_overrides({"stroke_tolerance": 0.02},
+                                                           where="test")) == 0.02
+
+
 def test_sensorless_candidates_leave_out_what_only_scales_the_stroke():
     from smasense.calibration.actuator import STROKE_ONLY, candidates
 

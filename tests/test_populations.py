@@ -170,3 +170,22 @@ def test_cli_lists_and_simulates_population_wires(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "--population" in err or "--wires" in err
         assert not target.exists()
+
+
+def test_each_presets_stroke_tolerance_is_its_populations_spread():
+    """D28, D42: the band's stroke term of an uncalibrated preset is the RMS relative error
+    of the nominal stroke for a wire of its population (measured on seed 123, never the
+    robustness table's seed 0): 0.06 for the V-wire; 1.0 for the manipulator, whose nominal
+    20 V plateau sits at the edge of the link's stroke, so that most wires go further."""
+    from smasense.estimators.base import STROKE_TOLERANCE
+    from smasense.experiments.populations import stroke_spread
+    from smasense.parameters import load_preset
+
+    wire = stroke_spread("PH-L-natural", "tolerance", wires=30)
+    assert 0.7 * STROKE_TOLERANCE < wire["rms_about_1"] < 1.4 * STROKE_TOLERANCE
+    arm = stroke_spread("PH-NL-natural", "tolerance-manipulator", wires=30)
+    tolerance = load_preset("manipulator-table5.3")["stroke_tolerance"]
+    assert 0.8 * tolerance < arm["rms_about_1"] < 1.25 * tolerance
+    assert arm["mean"] > 1.5 and arm["ratios"].min() < 0.8  # beyond it, and short of it
+    # the nominal wire itself is the ratio's 1 (no truth overrides in the reference)
+    assert wire["ratios"].shape == (30,) and abs(wire["mean"] - 1.0) < 0.05

@@ -153,7 +153,8 @@ _SPECS: list[ParamSpec] = [
           kind=bool),
     _spec("stroke_tolerance", "model", "-",
           "relative std of the wire's stroke that R cannot tell, added to the estimators' "
-          "band (absent: 0.06 for an uncalibrated preset, D28; smasense calibrate sets it, D29)",
+          "band (absent: 0.06 for an uncalibrated preset, D28; the manipulator's preset: 1.0, "
+          "D42; smasense calibrate sets it, D29)",
           check=_range(0.0, 1.0)),
     # -- thermal (Eq. 3.11, D17) -----------------------------------------------------------
     _spec("h0_W_per_m2K", "thermal", "W/(m^2 K)", "natural convection coefficient h0 (3.11)",

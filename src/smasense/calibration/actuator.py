@@ -542,6 +542,14 @@ def calibrate_actuator(runs: Sequence[CalibrationRun], base: Preset,
     return result
 
 
+def sensorless_stroke_tolerance(base) -> float:
+    """The band's stroke term after a fit on R alone (D37, D42): R cannot tell the stroke's
+    scale, so the datasheet's spread (STROKE_TOLERANCE) stays; a base's wider tolerance (the
+    manipulator's 1.0) stood for the keys R does tell, which the fit has just fitted; a
+    narrower one (a base calibrated with its sensor) is kept."""
+    return min(float(base.get("stroke_tolerance", STROKE_TOLERANCE)), STROKE_TOLERANCE)
+
+
 def _scale_to_the_stroke(result: CalibrationResult, iterations: int = 8) -> None:
     """STROKE_SCALE set so that the fitted model's stroke on the first run is the reading
     (D38): a secant in H, the rest as fitted to R; its standard error is the reading's
@@ -623,8 +631,7 @@ def fit_metrics(result: CalibrationResult, a) -> dict:
                            "stroke_fitted": predicted_stroke(run0.system, preds[0].y)})
         stroke = run0.stroke_sd / run0.stroke
     else:
-        # R alone cannot tell the stroke: the datasheet's spread stays in the band (D37)
-        stroke = float(result.base.get("stroke_tolerance", STROKE_TOLERANCE))
+        stroke = sensorless_stroke_tolerance(result.base)
     return {"runs": per_run, "reduced_chi2": a.reduced_chi2, "dof": a.dof,
             "cost": result.summary.cost, "evaluations": result.summary.evaluations,
             "stroke_tolerance": float(f"{min(max(stroke, 1e-4), 1.0):.4g}"),
