@@ -414,3 +414,17 @@ def test_the_robustness_grid_of_one_system_without_fits():
     assert len(grid) == 20 * 4 * 2
     assert all("-NL-" in j.case and not j.preset for j in grid)
     assert {j.case.split("/")[0] for j in grid} == {f"W{w:02d}" for w in range(1, 21)}
+
+
+def test_reproduce_robustness_without_fits_runs_the_nominal_rows_alone(tmp_path):
+    """``--no-fits``: no wire is calibrated and no row carries a fitted preset; the rows and
+    the command in the table's note are the nominal preset's."""
+    from smasense.cli import main
+
+    code = main(["reproduce", "robustness", "--out", str(tmp_path), "--quick", "--no-fits",
+                 "--estimators", "ekf", "--workers", "1"])
+    assert code == 0
+    table = pd.read_csv(tmp_path / "table_all.csv")
+    assert set(table.estimator) == {"ekf"} and len(table) == 2 * 2
+    assert not (tmp_path / "presets").exists()
+    assert "--no-fits" in (tmp_path / "table_robustness.md").read_text()
