@@ -189,3 +189,5 @@ def test_each_presets_stroke_tolerance_is_its_populations_spread():
     assert arm["mean"] > 1.5 and arm["ratios"].min() < 0.8  # beyond it, and short of it
     # the nominal wire itself is the ratio's 1 (no truth overrides in the reference)
     assert wire["ratios"].shape == (30,) and abs(wire["mean"] - 1.0) < 0.05
+    with pytest.raises(InputError, match="1 to"):
+        stroke_spread("PH-L-natural", "tolerance", wires=0)

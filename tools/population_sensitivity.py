@@ -23,7 +23,7 @@ from dataclasses import replace
 import numpy as np
 
 from smasense.experiments import case_scenario, run_scenario
-from smasense.experiments.populations import stroke_spread
+from smasense.experiments.populations import MAX_WIRES, stroke_spread
 
 GROUPS = {
     "T +5 K": {"M_f_K": "+5", "M_s_K": "+5", "A_s_K": "+5", "A_f_K": "+5"},
@@ -51,6 +51,8 @@ def main() -> None:
     ap.add_argument("--wires", type=int, default=60)
     ap.add_argument("--seed", type=int, default=123)
     args = ap.parse_args()
+    if args.stroke_spread and not 1 <= args.wires <= MAX_WIRES:
+        ap.exit(2, f"{ap.prog}: error: --wires: must be 1 to {MAX_WIRES}, got {args.wires}\n")
     if args.stroke_spread:
         print("| case | population | nominal stroke | ratio mean | std | RMS about 1 | range |"
               "\n| --- | --- | --- | --- | --- | --- | --- |")

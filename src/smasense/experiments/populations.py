@@ -214,6 +214,8 @@ def stroke_spread(case: str, population_name: str | None = None, wires: int = 60
     from .cases import case_scenario
     from .simulate import run_scenario
 
+    if not 1 <= wires <= MAX_WIRES:
+        raise InputError("stroke_spread", "wires", f"must be 1 to {MAX_WIRES}, got {wires}")
     nominal_scenario = replace(case_scenario(case), truth_overrides=())
     column = system_spec(nominal_scenario.system).coordinate.truth_column
 
