@@ -1130,7 +1130,7 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wire
     manipulator's 4): mean and worst RMS, and how often each ±2σ band holds the truth."""
     from .estimators import estimator_names
     from .estimators.lstm import LSTMModel
-    from .reproduce.robustness import jobs
+    from .reproduce.robustness import jobs, plan
     from .reproduce.robustness import reproduce_robustness as run
 
     only = tuple(x.strip() for x in only.split(",") if x.strip()) if only else ()
@@ -1140,8 +1140,6 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wire
                              f"{', '.join(estimator_names())}")
 
     systems = tuple(x.strip() for x in systems.split(",") if x.strip()) if systems else ()
-    from .reproduce.robustness import plan
-
     for name in systems:
         if name not in plan(quick):
             raise InputError("--systems", name, f"not in the {'quick ' if quick else ''}grid; "
