@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 from smasense.cli import main
+from smasense.errors import InputError
 from smasense.estimators import ESTIMATORS, FilterModel, errors_against_truth, make_estimator
 from smasense.estimators.base import rest_samples
 from smasense.estimators.gaussian import ekf_filter, kalman_filter, ukf_filter
@@ -306,6 +307,39 @@ def test_gaussian_h_filters_start_with_the_documented_spread_of_h(natural_run, n
     2 %: the first sample (the rest, before any update moves c) reports h +- 2 %."""
     f = make_estimator(name, FilterModel.from_rig(natural_run.rig)).run(natural_run).frame
     assert f.h_W_m2K_std.iloc[0] / f.h_W_m2K.iloc[0] == pytest.approx(0.02, rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf-h"])
+def test_the_innovation_window_learns_the_variance_the_model_leaves_unexplained(natural_run,
+                                                                                 name):
+    """D43: fed innovations whose variance exceeds H P H' + R by X, a filter with a window
+    settles on X; by nothing, it stays near 0 (floored there, so a little above); with
+    the window off (the V-wire's preset) it learns nothing."""
+    model = FilterModel.from_rig(natural_run.rig)
+    assert model.innovation_window_s == 0.0
+    hph, var_r = 1e-3, 4e-3
+    for window, extra in ((2.0, 0.02), (2.0, 0.0), (0.0, 0.02)):
+        est = make_estimator(name, model, innovation_window_s=window)
+        est.current()
+        rng = np.random.default_rng(7)
+        seen = []
+        for nu in rng.normal(0.0, math.sqrt(hph + var_r + extra), 4000):
+            est._learn_excess(float(nu), hph, var_r)
+            seen.append(est.excess_variance)
+        learnt = float(np.mean(seen[1000:]))
+        if window == 0.0:
+            assert learnt == 0.0
+        elif extra > 0.0:
+            assert learnt == pytest.approx(extra, rel=0.15)
+        else:
+            assert 0.0 < learnt < 0.2 * (hph + var_r)
+    assert est.describe()["innovation_window_s"] == 0.0
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.nan, math.inf])
+def test_an_innovation_window_that_is_no_time_is_refused(natural_run, bad):
+    with pytest.raises(InputError, match="innovation_window_s"):
+        make_estimator("ekf", FilterModel.from_rig(natural_run.rig), innovation_window_s=bad)
 
 
 def _documented_defaults():

@@ -13,6 +13,7 @@ import pytest
 from smasense.cli import main
 from smasense.estimators import FilterModel, errors_against_truth, make_estimator
 from smasense.experiments import case_scenario, protocols, read_run, run_scenario, simulate_truth
+from smasense.experiments.cases import NP_CASE
 from smasense.material import kernels as K
 from smasense.parameters import load_preset
 from smasense.systems import coupled as C
@@ -224,3 +225,34 @@ def test_reproduce_ch5_quick(tmp_path):
     assert (pfh.rms_pct < 5.0).all()
     assert (tmp_path / "fig5_32.png").exists() and (tmp_path / "fig5_13.png").exists()
     assert any("non-proportional" in line for line in lines)
+
+
+def test_the_gaussian_filters_learn_the_model_error_instead_of_cooling_the_wire():
+    """D43: on a population wire that strokes further than the nominal model can (W01 of
+    tolerance-manipulator, seed 123: not the judged seed 0), EKF-h without the window
+    explains R's fall by cooling the wire, raising h to more than twice the truth's, and
+    loses the link; with the preset's 3 s h stays near the truth, the error falls and the
+    band holds the truth more often."""
+    run = run_scenario(case_scenario("W01/PH-NL-natural", population_seed=123))
+    model = FilterModel.from_rig(run.rig)
+    assert model.innovation_window_s == 3.0
+    h_true = float(run.frame.true_h_W_m2K.max())
+    out = {}
+    for window in (0.0, None):
+        r = make_estimator("ekf-h", model, innovation_window_s=window).run(run)
+        out[window] = (float(r.frame.h_W_m2K.max()) / h_true, errors_against_truth(r, run))
+    (h_off, off), (h_on, on) = out[0.0], out[None]
+    assert h_off > 2.0 and h_on < 1.3
+    assert on["rms_pct"] < off["rms_pct"] - 5.0
+    assert on["coverage_2sigma"] > off["coverage_2sigma"] + 0.2
+
+
+def test_the_ekf_follows_non_proportional_loading_with_the_manipulators_window():
+    """D43: on NP-natural the falling link completes the forward transformation at once;
+    without the window the EKF stays on the austenite branch (about 29 % of θ_span), with
+    the preset's 3 s it follows the drop."""
+    run = run_scenario(case_scenario(NP_CASE))
+    model = FilterModel.from_rig(run.rig)
+    rms = {w: errors_against_truth(make_estimator("ekf", model, innovation_window_s=w)
+                                   .run(run), run)["rms_pct"] for w in (0.0, None)}
+    assert rms[0.0] > 20.0 and rms[None] < 5.0

@@ -156,6 +156,11 @@ _SPECS: list[ParamSpec] = [
           "band (absent: 0.06 for an uncalibrated preset, D28; the manipulator's preset: 1.0, "
           "D42; smasense calibrate sets it, D29)",
           check=_range(0.0, 1.0)),
+    _spec("innovation_window_s", "model", "s",
+          "memory over which the Gaussian filters learn from their innovations the model "
+          "error R shows, and add it to R's variance (absent or 0: off, the V-wire; the "
+          "manipulator's preset: 3 s, D43)",
+          check=_range(0.0, 3600.0)),
     # -- thermal (Eq. 3.11, D17) -----------------------------------------------------------
     _spec("h0_W_per_m2K", "thermal", "W/(m^2 K)", "natural convection coefficient h0 (3.11)",
           check=_range(0.0, 1e4)),

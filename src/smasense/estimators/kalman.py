@@ -8,6 +8,10 @@ The EKF's Jacobians are the forward differences of Eqs (3.47) and (3.49); the UK
 propagates 2n + 1 sigma points through the same process model. Every point is a full
 actuator state rebuilt from its (T, σ) with the history of the mean (D16), and after
 each measurement update the mean's internal state is rebuilt from the updated (T, σ).
+
+With ``innovation_window_s`` > 0 (the manipulator's preset: 3 s) the filters learn from
+their own innovations how much measurement variance their model leaves unexplained, and
+add it to R (D43): a model far from the wire then trusts R less instead of chasing it.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..errors import SmasenseError
+from ..errors import InputError, SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as W
 from .base import Estimator, StepEstimate
@@ -67,8 +71,17 @@ class _GaussianEstimator(Estimator):
                  q_temperature: float = 0.05, q_stress: float = 0.3e6, q_h: float = 0.003,
                  q_ka: float = 2e-4, p0_h: float = 0.02, p0_ka: float = 0.005,
                  h_reversion_s: float = H_REVERSION_S, calibrate: bool = True,
-                 model_noise_ohm: float | None = None):
+                 model_noise_ohm: float | None = None,
+                 innovation_window_s: float | None = None):
         self.estimates_h = estimate_h
+        # D43: the memory over which the model error the innovations reveal is learnt
+        # (None: the preset's, 0 for the V-wire, 3 s for the manipulator; 0 is off)
+        window = model.innovation_window_s if innovation_window_s is None \
+            else float(innovation_window_s)
+        if not (math.isfinite(window) and window >= 0.0):
+            raise InputError("innovation_window_s", None,
+                             f"must be a time >= 0 s (0: off), got {window!r}")
+        self.innovation_window_s = window
         self.h_reversion = math.exp(-model.dt / h_reversion_s) if h_reversion_s > 0 else 1.0
         self.ic = 2 if estimate_h else -1
         self.ik = 3 if estimate_h else -1
@@ -89,6 +102,19 @@ class _GaussianEstimator(Estimator):
         self.x = np.array(x)
         self.P = np.diag(self.p0_diag)
         self.time = 0.0
+        self.excess_variance = 0.0
+        w = self.innovation_window_s
+        self._excess_rate = -math.expm1(-m.dt / w) if w > 0 else 0.0
+
+    def _learn_excess(self, innov: float, hph: float, var_r: float) -> None:
+        """D43: innovation-based adaptive estimation of the measurement noise (Mehra 1970;
+        Mohamed & Schwarz 1999): E[ν²] = H P⁻ H' + R, so the share of the squared
+        innovation that neither the prior spread ``hph`` nor the measurement's own variance
+        ``var_r`` explains is the model error's; its mean over the window joins R."""
+        if self._excess_rate > 0.0:
+            excess = innov * innov - hph - var_r
+            e = self.excess_variance + self._excess_rate * (excess - self.excess_variance)
+            self.excess_variance = max(e, 0.0)
 
     def _fail(self, what):
         raise SmasenseError(f"{self.name}: the process model failed {what} at t = "
@@ -132,6 +158,9 @@ class _GaussianEstimator(Estimator):
     def _current(self) -> StepEstimate:
         return self._estimate()
 
+    def describe(self) -> dict:
+        return {**super().describe(), "innovation_window_s": self.innovation_window_s}
+
     def beliefs(self, members: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
         """The mean's full state (one member: a Gaussian filter's mean is its estimate)."""
         self._ensure_ready()
@@ -174,18 +203,25 @@ class EKF(_GaussianEstimator):
 
         The whole step runs in compiled code (issue 15), with the arithmetic of the
         linearisations above and of ``joseph_update``."""
+        return self._advance(v_sma, r_sma, var_r)[:2]
+
+    def _advance(self, v_sma: float, r_sma: float, var_r: float
+                 ) -> tuple[float, float, float, float]:
+        """:meth:`advance`, with the innovation and its variance."""
         self._ensure_ready()
         x, P, s = np.empty(self.n), np.empty((self.n, self.n)), np.empty(W.NW)
-        status, loglik, prior = ekf_step(self._p, self._q, self.s, self.x, self.P, self.fd,
-                                         self.q_diag, self.h_reversion, self.ic, self.ik,
-                                         v_sma, self._dt, r_sma, var_r, x, P, s)
+        status, loglik, prior, innov, s_var = ekf_step(
+            self._p, self._q, self.s, self.x, self.P, self.fd, self.q_diag, self.h_reversion,
+            self.ic, self.ik, v_sma, self._dt, r_sma, var_r, x, P, s)
         if status < 0:
             self._fail("in the time update")
         self.x, self.P, self.s = x, P, s
-        return loglik, prior
+        return loglik, prior, innov, s_var
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
-        loglik, prior = self.advance(v_sma, r_sma, var_r)
+        var_eff = var_r + self.excess_variance  # D43
+        loglik, prior, innov, s_var = self._advance(v_sma, r_sma, var_eff)
+        self._learn_excess(innov, s_var - var_eff, var_r)
         est = self._estimate(loglik)
         est.output_prior = prior
         return est
@@ -278,11 +314,12 @@ def ekf_step(p, q, s, x, P, fd, q_diag, h_reversion, ic, ik, v_sma, dt, r_meas, 
     (3.49) and the Joseph-form update of :func:`~smasense.estimators.gaussian.joseph_update`
     with a scalar R_sma; c and k_A are clipped to their bounds and the mean state rebuilt
     from the updated (T, σ) on the predicted history into ``s_new``. Returns (status, the
-    log-likelihood of the measurement, the a-priori output)."""
+    log-likelihood of the measurement, the a-priori output, the innovation, its variance
+    H P⁻ H' + var_r)."""
     n = x.size
     x_pred, jac, s_pred = np.empty(n), np.empty((n, n)), np.empty(W.NW)
     if ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred) < 0:
-        return -1, 0.0, 0.0
+        return -1, 0.0, 0.0, 0.0, 0.0
     P_pred = _sandwich(jac, P)  # F P F' + Q
     for i in range(n):
         P_pred[i, i] += q_diag[i]
@@ -317,7 +354,7 @@ def ekf_step(p, q, s, x, P, fd, q_diag, h_reversion, ic, ik, v_sma, dt, r_meas, 
     # the reconstruction may clip ξ and move σ: keep the mean consistent with it
     x_new[IT], x_new[IS] = s_new[K.S_T], s_new[K.S_SIG]
     loglik = -0.5 * (innov * innov / s_var + math.log(s_var) + LOG_2PI)
-    return 0, loglik, s_pred[W.W_X]
+    return 0, loglik, s_pred[W.W_X], innov, s_var
 
 
 class UKF(_GaussianEstimator):
@@ -356,8 +393,10 @@ class UKF(_GaussianEstimator):
         r = np.empty(X2.shape[0])
         tmp = np.empty((X2.shape[0], W.NW))
         resistance_points(m.p, m.q, s_ref, X2, self.ik, r, tmp)
-        x_new, P_new, innov, S = unscented_correct(x_pred, P_pred, X2, r, wm, wc, var_r, r_sma)
+        var_eff = var_r + self.excess_variance  # D43
+        x_new, P_new, innov, S = unscented_correct(x_pred, P_pred, X2, r, wm, wc, var_eff, r_sma)
         innov, S = float(innov[0]), float(S[0, 0])
+        self._learn_excess(innov, S - var_eff, var_r)
         loglik = -0.5 * (innov**2 / S + math.log(S) + LOG_2PI)
         est = self._finish(x_new, P_new, s_ref, loglik)
         tmp_s = np.empty(W.NW)

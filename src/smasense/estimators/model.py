@@ -167,6 +167,8 @@ class FilterModel:
     # preset came from when it is not the run's own (``estimate --preset``, D29)
     stroke_tolerance: float | None = None
     preset_origin: str = ""
+    # the preset's memory of the Gaussian filters' learnt model error (D43; 0: off)
+    innovation_window_s: float = 0.0
 
     @property
     def p(self) -> np.ndarray:
@@ -274,7 +276,8 @@ class FilterModel:
             yield_function=rig.get("yield"), tolerances=FILTER_TOLERANCES)
         return cls(act, 1.0 / float(rate), r0, float(rig.get("v_total_noise_V", 2e-3)),
                    float(rig.get("v_r0_noise_V", 5e-4)), preset.name,
-                   stroke_tolerance=preset.get("stroke_tolerance"), preset_origin=origin)
+                   stroke_tolerance=preset.get("stroke_tolerance"), preset_origin=origin,
+                   innovation_window_s=float(preset.get("innovation_window_s", 0.0)))
 
 
 def check_inputs(v_sma: np.ndarray, r_sma: np.ndarray) -> None:
