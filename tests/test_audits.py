@@ -364,7 +364,8 @@ def test_no_estimator_sees_truth_or_sensors(heating_run, name):
 
             torch.manual_seed(0)
             net = build_network(len(FEATURES), 4, 1)
-            model = LSTMModel("v-wire", net, np.zeros(5), np.ones(5), 0.0, 1.0, 4, 1, 0.05, 5)
+            n = len(FEATURES)
+            model = LSTMModel("v-wire", net, np.zeros(n), np.ones(n), 0.0, 1.0, 4, 1, 0.05, 5)
             return LSTMEstimator(model).run(r).frame
         trained = None
         if name == "poly-map":

@@ -526,7 +526,8 @@ def model_blob():
     from smasense.estimators.lstm import FEATURES, LSTMModel, build_network
 
     net = build_network(len(FEATURES), 4, 1)
-    model = LSTMModel("v-wire", net, np.zeros(5), np.ones(5), 0.004, 0.003, 4, 1, 0.05, 5)
+    model = LSTMModel("v-wire", net, np.zeros(len(FEATURES)),
+                      np.ones(len(FEATURES)), 0.004, 0.003, 4, 1, 0.05, 5)
     import io
 
     return torch.load(io.BytesIO(model.to_bytes()), weights_only=True)

@@ -19,6 +19,7 @@ from smasense.estimators import errors_against_truth  # noqa: E402
 from smasense.estimators import lstm as lstm_module  # noqa: E402
 from smasense.estimators.lstm import (  # noqa: E402
     FEATURES,
+    STUDY_FEATURES,
     LSTMEstimator,
     LSTMModel,
     TrainingConfig,
@@ -64,6 +65,9 @@ def test_features_are_causal_differences_and_power():
     np.testing.assert_allclose(x[:, 1], [0.0, 20.0, 0.0, 20.0])
     np.testing.assert_allclose(x[:, 3], [0.0, -20.0, 10.0, 0.0])
     np.testing.assert_allclose(x[:, 4], v**2 / r)
+    np.testing.assert_allclose(x[:, 5], r / 70.0)  # D44: R over the run's first sample
+    np.testing.assert_allclose(lstm_features(t[2:], v[2:], r[2:], r_first=70.0)[:, 5],
+                               r[2:] / 70.0)
     # a feature at sample k never depends on later samples
     x2 = lstm_features(t[:3], v[:3], r[:3])
     np.testing.assert_array_equal(x2, x[:3])
@@ -114,6 +118,25 @@ def test_saved_model_round_trips_and_online_equals_batch(tmp_path, data, trained
     assert loaded.info["training_cases"] == model.info["training_cases"]
     assert loaded.info["package_version"]
     assert errors_against_truth(LSTMEstimator(loaded).run(run), run)["rms_pct"] > 0
+
+
+def test_a_network_of_the_studys_five_inputs_is_trained_saved_and_read(tmp_path, data):
+    """D44: ``features="study"`` (train-lstm --study-features) trains on Sec. 6.6's five
+    inputs; its file says so and is read back as such, online equal to batch."""
+    model, _ = train_lstm(data, "v-wire", TrainingConfig(**{**TINY.__dict__,
+                                                            "features": "study"}),
+                          progress=False)
+    assert model.features == STUDY_FEATURES and len(model.feature_mean) == 5
+    assert model.network.lstm.input_size == 5
+    loaded = LSTMModel.load(model.save(tmp_path / "study.pt"))
+    assert loaded.features == STUDY_FEATURES
+    run = data.runs[1]
+    batch = LSTMEstimator(loaded).run(run).frame.delta_m.to_numpy()
+    online = np.array([e.output for e in LSTMEstimator(loaded).filter(run)])
+    np.testing.assert_allclose(online, batch, atol=1e-9)
+    with pytest.raises(InputError, match="feature set"):
+        train_lstm(data, "v-wire", TrainingConfig(**{**TINY.__dict__, "features": "r"}),
+                   progress=False)
 
 
 def test_a_model_is_refused_for_the_other_system(tmp_path, trained):

@@ -1007,7 +1007,11 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
               help="Also train on this many wires of the system's population (W21, W22, "
                    "...: never the W01-W20 the robustness table judges on), each on one "
                    "training case: domain randomisation.")
-def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wires) -> None:
+@click.option("--study-features", is_flag=True,
+              help="The study's five inputs (Sec. 6.6) only, without R relative to the "
+                   "run's first sample (D44).")
+def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wires,
+                       study_features) -> None:
     """Train the Chapter 6 LSTM on the Table 6.5 runs (fan 1 s and 5 s) of one system."""
     from .estimators.lstm import (
         TrainingConfig,
@@ -1028,7 +1032,7 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
                                 ("--population-wires", population_wires, MAX_WIRES - 20)):
         if value > most:
             raise InputError(option, None, f"at most {most}, got {value}")
-    require_memory(lstm_bytes(hidden, layers, 5), "--hidden/--layers", None,
+    require_memory(lstm_bytes(hidden, layers, 6), "--hidden/--layers", None,
                    f"{layers} layers of {hidden} units")
     check_output(out, "--out", suffixes=(".pt",))
     require_torch()
@@ -1039,7 +1043,8 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
     sys_name = spec.name
     data = simulate_cases(training_cases(sys_name)
                           + population_training_cases(sys_name, population_wires))
-    config = TrainingConfig(hidden=hidden, layers=layers, epochs=epochs, seed=seed)
+    config = TrainingConfig(hidden=hidden, layers=layers, epochs=epochs, seed=seed,
+                            features="study" if study_features else "relative")
     model, history = train_lstm(data, sys_name, config)
     model.save(out)
     info = model.info

@@ -1,6 +1,10 @@
 """The data-driven estimator of Ch. 6: an LSTM network from the electrical signals to δ or θ.
 
 Inputs (Sec. 6.6): V_SMA, dV_SMA/dt, R_sma, dR_sma/dt and the Joule power P = V_SMA²/R_sma,
+and (D44; ``TrainingConfig.features = "study"`` leaves it out) R_sma over the run's first
+sample, the wire at rest in its known initial state: what the filters' calibration at rest
+tells them, without which a network trained on many wires cannot tell a wire's own
+resistivity from its state. All are
 computed by :func:`lstm_features` from the run file in training and in inference alike. The
 rates are backward differences over one sample period, so that the online estimator (one
 ``step`` per sample) computes exactly what the batch one does. Three LSTM layers of 30 units
@@ -40,7 +44,12 @@ from ..systems import check_system, system_spec
 from .base import EstimateResult, SignalEstimator, StepEstimate
 from .model import FilterModel
 
-FEATURES = ("v_sma_V", "dv_sma_dt_V_per_s", "r_sma_ohm", "dr_sma_dt_ohm_per_s", "power_W")
+STUDY_FEATURES = ("v_sma_V", "dv_sma_dt_V_per_s", "r_sma_ohm", "dr_sma_dt_ohm_per_s",
+                  "power_W")
+# D44: and R relative to the run's first sample (the wire at rest in its known initial
+# state), the calibration at rest the filters make; the study's five stay available
+FEATURES = STUDY_FEATURES + ("r_over_first",)
+FEATURE_SETS = {"relative": FEATURES, "study": STUDY_FEATURES}
 MODEL_FORMAT = "smasense-lstm/1"
 TRAIN_ROMANS = ("I", "III", "IV", "VI")   # fan 1 s and 5 s (Table 6.5)
 TEST_ROMANS = ("II", "V")                 # fan 3 s
@@ -87,15 +96,19 @@ def population_training_cases(system: str, wires: int) -> list[str]:
 
 
 # -- features -----------------------------------------------------------------------------
-def lstm_features(time_s: np.ndarray, v_sma: np.ndarray, r_sma: np.ndarray) -> np.ndarray:
-    """The five inputs per sample, shape (n, 5); rates are causal backward differences."""
+def lstm_features(time_s: np.ndarray, v_sma: np.ndarray, r_sma: np.ndarray,
+                  r_first: float | None = None) -> np.ndarray:
+    """Every input of :data:`FEATURES` per sample, shape (n, 6); rates are causal backward
+    differences; ``r_first``: the run's first R_sma (default: that of these samples). A
+    network of the study's five (:data:`STUDY_FEATURES`) takes the first five columns."""
     t = np.asarray(time_s, float)
     v = np.asarray(v_sma, float)
     r = np.asarray(r_sma, float)
     dt = np.diff(t)
     dv = np.concatenate([[0.0], np.diff(v) / dt])
     dr = np.concatenate([[0.0], np.diff(r) / dt])
-    return np.column_stack([v, dv, r, dr, v * v / r])
+    r0 = r[0] if r_first is None else r_first
+    return np.column_stack([v, dv, r, dr, v * v / r, r / r0])
 
 
 def run_features(run: RunData, source: str = "run") -> np.ndarray:
@@ -123,8 +136,9 @@ def run_target(run: RunData, system: str, source: str = "run") -> np.ndarray:
 
 # -- the model file's schema (docs/decisions.md, D19) ----------------------------------------
 def _features_check(value) -> str | None:
-    if not isinstance(value, list | tuple) or list(value) != list(FEATURES):
-        return f"model uses {S.shown(value, 80)}, this version {list(FEATURES)}"
+    known = [list(f) for f in FEATURE_SETS.values()]
+    if not isinstance(value, list | tuple) or list(value) not in known:
+        return f"model uses {S.shown(value, 80)}, this version one of {known}"
     return None
 
 
@@ -135,10 +149,10 @@ MODEL_SPEC = S.Table({
     "output": S.string(),
     "hidden": S.integer(1, 100_000, required=True),
     "layers": S.integer(1, 1000, required=True),
-    "feature_mean": S.number_list(min_items=len(FEATURES), max_items=len(FEATURES),
+    "feature_mean": S.number_list(min_items=len(STUDY_FEATURES), max_items=len(FEATURES),
                                   required=True),
     # a zero spread would divide the inputs by zero
-    "feature_std": S.number_list(0.0, lo_open=True, min_items=len(FEATURES),
+    "feature_std": S.number_list(0.0, lo_open=True, min_items=len(STUDY_FEATURES),
                                  max_items=len(FEATURES), required=True),
     "target_mean": S.number(required=True),
     "target_std": S.number(0.0, lo_open=True, required=True),
@@ -152,7 +166,8 @@ MODEL_SPEC = S.Table({
 })
 
 
-def _checked_state(state, hidden: int, layers: int, source: str) -> dict:
+def _checked_state(state, hidden: int, layers: int, source: str,
+                   n_inputs: int = len(FEATURES)) -> dict:
     """The weights, with the shapes of ``layers`` LSTM layers of ``hidden`` units and the
     read-out, every value finite."""
     torch = require_torch()
@@ -161,7 +176,7 @@ def _checked_state(state, hidden: int, layers: int, source: str) -> dict:
     four = 4 * hidden
     expected = {"head.weight": (1, hidden), "head.bias": (1,)}
     for k in range(layers):
-        expected[f"lstm.weight_ih_l{k}"] = (four, len(FEATURES) if k == 0 else hidden)
+        expected[f"lstm.weight_ih_l{k}"] = (four, n_inputs if k == 0 else hidden)
         expected[f"lstm.weight_hh_l{k}"] = (four, hidden)
         expected[f"lstm.bias_ih_l{k}"] = (four,)
         expected[f"lstm.bias_hh_l{k}"] = (four,)
@@ -216,13 +231,15 @@ class LSTMModel:
     sample_period_s: float
     settle: int = 40
     info: dict = field(default_factory=dict)
+    features: tuple[str, ...] = FEATURES  # its inputs: a prefix of FEATURES (D44)
 
     @property
     def output_column(self) -> str:
         return system_spec(self.system).coordinate.column
 
     def normalise(self, x: np.ndarray) -> np.ndarray:
-        return (x - self.feature_mean) / self.feature_std
+        """:func:`lstm_features`' columns, those this network takes, normalised."""
+        return (x[..., :len(self.features)] - self.feature_mean) / self.feature_std
 
     def padded(self, features: np.ndarray) -> np.ndarray:
         """Normalised features behind ``settle`` copies of the first sample: the network's
@@ -246,7 +263,7 @@ class LSTMModel:
 
         torch = require_torch()
         blob = {
-            "format": MODEL_FORMAT, "system": self.system, "features": list(FEATURES),
+            "format": MODEL_FORMAT, "system": self.system, "features": list(self.features),
             "output": self.output_column, "hidden": self.hidden, "layers": self.layers,
             "feature_mean": [float(v) for v in self.feature_mean],
             "feature_std": [float(v) for v in self.feature_std],
@@ -297,16 +314,21 @@ class LSTMModel:
                              f"model was trained for the {head['system']}, the run is a "
                              f"{system} run")
         hidden, layers = head["hidden"], head["layers"]
-        require_memory(lstm_bytes(hidden, layers, len(FEATURES)), src, "hidden/layers",
+        features = tuple(head["features"])
+        for key in ("feature_mean", "feature_std"):
+            if len(head[key]) != len(features):
+                raise InputError(src, key, f"{len(head[key])} values for the "
+                                 f"{len(features)} features the model uses")
+        require_memory(lstm_bytes(hidden, layers, len(features)), src, "hidden/layers",
                        f"{layers} layers of {hidden} units")
-        state = _checked_state(blob.get("state_dict"), hidden, layers, src)
-        net = build_network(len(FEATURES), hidden, layers)
+        state = _checked_state(blob.get("state_dict"), hidden, layers, src, len(features))
+        net = build_network(len(features), hidden, layers)
         net.load_state_dict(state)
         return cls(head["system"], net, np.asarray(head["feature_mean"], float),
                    np.asarray(head["feature_std"], float), head["target_mean"],
                    head["target_std"], hidden, layers, head["sample_period_s"], head["settle"],
                    dict(head.get("info") or {}, package_version=head.get("package_version"),
-                        torch_version=head.get("torch_version")))
+                        torch_version=head.get("torch_version")), features)
 
 
 # -- the estimator ----------------------------------------------------------------------------
@@ -335,6 +357,7 @@ class LSTMEstimator(SignalEstimator):
     def reset(self) -> None:
         self._state = None
         self._prev = None  # (t, v, r) of the previous sample
+        self._r_first = None  # R_sma of the run's first sample (D44)
         self._last = math.nan
         self.time = 0.0
 
@@ -353,7 +376,9 @@ class LSTMEstimator(SignalEstimator):
         past = [] if self._prev is None else [self._prev]
         t_, v_, r_ = (np.array(col, float) for col in zip(*past, (t, v_sma, r_sma),
                                                               strict=True))
-        x = net.normalise(lstm_features(t_, v_, r_)[-1])
+        if self._prev is None:
+            self._r_first = float(r_sma)
+        x = net.normalise(lstm_features(t_, v_, r_, self._r_first)[-1])
         # the first sample is fed settle + 1 times, as the batch estimator pads the run
         x = np.repeat(x[None], 1 + (net.settle if self._prev is None else 0), axis=0)
         net.network.eval()
@@ -422,6 +447,7 @@ class TrainingConfig:
     patience: int = 25         # epochs without a better validation RMS before stopping
     validation_runs: int = 4   # training runs held out for early stopping
     seed: int = 0
+    features: str = "relative"  # FEATURE_SETS: "study" is Sec. 6.6's five inputs (D44)
 
 
 @dataclass
@@ -478,21 +504,25 @@ def train_lstm(data: TrainingData, system: str, config: TrainingConfig = Trainin
     torch = require_torch()
     if config.epochs < 1:
         raise InputError("epochs", None, f"must be >= 1, got {config.epochs}")
+    if config.features not in FEATURE_SETS:
+        raise InputError("features", None, f"unknown feature set {config.features!r}; valid: "
+                         f"{', '.join(FEATURE_SETS)}")
+    names = FEATURE_SETS[config.features]
     torch.manual_seed(config.seed)
     torch.use_deterministic_algorithms(True)
     rng = np.random.default_rng(config.seed)
     train_idx, val_idx = _split(data.names, config.validation_runs, rng)
 
-    x_all = np.concatenate([data.features[i] for i in train_idx])
+    x_all = np.concatenate([data.features[i][:, :len(names)] for i in train_idx])
     y_all = np.concatenate([data.targets[i] for i in train_idx])
     f_mean, f_std = x_all.mean(axis=0), x_all.std(axis=0)
     f_std[f_std == 0] = 1.0
     t_mean, t_std = float(y_all.mean()), float(y_all.std() or 1.0)
     dt = float(np.median(np.diff(data.runs[0].frame.time_s.to_numpy(float))))
 
-    net = build_network(len(FEATURES), config.hidden, config.layers)
+    net = build_network(len(names), config.hidden, config.layers)
     model = LSTMModel(system, net, f_mean, f_std, t_mean, t_std, config.hidden,
-                      config.layers, dt, config.settle)
+                      config.layers, dt, config.settle, features=names)
     c = config.settle
     # every run behind c copies of its first sample, as in inference (LSTMModel.padded)
     xs = [torch.as_tensor(model.padded(data.features[i]), dtype=torch.float32)
