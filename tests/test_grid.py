@@ -164,3 +164,15 @@ def test_reproduce_all_rejects_an_unknown_chapter(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "ch9" in err and "valid" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "report.md").exists()
+
+
+def test_an_input_error_crosses_a_process_boundary_as_itself():
+    """A fit that refuses its input in a worker process (the calibrations of `reproduce
+    robustness`) reaches the parent as that one-line error, not as a broken process pool."""
+    import pickle
+
+    from smasense.errors import InputError, ParameterError
+
+    for cls in (InputError, ParameterError):
+        e = pickle.loads(pickle.dumps(cls("w.toml", "H", "must be > 0")))
+        assert type(e) is cls and str(e) == "w.toml: H: must be > 0" and e.field == "H"

@@ -21,6 +21,11 @@ class InputError(SmasenseError, ValueError):
         parts = [p for p in (source, field) if p]
         super().__init__(": ".join([*parts, problem]))
 
+    def __reduce__(self):
+        # rebuilt from its three parts: an error raised in a worker process (a grid's fit)
+        # reaches the parent as itself, not as a broken process pool
+        return (type(self), (self.source, self.field, self.problem))
+
 
 class ParameterError(InputError):
     """A parameter preset (shipped or user file) is invalid."""
