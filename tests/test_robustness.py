@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -428,3 +429,23 @@ def test_reproduce_robustness_without_fits_runs_the_nominal_rows_alone(tmp_path)
     assert set(table.estimator) == {"ekf"} and len(table) == 2 * 2
     assert not (tmp_path / "presets").exists()
     assert "--no-fits" in (tmp_path / "table_robustness.md").read_text()
+
+
+def test_a_refused_fit_is_reported_and_the_other_fits_go_on(monkeypatch, tmp_path):
+    """A wire's fit that `smasense calibrate` would refuse (the stroke reading of W15 of the
+    manipulator needs H 0.47 times the base's, beyond D38's plausible range) is reported
+    and its filters' runs left out; the grid goes on with every other preset."""
+    from smasense.reproduce import robustness as R
+
+    def fitted(out_dir, system, wire, quick=False, variant="calibrated"):
+        if (wire, variant) == (2, "stroke-calibrated"):
+            raise InputError("W02/PH-L-natural", "--stroke", "the reading needs H 0.47 times")
+        return tmp_path / f"{variant}_{wire}.toml"
+
+    monkeypatch.setattr(R, "wire_preset", fitted)
+    presets, refused = R.all_presets(tmp_path, quick=True, workers=1)
+    key = ("v-wire", 2, "stroke-calibrated")
+    assert refused == {key: "W02/PH-L-natural: --stroke: the reading needs H 0.47 times"}
+    assert key not in presets and len(presets) == 2 * len(R.VARIANTS) - 1
+    assert not [j for j in R.jobs(True, presets=presets) if j.preset and
+                Path(j.preset).name == "stroke-calibrated_2.toml"]

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..errors import SmasenseError
 from ..estimators import estimator_color, estimator_label
 from ..experiments import case_scenario, run_scenario
 from ..plotting import plt, save_figure
@@ -117,15 +118,20 @@ def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False,
 
 
 def _calibrate_one(args) -> tuple:
+    """((system, wire, variant), the preset file or None, why the fit refused or "")."""
     out_dir, system, wire, quick, variant = args
-    return (system, wire, variant), wire_preset(out_dir, system, wire, quick, variant)
+    try:
+        return (system, wire, variant), wire_preset(out_dir, system, wire, quick, variant), ""
+    except SmasenseError as exc:  # what `smasense calibrate` would refuse (a reading H
+        return (system, wire, variant), None, str(exc)  # cannot explain): reported, not fatal
 
 
 def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
                 wires: int | None = None, variants: tuple[str, ...] = tuple(VARIANTS),
-                systems: tuple[str, ...] = ()) -> dict:
-    """Every wire's own presets, one per variant (keyed (system, wire, variant)), fitted in
-    parallel (one process per fit)."""
+                systems: tuple[str, ...] = ()) -> tuple[dict, dict]:
+    """Every wire's own presets, one per variant, fitted in parallel (one process per fit):
+    (the preset files, and why each refused fit was refused), both keyed (system, wire,
+    variant)."""
     from concurrent.futures import ProcessPoolExecutor
 
     from ..progress import track
@@ -136,10 +142,13 @@ def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
              for wire in range(1, n + 1) for variant in variants]
     n = max(1, min(workers or default_workers(), len(tasks)))
     if n == 1:
-        return dict(_calibrate_one(t) for t in track(tasks, "calibrating wires"))
-    with ProcessPoolExecutor(n) as pool:
-        return dict(track(pool.map(_calibrate_one, tasks), "calibrating wires",
-                          total=len(tasks)))
+        done = [_calibrate_one(t) for t in track(tasks, "calibrating wires")]
+    else:
+        with ProcessPoolExecutor(n) as pool:
+            done = list(track(pool.map(_calibrate_one, tasks), "calibrating wires",
+                              total=len(tasks)))
+    return ({key: path for key, path, _ in done if path is not None},
+            {key: why for key, path, why in done if path is None})
 
 
 def plan(quick: bool = False, wires: int | None = None, systems: tuple[str, ...] = ()
@@ -273,8 +282,8 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     out.mkdir(parents=True, exist_ok=True)
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
     maps = all_maps(out, quick, wires, systems) if not only or "poly-map" in only else None
-    presets = (all_presets(out, quick, workers, wires, systems=systems)
-               if fits and (not only or set(only) & set(CALIBRATED)) else None)
+    presets, refused = (all_presets(out, quick, workers, wires, systems=systems)
+                        if fits and (not only or set(only) & set(CALIBRATED)) else (None, {}))
     results = {(r.job.case, label(r.job)): r
                for r in run_grid(jobs(quick, particles, maps, lstm_models, only, presets,
                                       wires, systems), workers, "population runs")}
@@ -316,6 +325,11 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
         written += write_table(failed[["case", "estimator"]].assign(
             failure=failed.error.str.split("|").str[0].str.strip()), out, "failed_tasks",
             "Tasks that failed")
+    if refused:
+        written += write_table(pd.DataFrame(
+            [{"system": sys_, "wire": wire_name(w), "preset": VARIANTS[v][0], "reason": why}
+             for (sys_, w, v), why in sorted(refused.items())]), out, "refused_fits",
+            "Fits refused, and the runs of their filters left out of the table")
     groups = summarise(table)
     cov_cols = ["coverage_mean_pct", "coverage_worst_pct"]
     written += write_table(groups.drop(columns=cov_cols), out, "table_robustness",
@@ -327,6 +341,8 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     written += plot_worst(table, results, out)
     summary = [f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}"
                for r in failed.itertuples()]
+    summary += [f"  FIT REFUSED {wire_name(w)} {VARIANTS[v][0]} ({sys_}): {why}"
+                for (sys_, w, v), why in sorted(refused.items())]
     for g in groups.itertuples():
         cov = ("no band" if np.isnan(g.coverage_mean_pct)
                else f"±2σ holds the truth {g.coverage_mean_pct:.0f} % (worst run "
