@@ -1014,6 +1014,7 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
                        study_features) -> None:
     """Train the Chapter 6 LSTM on the Table 6.5 runs (fan 1 s and 5 s) of one system."""
     from .estimators.lstm import (
+        FEATURES,
         TrainingConfig,
         population_training_cases,
         require_torch,
@@ -1032,7 +1033,7 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
                                 ("--population-wires", population_wires, MAX_WIRES - 20)):
         if value > most:
             raise InputError(option, None, f"at most {most}, got {value}")
-    require_memory(lstm_bytes(hidden, layers, 6), "--hidden/--layers", None,
+    require_memory(lstm_bytes(hidden, layers, len(FEATURES)), "--hidden/--layers", None,
                    f"{layers} layers of {hidden} units")
     check_output(out, "--out", suffixes=(".pt",))
     require_torch()
