@@ -533,16 +533,16 @@ def test_reproduce_ch3_posterior_corrects_the_prior(tmp_path):
 
 # `reproduce_ch4(DIR, quick=True, particles=200)`: true RMS in % of δ_max (docs/testing.md)
 CH4_QUICK_RMS_PCT = {
-    ("PH-L-natural", "ekf"): 0.744, ("PH-L-natural", "pf"): 0.436,
+    ("PH-L-natural", "ekf"): 0.744, ("PH-L-natural", "pf"): 1.465,
     ("PH-L-natural", "ekf-h"): 0.311, ("PH-L-natural", "pf-h"): 0.267,
     ("PH-L-natural", "ukf-h"): 0.411, ("PH-L-natural", "ukf"): 1.065,
-    ("PC-L-natural", "ekf"): 1.148, ("PC-L-natural", "pf"): 0.638,
+    ("PC-L-natural", "ekf"): 1.148, ("PC-L-natural", "pf"): 1.008,
     ("PC-L-natural", "ekf-h"): 0.319, ("PC-L-natural", "pf-h"): 0.411,
     ("PC-L-natural", "ukf-h"): 0.718, ("PC-L-natural", "ukf"): 2.501,
-    ("PH-L-II-medium", "ekf"): 1.547, ("PH-L-II-medium", "pf"): 7.568,
+    ("PH-L-II-medium", "ekf"): 1.547, ("PH-L-II-medium", "pf"): 1.670,
     ("PH-L-II-medium", "ekf-h"): 3.449, ("PH-L-II-medium", "pf-h"): 0.621,
     ("PH-L-II-medium", "ukf-h"): 8.74,
-    ("PC-L-V-high", "ekf"): 3.373, ("PC-L-V-high", "pf"): 13.05,
+    ("PC-L-V-high", "ekf"): 3.373, ("PC-L-V-high", "pf"): 1.519,
     ("PC-L-V-high", "ekf-h"): 4.872, ("PC-L-V-high", "pf-h"): 0.701,
     ("PC-L-V-high", "ukf-h"): 4.992,
     # the baselines (issue 17): the Brinson-type EKF and the cubic map fitted on CAL-L

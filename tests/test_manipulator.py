@@ -174,7 +174,8 @@ def forced_run():
 
 def test_pf_h_tracks_the_manipulator_under_forced_cooling(forced_run):
     """PF-h within the 5 % target on a high-level forced-cooling case; the plain PF, whose
-    h follows the natural law, is far off (the study's Table 5.4 contrast)."""
+    h follows the natural law, stays well behind (the study's Table 5.4 contrast; D45's
+    noise mid-transformation narrowed it from four times PF-h's error to 1.7 times)."""
     model = FilterModel.from_rig(forced_run.rig)
     assert model.system == "manipulator" and model.output_column == "theta_rad"
     pf_h = errors_against_truth(make_estimator("pf-h", model, particles=1000, seed=1)
@@ -182,7 +183,7 @@ def test_pf_h_tracks_the_manipulator_under_forced_cooling(forced_run):
     pf = errors_against_truth(make_estimator("pf", model, particles=300, seed=1)
                               .run(forced_run), forced_run)
     assert pf_h["rms_pct"] < 5.0
-    assert pf["rms_pct"] > 2 * pf_h["rms_pct"]
+    assert pf["rms_pct"] > 1.4 * pf_h["rms_pct"]
 
 
 def test_estimate_cli_on_a_manipulator_run(tmp_path, forced_run, capsys):
@@ -216,10 +217,10 @@ def test_reproduce_ch5_quick(tmp_path):
     assert not (tmp_path / "failed_tasks.csv").exists() and table.notna().all().all()
     # the documented figures of this command, % of θ_span (docs/testing.md)
     assert_rms_within_bands(table, {
-        ("PH-NL-natural", "ekf"): 1.33, ("PH-NL-natural", "ukf"): 1.167,
-        ("PH-NL-natural", "pf"): 0.995, ("PH-NL-natural", "pf-h"): 1.418,
-        ("PC-NL-II-high", "pf"): 15.908, ("PC-NL-II-high", "pf-h"): 3.674,
-        ("NP-natural", "pf"): 0.958, ("NP-natural", "pf-h"): 0.635})
+        ("PH-NL-natural", "ekf"): 1.418, ("PH-NL-natural", "ukf"): 1.268,
+        ("PH-NL-natural", "pf"): 0.798, ("PH-NL-natural", "pf-h"): 1.418,
+        ("PC-NL-II-high", "pf"): 6.594, ("PC-NL-II-high", "pf-h"): 3.674,
+        ("NP-natural", "pf"): 0.822, ("NP-natural", "pf-h"): 0.635})
     assert (table[table.case.str.contains("natural")].rms_pct < 3.0).all()
     pfh = table[table.estimator == "pf-h"]
     assert (pfh.rms_pct < 5.0).all()

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from smasense.errors import InputError
-from smasense.estimators import EstimateResult, FilterModel, make_estimator
+from smasense.estimators import EstimateResult, FilterModel, errors_against_truth, make_estimator
 from smasense.estimators.base import STROKE_TOLERANCE, band_coverage
 from smasense.estimators.model import PURE_SNAP, reconstruct, step_state
 from smasense.estimators.particle import (
@@ -64,7 +64,7 @@ def test_shift_of_a_particle_is_the_shifted_wire(shift):
     sample = np.zeros(NSM)
     sample[SM_DT], sample[SM_R], sample[SM_VAR_R] = 0.05, 45.0, 1.0
     prior = CoolingPrior().packed(0.05)
-    q_std = np.zeros(7)
+    q_std = np.zeros(8)
     xis = []
     for k in range(600):
         v = 18.0 if k < 300 else 0.5
@@ -99,7 +99,7 @@ def test_the_parameter_walks_step_as_documented():
     pars[:, PP_CN] = [1.1, CN_BOUNDS[1] * 0.99]
     pars[:, PP_TS] = [2.0, TS_BOUND_K - 0.5]
     pars[:, PP_MN] = [1.5, MN_BOUNDS[1] * 0.98]
-    q_std = np.array([0.0, 0.0, 0.0, 1e-3, 0.05, 0.4, 0.03])
+    q_std = np.array([0.0, 0.0, 0.0, 1e-3, 0.05, 0.4, 0.03, 0.0])
     noise = np.zeros((2, 7))
     noise[:, 3:7] = [[0.7, -1.2, 0.9, 1.6], [3.0, 1.0, 2.5, 2.0]]
     sample = np.zeros(NSM)
@@ -121,6 +121,69 @@ def test_the_parameter_walks_step_as_documented():
         np.testing.assert_allclose(got, [ka, cn, ts, mn], rtol=1e-12)
     assert out_p[1, PP_KA] < KA_BOUNDS[1] and out_p[1, PP_MN] < MN_BOUNDS[1]
     assert out_p[1, PP_TS] < TS_BOUND_K and out_p[1, PP_CN] < CN_BOUNDS[1]
+
+
+def test_stress_walks_faster_only_where_a_step_ends_mid_transformation():
+    """D45: σ's process noise is q_std[7] for a particle whose model step ends with
+    0 < ξ < 1 and q_std[1] otherwise. At rest (pure martensite) a unit draw with q_std[1] = 0
+    leaves the step's σ as it was, whatever q_std[7]; heated into the transformation, the
+    same draw moves σ by q_std[7]."""
+    rig = VWireActuator.from_preset(load_preset("wire-table4.3"))
+    pars = np.zeros((1, NPP))
+    pars[0, PP_C] = pars[0, PP_KA] = pars[0, PP_CN] = pars[0, PP_MN] = 1.0
+    sample = np.zeros(NSM)
+    sample[SM_DT], sample[SM_R], sample[SM_VAR_R] = 0.05, 45.0, 1.0
+    prior = CoolingPrior().packed(0.05)
+    out_s, out_p, loglik = np.empty((1, W.NW)), np.empty((1, NPP)), np.empty(1)
+
+    def step(state, volts, q_transforming, z_sigma):
+        sample[SM_V_SMA] = volts
+        noise = np.zeros((1, 7))
+        noise[0, 1] = z_sigma
+        q_std = np.zeros(8)
+        q_std[7] = q_transforming
+        propagate_particles(rig.p, rig.q, state[None, :], pars, prior, sample, noise,
+                            np.zeros((1, 2)), q_std, out_s, out_p, loglik)
+        return out_s[0].copy()
+
+    rest = np.array(rig.initial_state)
+    assert step(rest, 0.9, 6e6, 1.0)[K.S_SIG] == step(rest, 0.9, 6e6, 0.0)[K.S_SIG]
+    state = rest
+    while not 0.3 < state[K.S_XI] < 0.9:  # heat until the wire is mid-transformation
+        state = step(state, 16.0, 0.0, 0.0)
+    moved = step(state, 16.0, 6e6, 1.0)[K.S_SIG] - step(state, 16.0, 6e6, 0.0)[K.S_SIG]
+    assert moved == pytest.approx(6e6, rel=1e-9)
+
+
+def test_the_plain_pf_follows_a_wire_whose_transformation_its_model_gets_wrong():
+    """D45: on a population wire (W01 of tolerance, seed 123: not the judged seed 0) the plain
+    PF with the study's noise (0.01 K, 0.1 MPa) follows its nominal model's transformation,
+    not the wire's (26 % of δ_max at 300 particles); with σ walking 6 MPa per sample
+    mid-transformation and T 0.05 K it follows R (3 %), and its band holds the truth more
+    often."""
+    run = run_scenario(case_scenario("W01/PH-L-natural", population_seed=123))
+    model = FilterModel.from_rig(run.rig)
+    new = make_estimator("pf", model, particles=300, seed=1)
+    d = new.describe()
+    assert d["process_noise_stress_transforming_Pa"] == 6e6
+    assert d["process_noise_temperature_K"] == 0.05
+    study = make_estimator("pf", model, particles=300, seed=1, q_temperature=0.01,
+                           q_stress_transforming=0.1e6)
+    e_new = errors_against_truth(new.run(run), run)
+    e_study = errors_against_truth(study.run(run), run)
+    assert e_new["rms_pct"] < 0.3 * e_study["rms_pct"]
+    assert e_new["coverage_2sigma"] > e_study["coverage_2sigma"] + 0.2
+    # PF-h keeps the study's: its h already follows what the model gets wrong
+    assert make_estimator("pf-h", model, particles=20).describe()[
+        "process_noise_stress_transforming_Pa"] == 0.1e6
+
+
+def test_a_process_noise_that_is_no_noise_is_refused():
+    model = FilterModel.from_rig(run_scenario(case_scenario("PH-L-natural")).rig)
+    for key in ("q_stress_transforming", "q_stress", "q_temperature"):
+        for bad in (-1.0, math.nan, math.inf):
+            with pytest.raises(InputError, match=key):
+                make_estimator("pf", model, particles=20, **{key: bad})
 
 
 def test_particles_snap_to_a_pure_phase_within_two_percent():

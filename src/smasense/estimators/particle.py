@@ -151,6 +151,7 @@ PP_TS = 4  # the wire's shift of the transformation temperatures against the pre
 PP_DCV = 5  # the ΔC_v of Θ (3.23) the particle's model form keeps: 0 or cv_M - cv_A (D28)
 PP_MN = 6  # the particle's scale of the model-error floor on R_sma (D35)
 NPP = 7
+XI_PURE = 1e-9  # a step that ends with ξ within this of 0 or 1 ended in a pure phase (D45)
 MN_BOUNDS = (0.5, 4.0)  # the scale of the model-error floor a particle may take (D35)
 CN_BOUNDS = (0.6, 1.6)  # the rig's still-air convection against the preset's (D28)
 TS_BOUND_K = 15.0  # |shift| of the transformation temperatures a particle may take (D28)
@@ -275,7 +276,10 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
             failed += 1
             continue
         t_new = tmp[K.S_T] + q_std[0] * noise[i, 0]
-        s_new = tmp[K.S_SIG] + q_std[1] * noise[i, 1]
+        # mid-transformation the model's kinetics are what a real wire gets wrong: there
+        # σ (and with it ξ) walks by q_std[7] instead of q_std[1] (D45)
+        q_sig = q_std[7] if XI_PURE < tmp[K.S_XI] < 1.0 - XI_PURE else q_std[1]
+        s_new = tmp[K.S_SIG] + q_sig * noise[i, 1]
         reconstruct(p_i, q, tmp, t_new, s_new, out_states[i], PURE_SNAP)
         if q_std[3] > 0.0:
             out_pars[i, PP_KA] = _reflect(pars[i, PP_KA] + q_std[3] * noise[i, 3], KA_BOUNDS[0],
@@ -480,7 +484,7 @@ class ParticleFilter(Estimator):
                  p0_natural: float = 0.0, q_natural: float = 0.0,
                  p0_shift_K: float = 0.0, q_shift_K: float = 0.0, p_delta_cv: float = 0.0,
                  p0_model_noise: float = 0.0, q_model_noise: float = 0.0,
-                 threads: int | None = None):
+                 q_stress_transforming: float | None = None, threads: int | None = None):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
         cores = numba_config.NUMBA_NUM_THREADS
@@ -497,9 +501,21 @@ class ParticleFilter(Estimator):
         self.seed = int(seed)
         with_ka = bool(estimate_austenite_scale)
         self.estimates_ka = with_ka
+        spec = model.spec
         if q_temperature is None:
-            # per system: the manipulator's stroke needs more (its registry spec says why)
-            q_temperature = model.spec.process_noise_temperature_K
+            # per system: the manipulator's stroke needs more (its registry spec says why);
+            # the plain PF, which has no h to follow a fan or a wire's own, its own (D45)
+            q_temperature = spec.process_noise_temperature_K
+            if not estimate_h and spec.plain_pf_temperature_noise_K is not None:
+                q_temperature = spec.plain_pf_temperature_noise_K
+        if q_stress_transforming is None:
+            # D45: the plain PF's σ walks faster mid-transformation; PF-h keeps the study's
+            q_stress_transforming = q_stress if estimate_h else \
+                spec.transforming_stress_noise_Pa
+        for key, value in (("q_temperature", q_temperature), ("q_stress", q_stress),
+                           ("q_stress_transforming", q_stress_transforming)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InputError(key, None, f"must be a process noise >= 0, got {value!r}")
         self.p0_ka = p0_ka if with_ka else 0.0
         # the rig's still-air convection c_n (D28): a log-normal prior of std p0_natural,
         # a slow walk of q_natural per sample; p0_natural = q_natural = 0: the preset's h
@@ -520,7 +536,8 @@ class ParticleFilter(Estimator):
                 raise InputError(key, None, f"must lie in [0, 2] (a log-std), got {value}")
         self.p0_model_noise, self.q_model_noise = float(p0_model_noise), float(q_model_noise)
         self.q_std = np.array([q_temperature, q_stress, q_h, q_ka if with_ka else 0.0,
-                               self.q_natural, self.q_shift, self.q_model_noise])
+                               self.q_natural, self.q_shift, self.q_model_noise,
+                               q_stress_transforming])
         self.p0_h = p0_h  # std of the initial factor c
         self.cooling_prior = cooling_prior or CoolingPrior()
         self._prior = self.cooling_prior.packed(model.dt)
@@ -740,6 +757,8 @@ class ParticleFilter(Estimator):
                    companion_failures=self.companion_failures,
                    companion_failure=self.companion_failure,
                    process_noise_temperature_K=float(self.q_std[0]),
+                   process_noise_stress_Pa=float(self.q_std[1]),
+                   process_noise_stress_transforming_Pa=float(self.q_std[7]),
                    natural_convection_factor=float(self._weights() @ self.pars[:, PP_CN]),
                    transformation_shift_K=float(self._weights() @ self.pars[:, PP_TS]),
                    delta_cv_share=float(self._weights() @ (self.pars[:, PP_DCV] != 0.0)),

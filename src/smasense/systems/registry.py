@@ -101,6 +101,9 @@ class SystemSpec:
     - ``cases``: the named forced-cooling matrix, if the study has one for the system:
       a tag (``L``), the protocols of PH and PC, the fan cases (roman numerals)
     - ``process_noise_temperature_K``: the particle filters' process noise on T
+    - ``plain_pf_temperature_noise_K``: the plain PF's, if not that (D45)
+    - ``transforming_stress_noise_Pa``: the plain PF's process noise on σ for a particle
+      whose step ends mid-transformation (D45); elsewhere, and in PF-h, the study's 0.1 MPa
     - ``calibration_levels``: levels of the ``calibration`` protocol for the matrix's wire
       (the run a baseline map or a preset is fitted on, ``CAL-<tag>``)
     """
@@ -118,6 +121,8 @@ class SystemSpec:
     case_protocols: dict[str, str] = field(default_factory=dict)
     case_romans: tuple[str, ...] = ()
     process_noise_temperature_K: float = 0.01
+    plain_pf_temperature_noise_K: float | None = None
+    transforming_stress_noise_Pa: float = 6e6
     calibration_levels: dict[str, float] = field(default_factory=dict)
     sensor_name: str = "sensor"  # the rig's sensor of the coordinate, in figures: "laser"
     label: str = ""

@@ -98,6 +98,7 @@ VWIRE = register_system(SystemSpec(
     case_tag="L", case_protocols={"PH": "partial-heating", "PC": "partial-cooling"},
     case_romans=("I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX"),
     process_noise_temperature_K=0.01, sensor_name="laser", label="V-wire",
+    plain_pf_temperature_noise_K=0.05,  # the EKF's (D45)
     # between the matrix's heating peaks (17-14 V) and cooling dips (12.5-9.5 V)
     calibration_levels={"partial_peak_v": 16.0, "partial_dip_v": 11.75},
     description="the spring-biased V-shaped wire (Chs 3-4)"))
