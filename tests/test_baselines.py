@@ -521,3 +521,28 @@ def test_gaussian_log_likelihood_is_the_normal_density_of_the_innovation(heating
     f = heating_run.frame
     e = est.update(float(f.v_sma_V[1]), float(f.r_sma_ohm[1]), 1e8)
     assert e.loglik == pytest.approx(-0.5 * (math.log(1e8) + math.log(2 * math.pi)), abs=1e-6)
+
+
+def test_the_open_loop_never_reads_the_resistance(heating_run):
+    """D46: the open loop is the filters' model driven by V_SMA, R read only at rest to
+    calibrate the resistivity, as every filter does. The same run with R 10 % higher and
+    noisy after the rest (the first ``calibration_max_s``) gives the same estimate to 1e-9
+    of δ_max, where the EKF, which reads R, moves by far more; the open loop's band is the
+    model's propagated spread, so it widens as the run goes on."""
+    run = RunData(heating_run.frame.iloc[:1200].copy(), heating_run.meta)
+    other = run.frame.copy()
+    rng = np.random.default_rng(4)
+    late = other.time_s > make_estimator("ekf", FilterModel.from_rig(run.rig)).calibration_max_s
+    other.loc[late, "r_sma_ohm"] = (1.1 * other.r_sma_ohm[late]
+                                    + 0.3 * rng.standard_normal(int(late.sum())))
+    model = FilterModel.from_rig(run.rig)
+    scale = np.abs(run.frame.true_delta_m).max()
+    moved = {}
+    for name in ("open-loop", "ekf"):
+        a = make_estimator(name, model).run(run).frame
+        b = make_estimator(name, model).run(RunData(other, run.meta)).frame
+        moved[name] = float(np.abs(a.delta_m - b.delta_m).max() / scale)
+        if name == "open-loop":
+            assert a.delta_m_std.iloc[-1] > a.delta_m_std.iloc[len(a) // 4]
+    assert moved["open-loop"] < 1e-9
+    assert moved["ekf"] > 1e-7

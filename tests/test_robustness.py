@@ -355,6 +355,9 @@ def test_pf_h_learns_the_size_of_the_model_error_from_the_residuals(natural_run)
 # particles): the RMS in % of δ_max of the estimators whose result is not a matter of which
 # mode 200 particles fall into (pf and pf-h-wire need their 1000: docs/robustness.md)
 ROBUSTNESS_QUICK_RMS_PCT = {
+    # the open loop (D46): the nominal model on the voltage alone
+    ("W01/PH-L-natural", "open-loop"): 27.99, ("W01/PC-L-II-high", "open-loop"): 15.86,
+    ("W02/PH-L-natural", "open-loop"): 16.03, ("W02/PC-L-II-high", "open-loop"): 11.00,
     ("W01/PH-L-natural", "ekf"): 7.501, ("W01/PH-L-natural", "ekf-h"): 16.162,
     ("W01/PH-L-natural", "pf-h"): 13.621, ("W01/PH-L-natural", "ukf-h"): 10.22,
     ("W01/PH-L-natural", "brinson-ekf"): 20.032, ("W01/PH-L-natural", "poly-map"): 15.216,
@@ -410,6 +413,7 @@ ROBUSTNESS_QUICK_COVERAGE_PCT = {
     ("W01/PC-L-II-high", "ekf (self-calibrated)"): 97.1,
     ("W01/PH-L-natural", "pf-h (self-calibrated + stroke)"): 84.1,
     ("W01/PH-L-natural", "ekf (self-calibrated + stroke)"): 73.8,
+    ("W01/PH-L-natural", "open-loop"): 64.8, ("W02/PC-L-II-high", "open-loop"): 75.9,
 }
 
 
@@ -418,7 +422,7 @@ def test_reproduce_robustness_quick(tmp_path):
 
     rep = reproduce_robustness(tmp_path, quick=True, workers=2)
     table = pd.read_csv(tmp_path / "table_all.csv")
-    assert len(table) == 2 * 2 * (8 + 2 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
+    assert len(table) == 2 * 2 * (9 + 2 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
     steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
     assert_rms_within_bands(steady, ROBUSTNESS_QUICK_RMS_PCT)
     coverage = pd.read_csv(tmp_path / "coverage_all.csv")

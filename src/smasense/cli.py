@@ -477,8 +477,8 @@ def plot(run_file, out, estimates) -> None:
 @cli.command()
 @click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--estimator", "name", required=True,
-              help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | lstm | "
-                   "brinson-ekf | poly-map.")
+              help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | "
+                   "pf-h-wire | lstm | brinson-ekf | poly-map | open-loop.")
 @click.option("--particles", type=int, default=1000, show_default=True,
               help="Particles of pf, pf-h and pf-h-wire (the study used 20, too few for "
                    "forced cooling; 1000 run at about 40x real time on one core).")

@@ -54,6 +54,22 @@ def _particle_wire(model, particles=20, resampling="systematic", seed=0, **optio
     return pf
 
 
+# D46: R_sma's variance for the open loop: the EKF's gain P H' / (H P H' + R) is then below
+# 1e-11 of a kelvin per ohm, so the measurement moves nothing and the band is the model's own
+# propagated spread
+OPEN_LOOP_NOISE_OHM = 1e6
+
+
+def _open_loop(model, particles=20, resampling="systematic", seed=0, **options):
+    """The filters' model driven by the measured voltage alone (D46), its resistivity
+    calibrated at rest as every filter's: the baseline that shows what reading R during the
+    run buys."""
+    ekf = EKF(model, **{"model_noise_ohm": OPEN_LOOP_NOISE_OHM, "innovation_window_s": 0.0,
+                        **options})
+    ekf.name = "open-loop"
+    return ekf
+
+
 def _lstm(model, particles=20, resampling="systematic", seed=0, model_file=None,
           trained=None, **options):
     from .lstm import LSTMEstimator, LSTMModel
@@ -93,6 +109,9 @@ for _spec in (
     EstimatorSpec("pf-h-wire", _particle_wire, "PF-h that also estimates what a real wire "
                   "changes: its resistivity ratio, the rig's still-air h and the shift of its "
                   "transformation temperatures (D28)", "PF-h-wire", "darkred", samples=True),
+    EstimatorSpec("open-loop", _open_loop, "the filters' model driven by the measured "
+                  "voltage alone, R read only at rest: what the measurement buys (D46)",
+                  "open loop", "black"),
     EstimatorSpec("lstm", _lstm, "LSTM network from the electrical signals (Ch. 6)", "LSTM",
                   "tab:brown", model_file=True, model_hint="smasense train-lstm"),
     EstimatorSpec("brinson-ekf", _brinson, "EKF on a Brinson-type model (the baseline of "

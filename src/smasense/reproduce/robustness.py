@@ -33,8 +33,10 @@ CASES = {
     "manipulator": ("PH-NL-natural", "PC-NL-natural", "PH-NL-II-medium", "PC-NL-V-high"),
 }
 ESTIMATORS = {
-    "v-wire": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "brinson-ekf", "poly-map"),
-    "manipulator": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "poly-map"),
+    "v-wire": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "brinson-ekf", "poly-map",
+               "open-loop"),
+    "manipulator": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "poly-map",
+                    "open-loop"),
 }
 QUICK = {"wires": 2, "cases": {"v-wire": ("PH-L-natural", "PC-L-II-high")}, "particles": 200}
 # the estimators that also run with each wire's own calibrated preset (issue 14, D29)
