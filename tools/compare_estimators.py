@@ -1,0 +1,110 @@
+"""Estimators side by side, with options, on the study's matrix or on population wires.
+
+    python tools/compare_estimators.py --system v-wire --variant ekf --variant open-loop
+    python tools/compare_estimators.py --system manipulator --variant open-loop --variant ekf
+    python tools/compare_estimators.py --population-seed 123 --wires 4 \\
+        --variant "study=pf:q_temperature=0.01,q_stress_transforming=1e5" --variant pf
+
+Without ``--population-seed`` the runs are every case of the system's matrix (``smasense
+cases --system S``: its PH, PC and NP cases, the study's wire); with it, wires W01-W<wires>
+of the system's population at that seed on the robustness grid's cases (``smasense
+reproduce robustness`` judges seed 0: choose settings on another). A ``--variant`` is
+``[LABEL=]ESTIMATOR[:key=value,...]``, the options those of ``make_estimator`` (numbers
+only). Every estimate has seed 1 and one thread, as the grids'. Printed: per variant the
+RMS error in % of δ_max (θ_span), mean, median and worst, and the ±2σ coverage, mean (worst
+run); ``--per-run`` also every run's.
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from smasense.estimators import FilterModel, errors_against_truth, make_estimator
+from smasense.experiments import case_scenario, run_scenario
+from smasense.experiments.cases import case_names
+from smasense.reproduce.robustness import CASES, wire_name
+
+
+def parse_variant(text: str) -> tuple[str, str, dict]:
+    head, _, opts = text.partition(":")
+    label, _, name = head.rpartition("=")
+    options = {}
+    for item in filter(None, opts.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--variant {text!r}: option {item!r} is not key=value")
+        options[key.strip()] = float(value)
+    return label or text, name.strip(), options
+
+
+def one(task) -> tuple[str, list]:
+    name, seed, variants, particles = task
+    run = run_scenario(case_scenario(name, population_seed=seed) if seed is not None
+                       else case_scenario(name))
+    model = FilterModel.from_rig(run.rig)
+    out = []
+    for label, est, options in variants:
+        f = make_estimator(est, model, particles=particles, seed=1, threads=1, **options)
+        m = errors_against_truth(f.run(run), run)
+        out.append((label, m["rms_pct"], m["coverage_2sigma"]))
+    return name, out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--system", choices=sorted(CASES), default="v-wire")
+    ap.add_argument("--variant", action="append", required=True,
+                    help="[LABEL=]ESTIMATOR[:key=value,...] (repeatable)")
+    ap.add_argument("--population-seed", type=int, default=None)
+    ap.add_argument("--wires", type=int, default=4)
+    ap.add_argument("--particles", type=int, default=1000)
+    ap.add_argument("--per-run", action="store_true")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    try:
+        variants = [parse_variant(v) for v in args.variant]
+    except ValueError as exc:
+        ap.error(str(exc))
+    if args.population_seed is None:
+        names = case_names(args.system)
+        what = f"{args.system}: the {len(names)} cases of its matrix"
+    else:
+        if not 1 <= args.wires <= 99:
+            ap.error(f"--wires must lie in 1-99, got {args.wires}")
+        names = [f"{wire_name(w)}/{c}" for w in range(1, args.wires + 1)
+                 for c in CASES[args.system]]
+        what = (f"{args.system}: W01-W{args.wires:02d} of population seed "
+                f"{args.population_seed}, {len(names)} runs")
+    # an unknown estimator or option is refused before the grid runs
+    first = case_scenario(names[0], population_seed=args.population_seed) \
+        if args.population_seed is not None else case_scenario(names[0])
+    probe = FilterModel.from_rig(run_scenario(first).rig)
+    for _, est, options in variants:
+        try:
+            make_estimator(est, probe, particles=2, **options)
+        except Exception as exc:  # noqa: BLE001 -- say what was wrong, in one line
+            ap.error(f"--variant {est}: {exc}")
+    tasks = [(n, args.population_seed, variants, args.particles) for n in names]
+    rows: dict[str, list] = {}
+    with ProcessPoolExecutor(max(1, args.workers)) as pool:
+        for name, out in pool.map(one, tasks):
+            if args.per_run:
+                print(name, "  ".join(f"{lab} {r:.2f} % ({c:.0%})" for lab, r, c in out),
+                      flush=True)
+            for lab, r, c in out:
+                rows.setdefault(lab, []).append((r, c))
+    print(what)
+    print("| variant | RMS mean | median | worst | ±2σ coverage |")
+    print("| --- | --- | --- | --- | --- |")
+    for lab, values in rows.items():
+        a = np.array(values)
+        print(f"| {lab} | {a[:, 0].mean():.2f} | {np.median(a[:, 0]):.2f} | "
+              f"{a[:, 0].max():.2f} | {100 * a[:, 1].mean():.1f} % "
+              f"({100 * a[:, 1].min():.0f} %) |")
+
+
+if __name__ == "__main__":
+    main()
