@@ -97,13 +97,19 @@ def main() -> None:
             for lab, r, c in out:
                 rows.setdefault(lab, []).append((r, c))
     print(what)
-    print("| variant | RMS mean | median | worst | ±2σ coverage |")
-    print("| --- | --- | --- | --- | --- |")
-    for lab, values in rows.items():
+    print_summary({(lab,): values for lab, values in rows.items()}, ("variant",))
+
+
+def print_summary(rows: dict[tuple, list], keys: tuple[str, ...]) -> None:
+    """One markdown row per key: RMS mean, median, worst and the ±2σ coverage, mean (worst
+    run), of its (rms_pct, coverage) pairs."""
+    print("| " + " | ".join(keys) + " | RMS mean | median | worst | ±2σ coverage |")
+    print("| --- " * (len(keys) + 4) + "|")
+    for key, values in rows.items():
         a = np.array(values)
-        print(f"| {lab} | {a[:, 0].mean():.2f} | {np.median(a[:, 0]):.2f} | "
-              f"{a[:, 0].max():.2f} | {100 * a[:, 1].mean():.1f} % "
-              f"({100 * a[:, 1].min():.0f} %) |")
+        print("| " + " | ".join(str(k) for k in key)
+              + f" | {a[:, 0].mean():.2f} | {np.median(a[:, 0]):.2f} | {a[:, 0].max():.2f} | "
+              f"{100 * a[:, 1].mean():.1f} % ({100 * a[:, 1].min():.0f} %) |")
 
 
 if __name__ == "__main__":

@@ -19,8 +19,7 @@ from __future__ import annotations
 import argparse
 from concurrent.futures import ProcessPoolExecutor
 
-import numpy as np
-
+from compare_estimators import print_summary  # (tools/ is the script's folder)
 from smasense.estimators import FilterModel, errors_against_truth, make_estimator
 from smasense.experiments import case_scenario, run_scenario
 from smasense.reproduce.robustness import CASES, wire_name
@@ -82,13 +81,7 @@ def main() -> None:
                     print(f"{name} {est} window {w}: RMS {rms:.2f} %, coverage {cov:.1%}")
                 rows.setdefault((est, w), []).append((rms, cov))
     print(f"{what}: {len(tasks)} runs")
-    print("| estimator | window | RMS mean | median | worst | ±2σ coverage |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for (est, w), values in rows.items():
-        a = np.array(values)
-        print(f"| {est} | {w} | {a[:, 0].mean():.2f} | {np.median(a[:, 0]):.2f} | "
-              f"{a[:, 0].max():.2f} | {100 * a[:, 1].mean():.1f} % "
-              f"({100 * a[:, 1].min():.0f} %) |")
+    print_summary(rows, ("estimator", "window"))
 
 
 if __name__ == "__main__":
