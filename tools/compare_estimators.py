@@ -74,6 +74,8 @@ def main() -> None:
     else:
         if not 1 <= args.wires <= 99:
             ap.error(f"--wires must lie in 1-99, got {args.wires}")
+        if args.population_seed < 0:
+            ap.error(f"--population-seed must be >= 0, got {args.population_seed}")
         names = [f"{wire_name(w)}/{c}" for w in range(1, args.wires + 1)
                  for c in CASES[args.system]]
         what = (f"{args.system}: W01-W{args.wires:02d} of population seed "
@@ -84,7 +86,7 @@ def main() -> None:
     probe = FilterModel.from_rig(run_scenario(first).rig)
     for _, est, options in variants:
         try:
-            make_estimator(est, probe, particles=2, **options)
+            make_estimator(est, probe, particles=args.particles, **options)
         except Exception as exc:  # noqa: BLE001 -- say what was wrong, in one line
             ap.error(f"--variant {est}: {exc}")
     tasks = [(n, args.population_seed, variants, args.particles) for n in names]

@@ -151,7 +151,6 @@ PP_TS = 4  # the wire's shift of the transformation temperatures against the pre
 PP_DCV = 5  # the ΔC_v of Θ (3.23) the particle's model form keeps: 0 or cv_M - cv_A (D28)
 PP_MN = 6  # the particle's scale of the model-error floor on R_sma (D35)
 NPP = 7
-XI_PURE = 1e-9  # a step that ends with ξ within this of 0 or 1 ended in a pure phase (D45)
 MN_BOUNDS = (0.5, 4.0)  # the scale of the model-error floor a particle may take (D35)
 CN_BOUNDS = (0.6, 1.6)  # the rig's still-air convection against the preset's (D28)
 TS_BOUND_K = 15.0  # |shift| of the transformation temperatures a particle may take (D28)
@@ -278,7 +277,8 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
         t_new = tmp[K.S_T] + q_std[0] * noise[i, 0]
         # mid-transformation the model's kinetics are what a real wire gets wrong: there
         # σ (and with it ξ) walks by q_std[7] instead of q_std[1] (D45)
-        q_sig = q_std[7] if XI_PURE < tmp[K.S_XI] < 1.0 - XI_PURE else q_std[1]
+        # (mid-transformation by the material's own edge of a pure phase)
+        q_sig = q_std[7] if K._XI_EDGE < tmp[K.S_XI] < 1.0 - K._XI_EDGE else q_std[1]
         s_new = tmp[K.S_SIG] + q_sig * noise[i, 1]
         reconstruct(p_i, q, tmp, t_new, s_new, out_states[i], PURE_SNAP)
         if q_std[3] > 0.0:
