@@ -1,6 +1,6 @@
 """Material updates per second along a long cyclic path, on one core.
 
-Run:  python benchmarks/bench_material.py [--steps 1000000] [--repeat 5]
+Run:  python benchmarks/bench_material.py [--steps 1000000] [--repeat 5] [--against REV]
 
 The path is a strain-controlled pseudoelastic cycle with nested minor loops at 295 K on the
 Table 2.1 material (modified model, cosine hardening, exponential Y_f), repeated until it has
@@ -8,13 +8,23 @@ the requested number of steps; a stress-controlled thermal cycle on the Table 4.
 (smooth hardening) is timed the same way. The compiled driver updates one material point
 per step (no storage of the path). Reported: best of ``--repeat`` runs, in updates/s, and
 the share of steps that transformed.
+
+``--against REV``: the material kernels of git revision REV (``git show
+REV:src/smasense/material/kernels.py``, compiled into a temporary directory) timed in the
+same process, alternately with this tree's, best of ``--repeat`` each: on a machine whose
+speed varies by half between hours, the ratio is the figure to trust.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
@@ -54,17 +64,58 @@ def time_it(m: Material, s0, drive, temps, strain_driven: bool, repeat: int) -> 
     return drive.size / best
 
 
+def kernels_at(rev: str):
+    """The material kernels module of git revision ``rev``, importable on its own."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        text = subprocess.run(["git", "show", f"{rev}:src/smasense/material/kernels.py"],
+                              cwd=root, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        sys.exit(f"bench_material: --against {rev}: no such revision of the kernels ({exc})")
+    path = Path(tempfile.mkdtemp(prefix="smasense-kernels-")) / "kernels_against.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("kernels_against", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def compare(m: Material, s0, drive, temps, strain_driven: bool, repeat: int, other):
+    """Updates/s of this tree's kernels and of ``other``'s, timed alternately."""
+    best = {K: np.inf, other: np.inf}
+    for mod in best:
+        mod.count_cycle_updates(m.p, s0, drive[:10], temps[:10], strain_driven)  # compile
+        assert mod.count_cycle_updates(m.p, s0, drive, temps, strain_driven)[1] == 0
+    for _ in range(repeat):
+        for mod in best:
+            t0 = time.perf_counter()
+            mod.count_cycle_updates(m.p, s0, drive, temps, strain_driven)
+            best[mod] = min(best[mod], time.perf_counter() - t0)
+    return drive.size / best[K], drive.size / best[other]
+
+
 def transforming_share(m, s0, drive, temps, strain_driven) -> float:
     n = min(drive.size, 20000)
     _, branch, _, _ = K.run_path(m.p, s0, drive[:n], temps[:n], strain_driven)
     return float(np.mean(branch[1:] > 0))
 
 
+def report(rates: tuple[float, float], rev: str) -> None:
+    here, there = rates
+    print(f"  alternately: this tree {here / 1e6:.2f}, {rev} {there / 1e6:.2f} M updates/s "
+          f"(ratio {here / there:.3f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--against", metavar="REV", help="also time the kernels of git revision "
+                    "REV, alternately with this tree's, and print the ratio")
     args = ap.parse_args()
+    if args.steps < 1000 or args.repeat < 1:
+        sys.exit("bench_material: --steps must be >= 1000 and --repeat >= 1")
+    other = kernels_at(args.against) if args.against else None
 
     pe = Material.from_preset("branco-table2.1", "modified", "cosine", "exponential")
     drive, temps = strain_cycle(args.steps)
@@ -73,6 +124,8 @@ def main() -> None:
     share = transforming_share(pe, s0, drive, temps, True)
     print(f"strain-driven pseudoelastic cycles (Table 2.1, cosine, exponential Y_f): "
           f"{rate / 1e6:.2f} M updates/s over {args.steps} steps ({share:.0%} transforming)")
+    if other is not None:
+        report(compare(pe, s0, drive, temps, True, args.repeat, other), args.against)
 
     wire = Material.from_preset("wire-table4.3", "modified", "smooth", "exponential")
     drive, temps = thermal_cycle(args.steps, wire)
@@ -81,6 +134,8 @@ def main() -> None:
     share = transforming_share(wire, s0, drive, temps, False)
     print(f"stress-driven thermal cycles at 150 MPa (Table 4.3, smooth, exponential Y_f): "
           f"{rate / 1e6:.2f} M updates/s over {args.steps} steps ({share:.0%} transforming)")
+    if other is not None:
+        report(compare(wire, s0, drive, temps, False, args.repeat, other), args.against)
     # sanity: the compiled driver and the stored path agree
     path = run_strain_path(pe, [0.0, 0.09, 0.0], 295.0, steps_per_segment=100)
     assert path.xi[-1] == 0.0
