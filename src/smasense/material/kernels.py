@@ -143,23 +143,44 @@ def hardening_curvature(kind, c, na, nb, xi):
 
 
 # ---------------------------------------------------------------------------------------
-# the ξ-dependence of Y_f: R(ξ) = L(ξ) / L(ξ_r), 1 at ξ = ξ_r, 0 where the branch ends
+# the ξ-dependence of Y_f: R(ξ) = L(ξ) / L(ξ_r), 1 at ξ = ξ_r, 0 where the branch ends;
+# 1/L(ξ_r) is fixed along a step, so the iterations carry amp/L(ξ_r) and evaluate L alone
+# (D47)
+@njit(cache=True, inline="always")
+def _yield_shape(ykind, gamma, xi, forward):
+    """(L(ξ), dL/dξ) of the branch: exponential (2.20) or linear (2.18)."""
+    if forward:
+        if ykind == YIELD_EXPONENTIAL:
+            # exp = expm1 + 1 to full precision (exp >= 1): one transcendental, not two
+            em = math.expm1(gamma * (1.0 - xi))
+            return em, -gamma * (em + 1.0)
+        return 1.0 - xi, -1.0
+    if ykind == YIELD_EXPONENTIAL:
+        em = math.expm1(gamma * xi)
+        return em, gamma * (em + 1.0)
+    return xi, 1.0
+
+
+@njit(cache=True, inline="always")
+def _yield_scale(ykind, gamma, xi_r, forward):
+    """1/L(ξ_r); 0 on a branch that starts where it ends (nothing left to transform)."""
+    if (1.0 - xi_r if forward else xi_r) <= _XI_EDGE:
+        return 0.0
+    return 1.0 / _yield_shape(ykind, gamma, xi_r, forward)[0]
+
+
 @njit(cache=True, inline="always")
 def _yield_ratio(ykind, gamma, xi, xi_r, forward):
-    if forward:
-        den_x = 1.0 - xi_r
-        if den_x <= _XI_EDGE:
-            return 0.0, 0.0
-        if ykind == YIELD_EXPONENTIAL:
-            den = math.expm1(gamma * den_x)
-            return math.expm1(gamma * (1.0 - xi)) / den, -gamma * math.exp(gamma * (1.0 - xi)) / den
-        return (1.0 - xi) / den_x, -1.0 / den_x
-    if xi_r <= _XI_EDGE:
-        return 0.0, 0.0
-    if ykind == YIELD_EXPONENTIAL:
-        den = math.expm1(gamma * xi_r)
-        return math.expm1(gamma * xi) / den, gamma * math.exp(gamma * xi) / den
-    return xi / xi_r, 1.0 / xi_r
+    """(R(ξ), dR/dξ)."""
+    scale = _yield_scale(ykind, gamma, xi_r, forward)
+    lv, dl = _yield_shape(ykind, gamma, xi, forward)
+    return lv * scale, dl * scale
+
+
+@njit(cache=True, inline="always")
+def _scaled_amp(p, forward, xi_r, amp):
+    """The Y_f amplitude over L(ξ_r): what φ's Y_f term multiplies L(ξ) by."""
+    return amp * _yield_scale(int(p[P_YIELD]), p[P_GAMMA], xi_r, forward)
 
 
 @njit(cache=True, inline="always")
@@ -194,8 +215,9 @@ def theta(p, base, sig, temp, xi, lam):
 
 
 @njit(cache=True, inline="always")
-def _phi(p, forward, sig, temp, xi, lam, xi_r, amp):
-    """Transformation function φ (2.13) of one branch and its partial derivatives.
+def _phi_scaled(p, forward, sig, temp, xi, lam, amp_s):
+    """Transformation function φ (2.13) of one branch and its partial derivatives, with
+    the branch's Y_f amplitude given over L(ξ_r) (:func:`_scaled_amp`).
 
     Returns (φ, ∂φ/∂σ, ∂φ/∂T, ∂φ/∂ξ, ∂Θ/∂σ).
     """
@@ -203,11 +225,17 @@ def _phi(p, forward, sig, temp, xi, lam, xi_r, amp):
     th, dth_dsig, dth_dt = theta(p, base, sig, temp, xi, lam)
     kind = int(p[P_HARD])
     gp = hardening_curvature(kind, p[base + B_C], p[base + B_NA], p[base + B_NB], xi)
-    r, dr = _yield_ratio(int(p[P_YIELD]), p[P_GAMMA], xi, xi_r, forward)
-    yf = p[base + B_K] + amp * r
+    lv, dl = _yield_shape(int(p[P_YIELD]), p[P_GAMMA], xi, forward)
+    yf = p[base + B_K] + amp_s * lv
     if forward:
-        return th - yf, dth_dsig, dth_dt, -gp - amp * dr, dth_dsig
-    return -th - yf, -dth_dsig, -dth_dt, gp - amp * dr, dth_dsig
+        return th - yf, dth_dsig, dth_dt, -gp - amp_s * dl, dth_dsig
+    return -th - yf, -dth_dsig, -dth_dt, gp - amp_s * dl, dth_dsig
+
+
+@njit(cache=True, inline="always")
+def _phi(p, forward, sig, temp, xi, lam, xi_r, amp):
+    """φ (2.13) of one branch with its history (ξ_r, Y_f amplitude): see :func:`_phi_scaled`."""
+    return _phi_scaled(p, forward, sig, temp, xi, lam, _scaled_amp(p, forward, xi_r, amp))
 
 
 @njit(cache=True, inline="always")
@@ -272,7 +300,7 @@ def _branch_history(p, forward, s):
 
 
 @njit(cache=True, inline="always")
-def _branch_residual(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x):
+def _branch_residual(p, forward, strain_driven, x_in, temp, s, lam, amp_s, x):
     """φ at ξ = x along the step's constraint, with its total derivative dφ/dξ.
 
     Strain held: σ(ξ) = (ε - α(ξ)(T-T0) - ε^t_n - Λ(ξ-ξ_n)) / S(ξ), so dσ/dξ = -(∂Θ/∂σ)/S
@@ -286,7 +314,7 @@ def _branch_residual(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x
         sig = (x_in - thermal - s[S_EPS_T] - lam * (x - s[S_XI])) / s_x
     else:
         sig = x_in
-    f, fs, ft, fx, dth = _phi(p, forward, sig, temp, x, lam, xi_r, amp)
+    f, fs, ft, fx, dth = _phi_scaled(p, forward, sig, temp, x, lam, amp_s)
     dfdx = fs * (-dth / s_x) + fx if strain_driven else fx
     return f, dfdx, sig, fs, ft, fx, dth
 
@@ -295,7 +323,7 @@ def _branch_residual(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, x
 # counting (``_nrt=False``), they skip an atomic increment and decrement of every array they
 # are passed (D40)
 @njit(cache=True, _nrt=False)
-def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, dfdx0):
+def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, amp_s, f0, dfdx0):
     """Find ξ on [ξ_n, 1] (forward) or [0, ξ_n] (reverse) where φ = 0.
 
     Newton's method in ξ inside a bracket that shrinks with every evaluation; a step that
@@ -315,6 +343,7 @@ def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, 
     # one evaluation of φ per pass, at x or (``probing``) at the end of the branch: one
     # inlined copy of the residual, not two (D39)
     probing = False
+    f_prev = math.inf
     it = 0
     while it < maxit:
         if it == 0 and not probing:
@@ -324,7 +353,7 @@ def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, 
             fs = ft = fx = dth = 0.0
         else:
             f, dfdx, sig, fs, ft, fx, dth = _branch_residual(
-                p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp,
+                p, forward, strain_driven, x_in, temp, s, lam, amp_s,
                 x_end if probing else x)
         if probing:
             probing = False
@@ -342,7 +371,10 @@ def _solve_branch(p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, 
             if it > 0 and abs(hi - lo) <= 4e-16 * max(1.0, abs(x)):
                 return 0, x, sig, f, fs, ft, fx, dth, False
             x_new = x - f / dfdx if dfdx != 0.0 and math.isfinite(dfdx) else 0.5 * (lo + hi)
-            if not end_checked and ((x_new - x_end) * (x_end - s[S_XI]) >= 0.0 or it >= 2):
+            # probed on slow progress only: Newton from one side never learns the end (D47)
+            slow = it >= 2 and abs(f) > 0.25 * abs(f_prev)
+            f_prev = f
+            if not end_checked and ((x_new - x_end) * (x_end - s[S_XI]) >= 0.0 or slow):
                 # the step reaches past the end of the branch (or progress is slow, as near
                 # the cosine form's infinite slope): is the branch saturated?
                 probing = True
@@ -372,7 +404,7 @@ def _elastic_tangent(p, xi, out_tan, strain_driven):
 
 
 @njit(cache=True, _nrt=False)
-def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_r, temp):
+def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, as_f, as_r, temp):
     """Both surfaces violated (possible where σ_As > σ_Ms, e.g. Table 2.1): take the branch
     whose φ the step increased most from the state n, i.e. the direction of loading."""
     t_n = s[S_T] if s[S_T] > 0.0 else temp
@@ -380,8 +412,8 @@ def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_
     fn_fwd = fn_rev = 0.0
     for k in range(2):  # one inlined copy of φ, not two (D39)
         fwd = k == 0
-        fn = _phi(p, fwd, s[S_SIG], t_n, xi, lam_f if fwd else lam_r, xr_f if fwd else xr_r,
-                  amp_f if fwd else amp_r)[0]
+        fn = _phi_scaled(p, fwd, s[S_SIG], t_n, xi, lam_f if fwd else lam_r,
+                         as_f if fwd else as_r)[0]
         if fwd:
             fn_fwd = fn
         else:
@@ -456,16 +488,18 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     d_rev = 0.0
     lam_f = _lambda(p, True, sig_tr, xi, et)
     lam_r = _lambda(p, False, sig_tr, xi, et)
-    xr_f = xr_r = amp_f = amp_r = 0.0
+    xr_f = xr_r = amp_f = amp_r = as_f = as_r = 0.0
     both = allowed == ANY or allowed == TRIAL
     # the two branches written out: in a loop the branch is no constant inside φ (D39)
     if xi < 1.0 - _XI_EDGE and (both or allowed == FORWARD):
         xr_f, amp_f = _branch_history(p, True, s)
-        f_fwd, fs, ft, fx, dth = _phi(p, True, sig_tr, temp, xi, lam_f, xr_f, amp_f)
+        as_f = _scaled_amp(p, True, xr_f, amp_f)
+        f_fwd, fs, ft, fx, dth = _phi_scaled(p, True, sig_tr, temp, xi, lam_f, as_f)
         d_fwd = fs * (-dth / s_x) + fx if strain_driven else fx
     if xi > _XI_EDGE and (both or allowed == REVERSE):
         xr_r, amp_r = _branch_history(p, False, s)
-        f_rev, fs, ft, fx, dth = _phi(p, False, sig_tr, temp, xi, lam_r, xr_r, amp_r)
+        as_r = _scaled_amp(p, False, xr_r, amp_r)
+        f_rev, fs, ft, fx, dth = _phi_scaled(p, False, sig_tr, temp, xi, lam_r, as_r)
         d_rev = fs * (-dth / s_x) + fx if strain_driven else fx
 
     if f_fwd <= tol and f_rev <= tol:
@@ -479,19 +513,18 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
 
     forward = f_fwd > tol
     if f_fwd > tol and f_rev > tol:
-        forward = _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, xr_f, amp_f, xr_r, amp_r,
-                                     temp)
+        forward = _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, as_f, as_r, temp)
 
     if forward:
-        lam, xi_r, amp, f0, dfdx0 = lam_f, xr_f, amp_f, f_fwd, d_fwd
+        lam, xi_r, amp, amp_s, f0, dfdx0 = lam_f, xr_f, amp_f, as_f, f_fwd, d_fwd
     else:
-        lam, xi_r, amp, f0, dfdx0 = lam_r, xr_r, amp_r, f_rev, d_rev
+        lam, xi_r, amp, amp_s, f0, dfdx0 = lam_r, xr_r, amp_r, as_r, f_rev, d_rev
     if allowed == TRIAL:
         # what a step on that branch uses: Λ and the branch's history (ξ_r, amplitude)
         out[S_LAM], out[S_XI_R], out[S_AMP] = lam, xi_r, amp
         return FORWARD if forward else REVERSE
     status, xi_new, sig, f, fs, ft, fx, dth, saturated = _solve_branch(
-        p, forward, strain_driven, x_in, temp, s, lam, xi_r, amp, f0, dfdx0
+        p, forward, strain_driven, x_in, temp, s, lam, amp_s, f0, dfdx0
     )
     if status < 0:
         return status

@@ -336,13 +336,14 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, xi_
     t_scale = vol * cv
     phi_tol = p[K.P_TOL] * p[K.P_PHI_SCALE]
     xi = xi_n
+    amp_s = K._scaled_amp(p, forward, xi_r, amp)
     for _ in range(25):
         out[W_NEWTON] += 1.0
         eps, deps, sig_eq, dsig_eq = kinematics(q, delta, xp, vp, ap, dt)
         s_x = s_a + xi * ds
         dtt = temp - t0
         sig = (eps - (a_a + xi * da) * dtt - et_n - lam * (xi - xi_n)) / s_x
-        f3, fs, ft, fx, dth = K._phi(p, forward, sig, temp, xi, lam, xi_r, amp)
+        f3, fs, ft, fx, dth = K._phi_scaled(p, forward, sig, temp, xi, lam, amp_s)
         f1, r, r_xi, r_t, r_eps, power, dp_dr, h, dh = _heat_balance(
             q, v, mode, h_forced, h_scale, temp, xi, eps, t_n, xi_n, cv, dt)
         f2 = sig - sig_eq
