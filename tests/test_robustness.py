@@ -425,15 +425,14 @@ def test_reproduce_robustness_quick(tmp_path):
     assert len(table) == 2 * 2 * (9 + 2 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
     steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
     # PF-h with W01's calibrated preset on its own calibration run follows the truth so
-    # closely that round-off moves its error: the same commit gave 0.162 % on one machine
-    # and 0.249 % on another (libm's, the fitted preset's last digits); seeds 1-8 here 0.19
-    # to 0.29 %. Its band is that spread's, still failing a doubled error.
-    loose = {("W01/PH-L-natural", "pf-h (calibrated)")}
-    assert_rms_within_bands(steady[[(r.case, r.estimator) not in loose
-                                    for r in steady.itertuples()]],
-                            {k: v for k, v in ROBUSTNESS_QUICK_RMS_PCT.items() if k not in loose})
-    assert_rms_within_bands(steady[[(r.case, r.estimator) in loose for r in steady.itertuples()]],
-                            {k: ROBUSTNESS_QUICK_RMS_PCT[k] for k in loose}, rel=0.3)
+    # closely that round-off moves its error: the same commit gave 0.162 % on the machine of
+    # 2026-12-20 and 0.249 % on that of 2026-12-21; seeds 1-8 there 0.19-0.29 % (D47). Its
+    # band is that spread's, still failing a doubled error.
+    loose = ("W01/PH-L-natural", "pf-h (calibrated)")
+    is_loose = (steady.case == loose[0]) & (steady.estimator == loose[1])
+    assert_rms_within_bands(steady[~is_loose],
+                            {k: v for k, v in ROBUSTNESS_QUICK_RMS_PCT.items() if k != loose})
+    assert_rms_within_bands(steady[is_loose], {loose: ROBUSTNESS_QUICK_RMS_PCT[loose]}, rel=0.3)
     coverage = pd.read_csv(tmp_path / "coverage_all.csv")
     assert set(coverage.estimator) == set(table.estimator)  # every one gives a band here
     assert coverage.coverage_pct.between(0.0, 100.0).all() and len(coverage) == len(table)

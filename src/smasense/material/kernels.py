@@ -171,7 +171,7 @@ def _yield_scale(ykind, gamma, xi_r, forward):
 
 @njit(cache=True, inline="always")
 def _yield_ratio(ykind, gamma, xi, xi_r, forward):
-    """(R(ξ), dR/dξ)."""
+    """(R(ξ), dR/dξ) (the tests check the forms of Y_f on it)."""
     scale = _yield_scale(ykind, gamma, xi_r, forward)
     lv, dl = _yield_shape(ykind, gamma, xi, forward)
     return lv * scale, dl * scale
