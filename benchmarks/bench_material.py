@@ -70,8 +70,10 @@ def kernels_at(rev: str):
     try:
         text = subprocess.run(["git", "show", f"{rev}:src/smasense/material/kernels.py"],
                               cwd=root, capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError) as exc:
-        sys.exit(f"bench_material: --against {rev}: no such revision of the kernels ({exc})")
+    except (OSError, subprocess.CalledProcessError):
+        print(f"bench_material: --against {rev}: git has no src/smasense/material/kernels.py "
+              f"at that revision", file=sys.stderr)
+        sys.exit(2)
     path = Path(tempfile.mkdtemp(prefix="smasense-kernels-")) / "kernels_against.py"
     path.write_text(text)
     spec = importlib.util.spec_from_file_location("kernels_against", path)
@@ -114,7 +116,7 @@ def main() -> None:
                     "REV, alternately with this tree's, and print the ratio")
     args = ap.parse_args()
     if args.steps < 1000 or args.repeat < 1:
-        sys.exit("bench_material: --steps must be >= 1000 and --repeat >= 1")
+        ap.error("--steps must be >= 1000 and --repeat >= 1")
     other = kernels_at(args.against) if args.against else None
 
     pe = Material.from_preset("branco-table2.1", "modified", "cosine", "exponential")
