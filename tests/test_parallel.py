@@ -20,12 +20,13 @@ def short_forced_run():
     return RunData(run.frame.iloc[:900].reset_index(drop=True), run.meta)
 
 
-@pytest.mark.parametrize("name", ["pf-h", "pf-h-wire"])
-def test_estimates_do_not_depend_on_the_thread_count(short_forced_run, name):
+@pytest.mark.parametrize(("name", "options"), [("pf-h", {}), ("pf-h-wire", {}),
+                                               ("pf-h", {"move_steps": 1})])  # (D48)
+def test_estimates_do_not_depend_on_the_thread_count(short_forced_run, name, options):
     model = FilterModel.from_rig(short_forced_run.rig)
     frames = []
     for threads in (1, 2):
-        est = make_estimator(name, model, particles=200, seed=4, threads=threads)
+        est = make_estimator(name, model, particles=200, seed=4, threads=threads, **options)
         frames.append(est.run(short_forced_run).frame)
         assert est.describe()["threads"] == min(threads, numba.config.NUMBA_NUM_THREADS)
     for col in ("delta_m", "delta_m_std", "temperature_K", "stress_Pa", "h_W_m2K", "ess"):

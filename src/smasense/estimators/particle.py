@@ -484,7 +484,8 @@ class ParticleFilter(Estimator):
                  p0_natural: float = 0.0, q_natural: float = 0.0,
                  p0_shift_K: float = 0.0, q_shift_K: float = 0.0, p_delta_cv: float = 0.0,
                  p0_model_noise: float = 0.0, q_model_noise: float = 0.0,
-                 q_stress_transforming: float | None = None, threads: int | None = None):
+                 q_stress_transforming: float | None = None, threads: int | None = None,
+                 move_steps: int = 0, move_correlation: float = 0.9):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
         cores = numba_config.NUMBA_NUM_THREADS
@@ -543,6 +544,17 @@ class ParticleFilter(Estimator):
         self._prior = self.cooling_prior.packed(model.dt)
         self.injection_rate = (0.02 if estimate_h else 0.0) if injection_rate is None else float(
             injection_rate)
+        # the MCMC move after resampling (D48): move_steps Metropolis-Hastings steps per
+        # resampling on the sample's process-noise draws, proposed by a pCN walk of
+        # correlation move_correlation (it keeps their N(0, I) prior: the acceptance is the
+        # likelihood ratio alone); 0 steps: the bootstrap filter of the study
+        if not (float(move_steps) == int(move_steps) and 0 <= int(move_steps) <= 100):
+            raise InputError("move_steps", None, f"must be a whole number in 0..100, got "
+                             f"{move_steps}")
+        if not 0.0 <= move_correlation < 1.0:
+            raise InputError("move_correlation", None,
+                             f"must lie in [0, 1), got {move_correlation}")
+        self.move_steps, self.move_correlation = int(move_steps), float(move_correlation)
         super().__init__(model, calibrate, model_noise_ohm)
 
     def reset(self) -> None:
@@ -598,6 +610,14 @@ class ParticleFilter(Estimator):
         self._sample[SM_FLOOR2] = self.model_noise_ohm**2
         self._loglik = np.empty(n)
         self._w = np.empty(n)
+        if self.move_steps > 0:  # the ancestors a move restarts from, and its proposals
+            self._anc_states = np.empty_like(self.states)
+            self._anc_pars = np.empty_like(self.pars)
+            self._prop_states = np.empty_like(self.states)
+            self._prop_pars = np.empty_like(self.pars)
+            self._prop_loglik = np.empty(n)
+        self.moves_proposed = 0
+        self.moves_accepted = 0
         # the columns the estimate reports: δ (θ), T, σ and, for PF-h, h
         self._moment_cols = np.array([W.W_X, K.S_T, K.S_SIG] + ([W.W_H] if self.estimates_h
                                                                else []), dtype=np.int64)
@@ -709,16 +729,8 @@ class ParticleFilter(Estimator):
         self.rng.random(out=self._uniforms)
         sample = self._sample
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
-        if self.threads > 1 and n >= 2 * BLOCK:
-            set_num_threads(self.threads)
-            failed = propagate_particles_parallel(
-                self._p, self._q, self.states, self.pars, self._prior, sample, self._noise,
-                self._uniforms, self.q_std, self._out_states, self._out_pars, self._loglik)
-        else:
-            failed = propagate_particles(self._p, self._q, self.states, self.pars, self._prior,
-                                         sample, self._noise, self._uniforms, self.q_std,
-                                         self._out_states, self._out_pars, self._loglik,
-                                         self._scratch)
+        failed = self._propagate(self.states, self.pars, self._noise, self._uniforms,
+                                 self._out_states, self._out_pars, self._loglik)
         self.failed_particle_steps += int(failed)
         self.states, self._out_states = self._out_states, self.states
         self.pars, self._out_pars = self._out_pars, self.pars
@@ -729,6 +741,9 @@ class ParticleFilter(Estimator):
         resampled = False
         if ess < self.ess_threshold * n:
             idx = self._resample(w, self.rng)
+            if self.move_steps > 0:  # the resampled particles' ancestors, before they go
+                gather_particles(idx, self._out_states, self._out_pars, self._anc_states,
+                                 self._anc_pars)
             # gather into the spare buffers: no new (N, state) array per resampling
             gather_particles(idx, self.states, self.pars, self._out_states, self._out_pars)
             self.states, self._out_states = self._out_states, self.states
@@ -737,6 +752,8 @@ class ParticleFilter(Estimator):
             w[:] = 1.0 / n
             resampled = True
             self.resamplings += 1
+            if self.move_steps > 0:
+                self._move(idx)
         # a sample no particle can explain has probability 0 under the model: it is
         # recorded at a finite floor and flagged ``recovered`` (files hold no -inf, D20)
         est = self._estimate(inc if math.isfinite(inc) else LOGLIK_FLOOR, ess, resampled,
@@ -744,6 +761,47 @@ class ParticleFilter(Estimator):
         if self._companion is not None:
             self._inject(w)
         return est
+
+    def _propagate(self, states, pars, noise, uniforms, out_states, out_pars, loglik) -> int:
+        """One model step of every particle on the filter's cores (the same result for any
+        count); returns the number of failed particle steps."""
+        if self.threads > 1 and states.shape[0] >= 2 * BLOCK:
+            set_num_threads(self.threads)
+            return propagate_particles_parallel(self._p, self._q, states, pars, self._prior,
+                                                self._sample, noise, uniforms, self.q_std,
+                                                out_states, out_pars, loglik)
+        return propagate_particles(self._p, self._q, states, pars, self._prior, self._sample,
+                                   noise, uniforms, self.q_std, out_states, out_pars, loglik,
+                                   self._scratch)
+
+    def _move(self, idx: np.ndarray) -> None:
+        """Resample-move (Gilks & Berzuini 2001; D48): after resampling, particle i is a
+        copy of a_i = idx[i], stepped from its ancestor by the draws w of a_i. Its target
+        given the ancestor is N(w; 0, I) p(y | step(ancestor, w)). Each MH step proposes
+        w' = ρ w + sqrt(1 - ρ²) ε, which leaves N(0, I) invariant, and accepts with the
+        likelihood ratio; the fan's switch and start draws stay (its prior/proposal weight
+        then cancels). Copies of one particle move apart, each to a step the sample
+        supports: the diversity resampling took is given back without a new weight."""
+        rho = self.move_correlation
+        kick = math.sqrt(1.0 - rho * rho)
+        noise = self._noise[idx]
+        uniforms = self._uniforms[idx]
+        loglik = self._loglik[idx]
+        n = idx.size
+        for _ in range(self.move_steps):
+            proposal = rho * noise + kick * self.rng.standard_normal(noise.shape)
+            self._propagate(self._anc_states, self._anc_pars, proposal, uniforms,
+                            self._prop_states, self._prop_pars, self._prop_loglik)
+            log_u = np.log(self.rng.random(n))
+            with np.errstate(invalid="ignore"):  # (-inf - -inf: both failed, stay)
+                accept = log_u < self._prop_loglik - loglik
+            accept &= np.isfinite(self._prop_loglik)
+            self.states[accept] = self._prop_states[accept]
+            self.pars[accept] = self._prop_pars[accept]
+            noise[accept] = proposal[accept]
+            loglik[accept] = self._prop_loglik[accept]
+            self.moves_proposed += n
+            self.moves_accepted += int(accept.sum())
 
     def describe(self) -> dict:
         self._ensure_ready()  # (the particles' statistics exist once they are drawn)
@@ -754,6 +812,9 @@ class ParticleFilter(Estimator):
                    recoveries=self.recoveries, resamplings=self.resamplings,
                    failed_particle_steps=self.failed_particle_steps,
                    injection_rate=self.injection_rate, injections=self.injections,
+                   move_steps=self.move_steps, move_correlation=self.move_correlation,
+                   move_acceptance=(self.moves_accepted / self.moves_proposed
+                                    if self.moves_proposed else math.nan),
                    companion_failures=self.companion_failures,
                    companion_failure=self.companion_failure,
                    process_noise_temperature_K=float(self.q_std[0]),
