@@ -524,3 +524,44 @@ def test_a_refused_fit_is_reported_and_the_other_fits_go_on(monkeypatch, tmp_pat
     assert key not in presets and len(presets) == 2 * len(R.VARIANTS) - 1
     assert not [j for j in R.jobs(True, presets=presets) if j.preset and
                 Path(j.preset).name == "stroke-calibrated_2.toml"]
+
+
+def _nominal_map_error_tool():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "nominal_map_error", Path(__file__).parents[1] / "tools" / "nominal_map_error.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    return tool
+
+
+@pytest.mark.parametrize(("name", "tolerance_pct"), [("PC-L-II-high", 1e-8),
+                                                     ("PC-NL-V-high", 0.05)])
+def test_the_nominal_reading_of_the_truths_state_is_the_nominal_wires_coordinate(
+        name, tolerance_pct):
+    """tools/nominal_map_error.py: on a wire that is the nominal preset, the nominal map of the
+    truth's ξ and T gives the truth's coordinate (the manipulator within its Newmark
+    history's round-off); a wire with H at +10 %, which the map does not carry, strokes
+    further than the map of its own ξ and T says (docs/robustness.md)."""
+    from smasense.systems import system_spec
+
+    tool = _nominal_map_error_tool()
+    run = run_scenario(case_scenario(name))
+    model = FilterModel.from_rig(run.rig)
+    coord = system_spec(run.system).coordinate
+    f = run.frame
+    ref = f[coord.truth_column].to_numpy(float)
+    x = tool.nominal_coordinate(model, f["true_xi"].to_numpy(float),
+                                f["true_temperature_K"].to_numpy(float))
+    assert 100 * np.sqrt(np.mean((x - ref) ** 2)) / coord.span_of(ref) < tolerance_pct
+    if run.system == "v-wire":
+        hot = run_scenario(replace(case_scenario(name), truth_overrides=(("H", 1.1),)))
+        g = hot.frame
+        ref = g[coord.truth_column].to_numpy(float)
+        x = tool.nominal_coordinate(model, g["true_xi"].to_numpy(float),
+                                    g["true_temperature_K"].to_numpy(float))
+        full = np.argmax(np.abs(ref - ref[0]))
+        # the wire's stroke is 8.6 % longer than its model's, which has 10 % less
+        # transformation strain (the spring takes the rest)
+        assert 0.06 < (ref[full] - x[full]) / (ref[full] - ref[0]) < 0.11  # 0.086
