@@ -565,3 +565,25 @@ def test_the_nominal_reading_of_the_truths_state_is_the_nominal_wires_coordinate
         # the wire's stroke is 8.6 % longer than its model's, which has 10 % less
         # transformation strain (the spring takes the rest)
         assert 0.06 < (ref[full] - x[full]) / (ref[full] - ref[0]) < 0.11  # 0.086
+
+
+def test_reading_xi_from_r_is_as_good_as_the_resistivity_ratio():
+    """tools/nominal_map_error.py's reading of ξ from R at the truth's T, through the
+    resistivities calibrated at rest: within 1 % of δ_max on a truth that is the model
+    (0.84 %: the scale at rest is read from noisy R), and off by several percent once the
+    austenite's resistivity alone is 1 % higher (8.7 %), which the scale at rest cannot see."""
+    from smasense.estimators.base import Estimator, rest_samples
+
+    tool = _nominal_map_error_tool()
+    errors = []
+    for overrides in ((), (("rho_A0_ohm_m", 1.01),)):
+        run = run_scenario(replace(case_scenario("PC-L-II-high"), truth_overrides=overrides))
+        f = run.frame
+        n = rest_samples(f.time_s.to_numpy(float), f.v_total_V.to_numpy(float),
+                         Estimator.calibration_max_s)
+        model = FilterModel.from_rig(run.rig).calibrated(f.r_sma_ohm.to_numpy(float)[:n])
+        ref = f["true_delta_m"].to_numpy(float)
+        x = tool.nominal_coordinate(model, None, f["true_temperature_K"].to_numpy(float),
+                                    f["true_r_sma_ohm"].to_numpy(float))
+        errors.append(100 * np.sqrt(np.mean((x - ref) ** 2)) / np.max(np.abs(ref)))
+    assert errors[0] < 1.2 and 6.0 < errors[1] < 12.0
