@@ -10,33 +10,49 @@ cases --system S``: its PH, PC and NP cases, the study's wire); with it, wires W
 of the system's population at that seed on the robustness grid's cases (``smasense
 reproduce robustness`` judges seed 0: choose settings on another). A ``--variant`` is
 ``[LABEL=]ESTIMATOR[:key=value,...]``, the options those of ``make_estimator`` (numbers
-only). Every estimate has seed 1 and one thread, as the grids'. Printed: per variant the
-RMS error in % of δ_max (θ_span), mean, median and worst, and the ±2σ coverage, mean (worst
-run); ``--per-run`` also every run's.
+only; PF-h's cooling prior as ``cooling.<field>``, e.g.
+``cooling.proposal_on_rate_per_s=0.2``). Every estimate has seed 1 and one thread, as the
+grids'. Printed: per variant the RMS error in % of δ_max (θ_span), mean, median and
+worst, and the ±2σ coverage, mean (worst run); ``--per-run`` also every run's.
 """
 
 from __future__ import annotations
 
 import argparse
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import fields
 
 import numpy as np
 
 from smasense.estimators import FilterModel, errors_against_truth, make_estimator
+from smasense.estimators.particle import CoolingPrior
 from smasense.experiments import case_scenario, run_scenario
 from smasense.experiments.cases import case_names
 from smasense.reproduce.robustness import CASES, wire_name
+
+# PF-h's cooling prior takes its scalar fields as ``cooling.<field>=value`` (the bounds stay)
+COOLING_FIELDS = {f.name for f in fields(CoolingPrior) if f.type in ("float", float)}
 
 
 def parse_variant(text: str) -> tuple[str, str, dict]:
     head, _, opts = text.partition(":")
     label, _, name = head.rpartition("=")
-    options = {}
+    options, cooling = {}, {}
     for item in filter(None, opts.split(",")):
         key, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"--variant {text!r}: option {item!r} is not key=value")
-        options[key.strip()] = float(value)
+        key = key.strip()
+        if key.startswith("cooling."):  # a field of PF-h's CoolingPrior
+            field = key.removeprefix("cooling.")
+            if field not in COOLING_FIELDS:
+                raise ValueError(f"--variant {text!r}: {key!r} is no CoolingPrior field; "
+                                 f"valid: {', '.join(sorted(COOLING_FIELDS))}")
+            cooling[field] = float(value)
+        else:
+            options[key] = float(value)
+    if cooling:
+        options["cooling_prior"] = CoolingPrior(**cooling)
     return label or text, name.strip(), options
 
 
