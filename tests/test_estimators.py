@@ -396,10 +396,15 @@ def test_the_documented_defaults_are_the_codes():
                     **{k: v for k, v in defaults(UKF.__init__).items() if k != "estimate_h"}}
     assert particle == defaults(ParticleFilter.__init__)
     assert prior == {f.name: f.default for f in dataclasses.fields(CoolingPrior)}
+    from smasense.estimators import estimator_spec
+
+    assert wire.pop("particles") == estimator_spec("pf-h-wire").particles  # (D49)
     assert wire == {**WIRE_PRIOR, **MODEL_NOISE_LEARNING}
-    assert defaults(registry_make) == {"particles": particle["n_particles"],
+    assert defaults(registry_make) == {"particles": None,  # the estimator's own
                                        "resampling": particle["resampling"],
                                        "seed": particle["seed"]}
+    assert estimator_spec("pf").particles == estimator_spec("pf-h").particles == \
+        particle["n_particles"]
 
 
 def test_the_filters_natural_convection_is_eq_3_11(natural_run):
@@ -487,6 +492,23 @@ def test_estimate_cli_json(tmp_path, natural_run, capsys):
                  "--out", str(tmp_path / "x.csv")])
     assert code == 2 and "unknown scheme" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+
+
+@pytest.mark.parametrize(("name", "given", "expected"), [("pf-h-wire", None, 4000),
+                                                        ("pf-h", None, 1000),
+                                                        ("pf-h-wire", "30", 30)])
+def test_estimate_without_particles_takes_the_estimators_own_count(tmp_path, natural_run,
+                                                                 capsys, name, given, expected):
+    """D49: `estimate` without --particles gives each particle filter its own count (the
+    registry's), recorded in the estimate file; --particles still overrides it."""
+    from smasense.experiments import RunData
+
+    short = RunData(natural_run.frame.iloc[:30].reset_index(drop=True), natural_run.meta)
+    run = write_run(short, tmp_path / "run.parquet")
+    out = tmp_path / "est.parquet"
+    args = ["estimate", str(run), "--estimator", name, "--out", str(out)]
+    assert main(args + (["--particles", given] if given else [])) == 0, capsys.readouterr().err
+    assert read_table(out, "estimate file").meta["estimator"]["particles"] == expected
 
 
 def test_rest_samples_stop_before_the_supply_moves():

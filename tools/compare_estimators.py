@@ -6,9 +6,10 @@
         --variant "study=pf:q_temperature=0.01,q_stress_transforming=1e5" --variant pf
 
 Without ``--population-seed`` the runs are every case of the system's matrix (``smasense
-cases --system S``: its PH, PC and NP cases, the study's wire); with it, wires W01-W<wires>
-of the system's population at that seed on the robustness grid's cases (``smasense
-reproduce robustness`` judges seed 0: choose settings on another). A ``--variant`` is
+cases --system S``: its PH, PC and NP cases, the study's wire), or those of ``--cases``;
+with it, wires W01-W<wires> of the system's population at that seed on the robustness
+grid's cases (``smasense reproduce robustness`` judges seed 0: choose settings on
+another). A ``--variant`` is
 ``[LABEL=]ESTIMATOR[:key=value,...]``, the options those of ``make_estimator`` (numbers
 only; PF-h's cooling prior as ``cooling.<field>``, e.g.
 ``cooling.proposal_on_rate_per_s=0.2``). Every estimate has seed 1 and one thread, as the
@@ -79,13 +80,24 @@ def main() -> None:
     ap.add_argument("--particles", type=int, default=1000)
     ap.add_argument("--per-run", action="store_true")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--cases", default=None,
+                    help="comma-separated cases of the matrix (without --population-seed)")
     args = ap.parse_args()
     try:
         variants = [parse_variant(v) for v in args.variant]
     except ValueError as exc:
         ap.error(str(exc))
+    if args.cases is not None and args.population_seed is not None:
+        ap.error("--cases: only without --population-seed")
     if args.population_seed is None:
         names = case_names(args.system)
+        if args.cases is not None:
+            chosen = [c.strip() for c in args.cases.split(",") if c.strip()]
+            unknown = [c for c in chosen if c not in names]
+            if unknown or not chosen:
+                ap.error(f"--cases: not cases of the {args.system} matrix: "
+                         f"{', '.join(unknown) or '(none given)'}")
+            names = chosen
         what = f"{args.system}: the {len(names)} cases of its matrix"
     else:
         if not 1 <= args.wires <= 99:

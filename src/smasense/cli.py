@@ -479,9 +479,10 @@ def plot(run_file, out, estimates) -> None:
 @click.option("--estimator", "name", required=True,
               help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | "
                    "pf-h-wire | lstm | brinson-ekf | poly-map | open-loop.")
-@click.option("--particles", type=int, default=1000, show_default=True,
-              help="Particles of pf, pf-h and pf-h-wire (the study used 20, too few for "
-                   "forced cooling; 1000 run at about 40x real time on one core).")
+@click.option("--particles", type=int, default=None,
+              help="Particles of pf, pf-h and pf-h-wire; default: 1000 for pf and pf-h, "
+                   "4000 for pf-h-wire (D49), each in real time on one core. The study used "
+                   "20, too few for forced cooling.")
 @click.option("--resampling", default="systematic", show_default=True,
               help="multinomial | systematic | stratified | residual")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -533,9 +534,9 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
         from .parameters import load_preset
 
         preset = load_preset(preset_name)
-    check_particles(particles)
     get_resampler(resampling)
     spec = estimator_spec(name)
+    check_particles(spec.particles if particles is None else particles)
     if spec.model_file and model_file is None:
         raise InputError("--model", None, f"--estimator {name} needs --model MODEL "
                          f"({spec.model_hint})")
@@ -583,7 +584,7 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
 def _estimate_live(run_file, name, particles, resampling, seed, model_file, preset_name,
                    threads, out, as_json, follow, rig_file, listen) -> None:
     """``estimate - --follow --rig RIG.toml``: the live loop (estimators.live)."""
-    from .estimators import FilterModel, make_estimator
+    from .estimators import FilterModel, estimator_spec, make_estimator
     from .estimators.live import LiveSession, stream
     from .estimators.resampling import get_resampler
     from .experiments.runfile import load_rig
@@ -601,7 +602,7 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
         raise InputError("--rig", None, "missing: --follow needs the rig file (its [rig] "
                          "table: system, preset, sample_rate_Hz, ...)")
     _at_least(("--particles", particles, 2), ("--seed", seed, 0), ("--threads", threads, 1))
-    check_particles(particles)
+    check_particles(estimator_spec(name).particles if particles is None else particles)
     get_resampler(resampling)
     address = None
     if listen is not None:

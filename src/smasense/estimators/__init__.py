@@ -106,9 +106,11 @@ for _spec in (
                   "tab:purple"),
     EstimatorSpec("pf-h", _particle(True), "particle filter with the heat-transfer factor "
                   "(Eq. 4.20)", "PF-h", "tab:red", samples=True),
+    # six unknowns per particle: 4000 particles, where 1000 fall into wrong modes (D49)
     EstimatorSpec("pf-h-wire", _particle_wire, "PF-h that also estimates what a real wire "
                   "changes: its resistivity ratio, the rig's still-air h and the shift of its "
-                  "transformation temperatures (D28)", "PF-h-wire", "darkred", samples=True),
+                  "transformation temperatures (D28)", "PF-h-wire", "darkred", samples=True,
+                  particles=4000),
     EstimatorSpec("open-loop", _open_loop, "the filters' model driven by the measured "
                   "voltage alone, R read only at rest: what the measurement buys (D46)",
                   "open loop", "black"),

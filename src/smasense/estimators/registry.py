@@ -24,7 +24,9 @@ class EstimatorSpec:
     estimator for a :class:`~smasense.estimators.model.FilterModel`. Every estimator takes
     ``particles``, ``resampling`` and ``seed`` (those that do not sample ignore them);
     ``model_file`` marks one that needs a trained model (``--model``): a file, or the
-    model itself as ``trained=``; ``model_hint`` names the command that makes one."""
+    model itself as ``trained=``; ``model_hint`` names the command that makes one.
+    ``particles``: the count a sampling estimator takes when none is given, one that meets
+    its documented accuracy in real time on one core (D49)."""
 
     name: str
     build: Callable
@@ -34,6 +36,7 @@ class EstimatorSpec:
     model_file: bool = False
     model_hint: str = ""
     samples: bool = False  # whether particles, resampling and seed matter
+    particles: int = 1000
 
     def __post_init__(self):
         if not self.label:
@@ -67,11 +70,15 @@ def estimator_spec(name: str) -> EstimatorSpec:
                          f"{', '.join(_ESTIMATORS)}") from None
 
 
-def make_estimator(name: str, model, particles: int = 1000, resampling: str = "systematic",
-                   seed: int = 0, **options):
-    """An estimator by name (the CLI's ``--estimator``) for a filter model. ``threads``: the
-    cores a particle filter propagates on (default all; the others run on one)."""
+def make_estimator(name: str, model, particles: int | None = None,
+                   resampling: str = "systematic", seed: int = 0, **options):
+    """An estimator by name (the CLI's ``--estimator``) for a filter model. ``particles``:
+    None for the estimator's own count (its spec's: 1000; ``pf-h-wire`` 4000, D49).
+    ``threads``: the cores a particle filter propagates on (default all; the others run on
+    one)."""
     spec = estimator_spec(name)
+    if particles is None:
+        particles = spec.particles
     threads = options.pop("threads", None)
     if threads is not None and spec.samples:  # the particle filters' cores (others: one)
         options["threads"] = threads
