@@ -7,7 +7,9 @@ Table 2.1 material (modified model, cosine hardening, exponential Y_f), repeated
 the requested number of steps; a stress-controlled thermal cycle on the Table 4.3 wire
 (smooth hardening) is timed the same way. The compiled driver updates one material point
 per step (no storage of the path). Reported: best of ``--repeat`` runs, in updates/s, and
-the share of steps that transformed.
+the share of steps that transformed. Each path is also timed driven the other way: the
+stress (strain) history the strain-driven (stress-driven) run went through, as the input of
+a stress-driven (strain-driven) run, so that the two kinds of update compare on one path.
 
 ``--against REV``: the material kernels of git revision REV (``git show
 REV:src/smasense/material/kernels.py``, compiled into a temporary directory) timed in the
@@ -102,6 +104,23 @@ def transforming_share(m, s0, drive, temps, strain_driven) -> float:
     return float(np.mean(branch[1:] > 0))
 
 
+def the_other_way(m: Material, s0, drive, temps, strain_driven: bool, repeat: int):
+    """Updates/s on the same path driven by the other variable (the history the run went
+    through), and the largest difference in ξ from the original run."""
+    states, branch, _, n = K.run_path(m.p, s0, drive, temps, strain_driven)
+    assert n == drive.size + 1
+    other = np.ascontiguousarray(states[1:, K.S_SIG] if strain_driven else states[1:, K.S_EPS])
+    rate = time_it(m, s0, other, temps, not strain_driven, repeat)
+    again = K.run_path(m.p, s0, other, temps, not strain_driven)[0]
+    return rate, float(np.max(np.abs(again[:, K.S_XI] - states[:, K.S_XI])))
+
+
+def report_other_way(result: tuple[float, float], strain_driven: bool) -> None:
+    rate, dxi = result
+    kind = "stress" if strain_driven else "strain"
+    print(f"  the same path {kind}-driven: {rate / 1e6:.2f} M updates/s (ξ within {dxi:.1e})")
+
+
 def report(rates: tuple[float, float], rev: str) -> None:
     here, there = rates
     print(f"  alternately: this tree {here / 1e6:.2f}, {rev} {there / 1e6:.2f} M updates/s "
@@ -126,6 +145,7 @@ def main() -> None:
     share = transforming_share(pe, s0, drive, temps, True)
     print(f"strain-driven pseudoelastic cycles (Table 2.1, cosine, exponential Y_f): "
           f"{rate / 1e6:.2f} M updates/s over {args.steps} steps ({share:.0%} transforming)")
+    report_other_way(the_other_way(pe, s0, drive, temps, True, args.repeat), True)
     if other is not None:
         report(compare(pe, s0, drive, temps, True, args.repeat, other), args.against)
 
@@ -136,6 +156,7 @@ def main() -> None:
     share = transforming_share(wire, s0, drive, temps, False)
     print(f"stress-driven thermal cycles at 150 MPa (Table 4.3, smooth, exponential Y_f): "
           f"{rate / 1e6:.2f} M updates/s over {args.steps} steps ({share:.0%} transforming)")
+    report_other_way(the_other_way(wire, s0, drive, temps, False, args.repeat), False)
     if other is not None:
         report(compare(wire, s0, drive, temps, False, args.repeat, other), args.against)
     # sanity: the compiled driver and the stored path agree

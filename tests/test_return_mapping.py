@@ -236,6 +236,49 @@ def test_the_trial_on_stress_driven_thermal_cycles(which):
     assert _check_trial_against_the_update(m, path, False) > 100
 
 
+def _check_trial_against_plain_phi(m, path, strain_driven):
+    """Each step's branch against φ of both branches at its trial, through the plain
+    functions the update's trial shares parts between (D50): elastic only if neither
+    exceeds the tolerance, a transforming branch only if its own does."""
+    tol = m.constants.tolerance * m.constants.H * 1e6
+    for k in range(len(path.branch) - 1):
+        s, nxt = path.states[k], path.states[k + 1]
+        xi, temp = s[K.S_XI], nxt[K.S_T]
+        if strain_driven:
+            c = m.p
+            s_x = c[K.P_S_A] + xi * c[K.P_DS]
+            alpha = c[K.P_ALPHA_A] + xi * c[K.P_DALPHA]
+            sig = (nxt[K.S_EPS] - alpha * (temp - c[K.P_T0]) - s[K.S_EPS_T]) / s_x
+        else:
+            sig = nxt[K.S_SIG]
+        f = {b: (K.phi_of_trial(m.p, s, sig, temp, b == K.FORWARD)
+                 if (xi < 1 - 1e-14 if b == K.FORWARD else xi > 1e-14) else -np.inf)
+             for b in (K.FORWARD, K.REVERSE)}
+        b = path.branch[k + 1]
+        if b == K.ELASTIC:
+            assert max(f.values()) <= tol, k
+        else:
+            assert f[b] > tol, k
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(points=turning, which=st.integers(0, len(VARIANTS) - 1), steps=st.integers(3, 40))
+def test_the_trial_decides_on_the_plain_transformation_functions(points, which, steps):
+    m = MATERIALS[which]
+    path = run_strain_path(m, [p[0] for p in points], [p[1] for p in points],
+                           steps_per_segment=steps)
+    _check_trial_against_plain_phi(m, path, True)
+
+
+@pytest.mark.parametrize("which", range(len(VARIANTS)))
+def test_the_trial_decides_on_the_plain_functions_on_stress_driven_cycles(which):
+    m = MATERIALS[which]
+    t = m.constants.transformation_temperatures(150e6)
+    temps = [t["M_f"] - 10, t["A_f"] + 10, 0.5 * (t["M_s"] + t["M_f"]), t["A_f"] + 10]
+    path = run_stress_path(m, [150e6], temps, steps_per_segment=120)
+    _check_trial_against_plain_phi(m, path, False)
+
+
 def test_a_replaced_material_packs_its_own_values():
     """The packed array is derived from the fields: a copy with another tolerance (as the
     Gaussian filters make of their model) packs the new tolerance, not the cached old one."""

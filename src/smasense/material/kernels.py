@@ -120,14 +120,24 @@ def _pow(x, n):
     return x**n
 
 
+@njit(cache=True, inline="always")
+def _cosine_shape(xi):
+    """π - acos(2ξ - 1), exact at the branch ends without a call of acos (D50)."""
+    u = 2.0 * xi - 1.0
+    if u <= -1.0:
+        return 0.0
+    if u >= 1.0:
+        return math.pi
+    return math.pi - math.acos(u)
+
+
 # hardening shape g(ξ) = ∂h_f/∂ξ - (a3 ± a4), Eqs (2.17), (4.6) and D12
 @njit(cache=True, inline="always")
 def hardening_slope(kind, c, na, nb, xi):
     if kind == HARD_POLYNOMIAL:
         return c * xi
     if kind == HARD_COSINE:
-        u = min(1.0, max(-1.0, 2.0 * xi - 1.0))
-        return c * (math.pi - math.acos(u))
+        return c * _cosine_shape(xi)
     return c * (_pow(xi, na) - _pow(1.0 - xi, nb))
 
 
@@ -140,6 +150,25 @@ def hardening_curvature(kind, c, na, nb, xi):
         q = xi * (1.0 - xi)
         return c / math.sqrt(max(q, 1e-300))
     return c * (na * _pow(xi, na - 1.0) + nb * _pow(1.0 - xi, nb - 1.0))
+
+
+@njit(cache=True, inline="always")
+def _cosine_parts(kind, xi):
+    """The cosine form's π - acos(2ξ - 1) and sqrt(ξ(1 - ξ)) at ξ, shared by both branches
+    (their coefficients alone differ; D50); (0, 1) for the other forms."""
+    if kind == HARD_COSINE:
+        return _cosine_shape(xi), math.sqrt(max(xi * (1.0 - xi), 1e-300))
+    return 0.0, 1.0
+
+
+@njit(cache=True, inline="always")
+def _hardening_given(p, base, kind, xi, shape, root):
+    """(g, g') of one branch at ξ, the cosine form's from :func:`_cosine_parts`."""
+    c = p[base + B_C]
+    if kind == HARD_COSINE:
+        return c * shape, c / root
+    return (hardening_slope(kind, c, p[base + B_NA], p[base + B_NB], xi),
+            hardening_curvature(kind, c, p[base + B_NA], p[base + B_NB], xi))
 
 
 # ---------------------------------------------------------------------------------------
@@ -190,12 +219,18 @@ def theta(p, base, sig, temp, xi, lam):
     Returns (Θ, ∂Θ/∂σ, ∂Θ/∂T). ``base`` is P_FWD or P_REV, ``lam`` the 1-D transformation
     direction Λ (H sgn σ forward, ε^t/ξ reverse).
     """
+    kind = int(p[P_HARD])
+    g = hardening_slope(kind, p[base + B_C], p[base + B_NA], p[base + B_NB], xi)
+    return _theta_g(p, base, sig, temp, lam, g)
+
+
+@njit(cache=True, inline="always")
+def _theta_g(p, base, sig, temp, lam, g):
+    """Θ of :func:`theta` with the hardening slope g(ξ) given."""
     dt = temp - p[P_T0]
     ds = p[P_DS]
     da = p[P_DALPHA]
     dcv = p[P_DCV]
-    kind = int(p[P_HARD])
-    g = hardening_slope(kind, p[base + B_C], p[base + B_NA], p[base + B_NB], xi)
     th = (
         sig * lam
         + 0.5 * sig * sig * ds
@@ -222,10 +257,19 @@ def _phi_scaled(p, forward, sig, temp, xi, lam, amp_s):
     Returns (φ, ∂φ/∂σ, ∂φ/∂T, ∂φ/∂ξ, ∂Θ/∂σ).
     """
     base = P_FWD if forward else P_REV
-    th, dth_dsig, dth_dt = theta(p, base, sig, temp, xi, lam)
     kind = int(p[P_HARD])
+    g = hardening_slope(kind, p[base + B_C], p[base + B_NA], p[base + B_NB], xi)
     gp = hardening_curvature(kind, p[base + B_C], p[base + B_NA], p[base + B_NB], xi)
     lv, dl = _yield_shape(int(p[P_YIELD]), p[P_GAMMA], xi, forward)
+    return _phi_given(p, forward, sig, temp, lam, amp_s, g, gp, lv, dl)
+
+
+@njit(cache=True, inline="always")
+def _phi_given(p, forward, sig, temp, lam, amp_s, g, gp, lv, dl):
+    """φ of :func:`_phi_scaled` with the ξ-dependent parts given: the hardening slope g
+    and curvature g', and L(ξ) and dL/dξ of Y_f (D50)."""
+    base = P_FWD if forward else P_REV
+    th, dth_dsig, dth_dt = _theta_g(p, base, sig, temp, lam, g)
     yf = p[base + B_K] + amp_s * lv
     if forward:
         return th - yf, dth_dsig, dth_dt, -gp - amp_s * dl, dth_dsig
@@ -248,8 +292,9 @@ def _lambda(p, forward, sig, xi, eps_t):
 
 
 @njit(cache=True, inline="always")
-def _new_branch_amp(p, forward, xi_start, s):
-    """Y_f amplitude of a branch that starts at ξ = xi_start (recomputed at each reversal).
+def _new_branch_amp(p, forward, xi_start, s, g_start):
+    """Y_f amplitude of a branch that starts at ξ = xi_start (recomputed at each reversal),
+    given the branch's hardening slope there, g_start = g(ξ_start).
 
     Modified model: the amplitudes Y2 ξ_r L_f(ξ_r) and Y3 (1-ξ_r) L_r(ξ_r) of Eqs (2.19),
     (2.21), (4.7), written for any hardening as g_f(0) - g_f(ξ_r) and g_r(ξ_r) - g_r(1)
@@ -266,15 +311,25 @@ def _new_branch_amp(p, forward, xi_start, s):
     kind = int(p[P_HARD])
     # g(0) - g(ξ_r) forward, g(ξ_r) - g(1) reverse: written once, not per branch (D39)
     b = P_FWD if forward else P_REV
-    c, na, nb = p[b + B_C], p[b + B_NA], p[b + B_NB]
-    x_a = 0.0 if forward else xi_start
-    x_b = xi_start if forward else 1.0
-    return hardening_slope(kind, c, na, nb, x_a) - hardening_slope(kind, c, na, nb, x_b)
+    g_end = hardening_slope(kind, p[b + B_C], p[b + B_NA], p[b + B_NB],
+                            0.0 if forward else 1.0)
+    return g_end - g_start if forward else g_start - g_end
 
 
 @njit(cache=True, inline="always")
 def _branch_history(p, forward, s):
-    """(ξ_r, amplitude) that a step on this branch would use, given the state s.
+    """(ξ_r, amplitude) that a step on this branch would use, given the state s: see
+    :func:`_branch_history_g`."""
+    base = P_FWD if forward else P_REV
+    g = hardening_slope(int(p[P_HARD]), p[base + B_C], p[base + B_NA], p[base + B_NB],
+                        s[S_XI])
+    return _branch_history_g(p, forward, s, g)
+
+
+@njit(cache=True, inline="always")
+def _branch_history_g(p, forward, s, g):
+    """(ξ_r, amplitude) that a step on this branch would use, given the state s and the
+    branch's hardening slope g at its ξ (the trial's, D50).
 
     A new branch of the modified model starts at a partial ξ_r with the phase-diagram
     amplitude, raised if needed so that the reversal state lies on or inside the new
@@ -287,12 +342,12 @@ def _branch_history(p, forward, s):
     if s[S_DIR] == direction:
         return s[S_XI_R], s[S_AMP]
     xi = s[S_XI]
-    amp = _new_branch_amp(p, forward, xi, s)
+    amp = _new_branch_amp(p, forward, xi, s, g)
     ykind = int(p[P_YIELD])
     if (ykind == YIELD_LINEAR or ykind == YIELD_EXPONENTIAL) and _XI_EDGE < xi < 1.0 - _XI_EDGE:
         lam = _lambda(p, forward, s[S_SIG], xi, s[S_EPS_T])
         base = P_FWD if forward else P_REV
-        th = theta(p, base, s[S_SIG], s[S_T], xi, lam)[0]  # one copy of Θ (D39)
+        th = _theta_g(p, base, s[S_SIG], s[S_T], lam, g)[0]  # one copy of Θ (D39)
         need = (th if forward else -th) - p[base + B_K]
         if need > amp:
             amp = need
@@ -491,15 +546,33 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     xr_f = xr_r = amp_f = amp_r = as_f = as_r = 0.0
     both = allowed == ANY or allowed == TRIAL
     # the two branches written out: in a loop the branch is no constant inside φ (D39)
+    # both branches at the one ξ of the state: their hardening, and each branch's L(ξ),
+    # which is also L(ξ_r) of a branch that starts here, computed once (D50)
+    kind = int(p[P_HARD])
+    shape, root = _cosine_parts(kind, xi)
+    ykind = int(p[P_YIELD])
+    gamma = p[P_GAMMA]
     if xi < 1.0 - _XI_EDGE and (both or allowed == FORWARD):
-        xr_f, amp_f = _branch_history(p, True, s)
-        as_f = _scaled_amp(p, True, xr_f, amp_f)
-        f_fwd, fs, ft, fx, dth = _phi_scaled(p, True, sig_tr, temp, xi, lam_f, as_f)
+        g_f, gp_f = _hardening_given(p, P_FWD, kind, xi, shape, root)
+        xr_f, amp_f = _branch_history_g(p, True, s, g_f)
+        lv, dl = _yield_shape(ykind, gamma, xi, True)
+        if xr_f == xi:
+            as_f = amp_f * (0.0 if 1.0 - xi <= _XI_EDGE else 1.0 / lv)
+        else:
+            as_f = _scaled_amp(p, True, xr_f, amp_f)
+        f_fwd, fs, ft, fx, dth = _phi_given(p, True, sig_tr, temp, lam_f, as_f, g_f, gp_f,
+                                            lv, dl)
         d_fwd = fs * (-dth / s_x) + fx if strain_driven else fx
     if xi > _XI_EDGE and (both or allowed == REVERSE):
-        xr_r, amp_r = _branch_history(p, False, s)
-        as_r = _scaled_amp(p, False, xr_r, amp_r)
-        f_rev, fs, ft, fx, dth = _phi_scaled(p, False, sig_tr, temp, xi, lam_r, as_r)
+        g_r, gp_r = _hardening_given(p, P_REV, kind, xi, shape, root)
+        xr_r, amp_r = _branch_history_g(p, False, s, g_r)
+        lv, dl = _yield_shape(ykind, gamma, xi, False)
+        if xr_r == xi:
+            as_r = amp_r * (0.0 if xi <= _XI_EDGE else 1.0 / lv)
+        else:
+            as_r = _scaled_amp(p, False, xr_r, amp_r)
+        f_rev, fs, ft, fx, dth = _phi_given(p, False, sig_tr, temp, lam_r, as_r, g_r, gp_r,
+                                            lv, dl)
         d_rev = fs * (-dth / s_x) + fx if strain_driven else fx
 
     if f_fwd <= tol and f_rev <= tol:
@@ -580,6 +653,16 @@ def phi_of_state(p, s, forward):
     lam = _lambda(p, forward, s[S_SIG], s[S_XI], s[S_EPS_T])
     xi_r, amp = _branch_history(p, forward, s)
     return _phi(p, forward, s[S_SIG], s[S_T], s[S_XI], lam, xi_r, amp)[0]
+
+
+@njit(cache=True)
+def phi_of_trial(p, s, sig, temp, forward):
+    """φ of one branch at a thermo-elastic trial (σ, T) from the state s, through the
+    plain functions the update's trial shares its parts between (for tests, D50)."""
+    xi = s[S_XI]
+    lam = _lambda(p, forward, sig, xi, s[S_EPS_T])
+    xi_r, amp = _branch_history(p, forward, s)
+    return _phi(p, forward, sig, temp, xi, lam, xi_r, amp)[0]
 
 
 @njit(cache=True)
