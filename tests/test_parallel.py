@@ -69,12 +69,19 @@ def test_the_kernels_cache_is_found_once_compiled(short_forced_run):
 
 
 def test_an_empty_numba_cache_dir_means_a_first_run(monkeypatch, tmp_path):
-    """With NUMBA_CACHE_DIR set numba caches there alone: an empty one is a first run,
-    whatever the package's own folder holds (the notice and the bar then show)."""
+    """With NUMBA_CACHE_DIR set numba caches there alone, in the folder of the kernels'
+    digest (D52): an empty one is a first run, whatever the package's own folder holds (the
+    notice and the bar then show), and so is a cache of other sources beside it."""
+    from smasense import kernel_cache
     from smasense.cli import _kernels_cached
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     assert not _kernels_cached()
-    (tmp_path / "systems_x").mkdir()
-    (tmp_path / "systems_x" / "coupled.system_step-391.py311.nbi").write_bytes(b"")
+    stale = tmp_path / "smasense-0123456789abcdef" / "systems_x"
+    stale.mkdir(parents=True)
+    (stale / "coupled.system_step-391.py311.nbi").write_bytes(b"")
+    assert not _kernels_cached()
+    here = tmp_path / f"smasense-{kernel_cache.digest()}" / "systems_x"
+    here.mkdir(parents=True)
+    (here / "coupled.system_step-391.py311.nbi").write_bytes(b"")
     assert _kernels_cached()

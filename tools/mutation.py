@@ -291,6 +291,9 @@ class Worker:
         env = dict(os.environ)
         env["PYTHONPATH"] = str(self.root / "src")
         env.pop("NUMBA_CACHE_DIR", None)
+        # numba's own cache beside each file, whose entries run_mutant drops and restores
+        # (not the folder named by the sources' digest, D51, which every mutant would change)
+        env["SMASENSE_NUMBA_CACHE"] = "numba"
         env["PYTHONDONTWRITEBYTECODE"] = "1"
         # an index past an array's end is a bug that compiled code does not check: with the
         # check, such a mutant raises IndexError instead of reading the memory beyond

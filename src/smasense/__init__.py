@@ -20,6 +20,11 @@ The package follows the chapters of the reference study (Mohan, IIT Guwahati):
 
 from importlib.metadata import PackageNotFoundError, version
 
+from smasense import kernel_cache
+
+# before any kernel is defined: numba's cache folder named by the kernels' sources (D52)
+kernel_cache.configure()
+
 try:
     __version__ = version("smasense")
 except PackageNotFoundError:  # running from a source tree without installation

@@ -122,15 +122,16 @@ COMPILING = {"demo", "simulate", "estimate", "material", "calibrate", "calibrate
 
 
 def _kernels_cached() -> bool:
-    """Whether numba's cache of the actuator kernels exists: in ``NUMBA_CACHE_DIR`` when it
-    is set (numba then caches there alone), else next to the package's sources."""
+    """Whether numba's cache of the actuator kernels exists, in the folder of the kernels'
+    present sources (D52)."""
     from importlib import resources
 
-    cache_dir = os.environ.get("NUMBA_CACHE_DIR")
-    if cache_dir:  # numba then caches there alone
-        return any(Path(cache_dir).rglob("coupled.*.nbi"))
-    folder = Path(str(resources.files("smasense.systems"))) / "__pycache__"
-    return any(folder.glob("coupled.*.nbi"))
+    from smasense import kernel_cache
+
+    if os.environ.get(kernel_cache.OPT_OUT) == "numba":  # numba's own locations
+        folder = Path(str(resources.files("smasense.systems"))) / "__pycache__"
+        return any(folder.glob("coupled.*.nbi"))
+    return any(kernel_cache.cache_folder().rglob("coupled.*.nbi"))
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
