@@ -196,7 +196,7 @@ def test_random_stress_temperature_paths(points, which, steps):
 
 def _check_trial_against_the_update(m, path, strain_driven):
     out, tan = np.empty(K.NS), np.empty(K.NT)
-    handed = [K.S_LAM, K.S_XI_R, K.S_AMP]
+    handed = [K.S_LAM, K.S_XI_R, K.S_AMP, K.S_AMP_S]
     kept = [i for i in range(K.NS) if i not in handed]
     transforming = 0
     for k in range(len(path.branch) - 1):

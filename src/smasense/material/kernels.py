@@ -77,7 +77,8 @@ S_EPS = 6  # total strain [-]
 S_T = 7  # temperature [K]
 S_AMP_OPP = 8  # Branco only: amplitude anchoring the opposite branch at the last state
 S_LAM = 9  # Λ of the last transforming step (defines the surface that step converged on)
-NS = 10
+S_AMP_S = 10  # S_AMP over L(ξ_r) of Y_f, fixed along the branch: kept, not recomputed (D52)
+NS = 11
 
 # tangent layout for strain-driven updates
 T_DSIG_DEPS = 0
@@ -477,10 +478,11 @@ def _loading_direction(p, s, f_fwd, f_rev, lam_f, lam_r, as_f, as_r, temp):
 
 
 @njit(cache=True, _nrt=False)
-def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
+def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp, amp_s):
     """Write a transforming step's end state into ``out`` (a copy of ``s``): the new ξ,
     ε^t, σ, ε, T, the Λ of the step, and the reversal history (ξ_r, direction and Y_f
-    amplitude of a branch that starts here; Branco: the anchor of the opposite branch)."""
+    amplitude of a branch that starts here, and that amplitude over L(ξ_r), ``amp_s``;
+    Branco: the anchor of the opposite branch)."""
     xi = s[S_XI]
     et_new = s[S_EPS_T] + lam * (xi_new - xi)
     out[S_SIG] = sig
@@ -494,6 +496,7 @@ def finish_transformation(p, s, out, forward, xi_new, sig, eps, temp, lam, amp):
         out[S_XI_R] = xi
         out[S_DIR] = direction
         out[S_AMP] = amp
+        out[S_AMP_S] = amp_s
     if int(p[P_YIELD]) == YIELD_BRANCO:
         # anchor the opposite branch at this state: φ_opposite(this state) = 0
         opposite = not forward
@@ -510,7 +513,8 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     ANY: either. TRIAL returns the branch a thermo-elastic trial at (x_in, temp) would
     take (ELASTIC, FORWARD or REVERSE: the predictor of the return mapping); ``out`` is
     then a copy of ``s`` with, for a transforming branch, the Λ, ξ_r and Y_f amplitude a
-    step on it uses in S_LAM, S_XI_R and S_AMP (one function, not a second copy, D39).
+    step on it uses in S_LAM, S_XI_R, S_AMP and S_AMP_S (one function, not a second copy,
+    D39).
 
     Callers in compiled code pass ``strain_driven`` and ``allowed`` as variables
     (``np.bool_(True)``, ``np.int64(ANY)``), never as literals: numba compiles one version
@@ -556,10 +560,10 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
         g_f, gp_f = _hardening_given(p, P_FWD, kind, xi, shape, root)
         xr_f, amp_f = _branch_history_g(p, True, s, g_f)
         lv, dl = _yield_shape(ykind, gamma, xi, True)
-        if xr_f == xi:
+        if s[S_DIR] == 1.0:  # the branch goes on: its scaled amplitude is kept (D52)
+            as_f = s[S_AMP_S]
+        else:  # a branch that starts here: L(ξ_r) = L(ξ)
             as_f = amp_f * (0.0 if 1.0 - xi <= _XI_EDGE else 1.0 / lv)
-        else:
-            as_f = _scaled_amp(p, True, xr_f, amp_f)
         f_fwd, fs, ft, fx, dth = _phi_given(p, True, sig_tr, temp, lam_f, as_f, g_f, gp_f,
                                             lv, dl)
         d_fwd = fs * (-dth / s_x) + fx if strain_driven else fx
@@ -567,10 +571,10 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
         g_r, gp_r = _hardening_given(p, P_REV, kind, xi, shape, root)
         xr_r, amp_r = _branch_history_g(p, False, s, g_r)
         lv, dl = _yield_shape(ykind, gamma, xi, False)
-        if xr_r == xi:
-            as_r = amp_r * (0.0 if xi <= _XI_EDGE else 1.0 / lv)
+        if s[S_DIR] == -1.0:
+            as_r = s[S_AMP_S]
         else:
-            as_r = _scaled_amp(p, False, xr_r, amp_r)
+            as_r = amp_r * (0.0 if xi <= _XI_EDGE else 1.0 / lv)
         f_rev, fs, ft, fx, dth = _phi_given(p, False, sig_tr, temp, lam_r, as_r, g_r, gp_r,
                                             lv, dl)
         d_rev = fs * (-dth / s_x) + fx if strain_driven else fx
@@ -594,7 +598,7 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
         lam, xi_r, amp, amp_s, f0, dfdx0 = lam_r, xr_r, amp_r, as_r, f_rev, d_rev
     if allowed == TRIAL:
         # what a step on that branch uses: Λ and the branch's history (ξ_r, amplitude)
-        out[S_LAM], out[S_XI_R], out[S_AMP] = lam, xi_r, amp
+        out[S_LAM], out[S_XI_R], out[S_AMP], out[S_AMP_S] = lam, xi_r, amp, amp_s
         return FORWARD if forward else REVERSE
     status, xi_new, sig, f, fs, ft, fx, dth, saturated = _solve_branch(
         p, forward, strain_driven, x_in, temp, s, lam, amp_s, f0, dfdx0
@@ -606,7 +610,7 @@ def material_update(p, s, x_in, temp, out, out_tan, strain_driven, allowed):
     s_new = p[P_S_A] + xi_new * p[P_DS]
     a_new = p[P_ALPHA_A] + xi_new * p[P_DALPHA]
     eps_new = x_in if strain_driven else sig * s_new + a_new * dt + et_new
-    finish_transformation(p, s, out, forward, xi_new, sig, eps_new, temp, lam, amp)
+    finish_transformation(p, s, out, forward, xi_new, sig, eps_new, temp, lam, amp, amp_s)
 
     if saturated or not math.isfinite(fx) or abs(fx) > 1e290:
         _elastic_tangent(p, xi_new, out_tan, strain_driven)

@@ -312,10 +312,11 @@ def _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, allowed, temp, delta
 
 
 @njit(cache=True, _nrt=False)
-def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, xi_r, amp, temp,
+def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, amp, amp_s, temp,
                       delta, out):
     """A transforming step as one Newton iteration in (T, x, ξ), on the branch the trial
-    chose with its Λ, ξ_r and Y_f amplitude (``material_update`` with TRIAL, D39).
+    chose with its Λ and Y_f amplitude, and that amplitude over L(ξ_r) (``material_update``
+    with TRIAL, D39, D52).
 
     Residuals: the heat balance, the equilibrium σ_material(ε(δ), T, ξ) = σ_eq(δ) and the
     transformation function φ(σ, T, ξ) = 0 of the branch, all with analytic derivatives:
@@ -336,7 +337,6 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, xi_
     t_scale = vol * cv
     phi_tol = p[K.P_TOL] * p[K.P_PHI_SCALE]
     xi = xi_n
-    amp_s = K._scaled_amp(p, forward, xi_r, amp)
     for _ in range(25):
         out[W_NEWTON] += 1.0
         eps, deps, sig_eq, dsig_eq = kinematics(q, delta, xp, vp, ap, dt)
@@ -350,7 +350,7 @@ def _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, forward, lam, xi_
         if abs(f1 / t_scale) < q[Q_TOL_T] and abs(f2) < q[Q_TOL_SIG] and abs(f3) <= phi_tol:
             if xi == xi_n:
                 return 1  # no transformation after all: let the general scheme decide
-            K.finish_transformation(p, s, out, forward, xi, sig, eps, temp, lam, amp)
+            K.finish_transformation(p, s, out, forward, xi, sig, eps, temp, lam, amp, amp_s)
             out[W_X] = delta
             out[W_R] = r
             out[W_H] = h
@@ -425,7 +425,7 @@ def system_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
         t_e, d_e = out[K.S_T], out[W_X]
         out[W_SOLVER] = SOLVED_MONOLITHIC
         if _solve_monolithic(p, q, s, v, mode, h_forced, h_scale, dt, branch == K.FORWARD,
-                             mat[K.S_LAM], mat[K.S_XI_R], mat[K.S_AMP], t_e, d_e, out) != OK:
+                             mat[K.S_LAM], mat[K.S_AMP], mat[K.S_AMP_S], t_e, d_e, out) != OK:
             out[W_SOLVER] = SOLVED_NESTED
             st = _solve_coupled(p, q, s, v, mode, h_forced, h_scale, dt, branch, t_e, d_e,
                                 out, mat, tan)
