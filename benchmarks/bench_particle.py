@@ -2,6 +2,7 @@
 
 Run:  python benchmarks/bench_particle.py [--case PC-L-III-high] [--particles 20,200,1000,5000]
       [--threads 1,2] [--estimator pf-h] [--repeat 2] [--json] [--kernel-only]
+      [--kernel-only --against REV [--pairs 10]]
 
 Reported for each N and thread count:
 - the whole filter (online, one ``step`` per sample: propagation, weights, resampling, the
@@ -16,27 +17,34 @@ Reported for each N and thread count:
 - the EKF, UKF, EKF-h and UKF-h on the same run: microseconds per step;
 - memory in online mode: the Python memory the filter holds after a quarter of the run
   and after the whole run (tracemalloc); equal figures mean it does not grow with length.
+
+``--kernel-only --against REV``: the package of git revision REV (``git archive``), loaded
+under another name in the same process with its own numba cache, and the two propagation
+kernels timed pass by pass, alternately, ``--pairs`` times: on a machine whose speed varies
+by half between minutes, the median ratio is the figure to trust (separate processes
+differed by more than the change they were to measure, D51).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import io
 import json
-import math
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 import tracemalloc
+from pathlib import Path
 
 import numba
 import numpy as np
 
 from smasense.estimators import FilterModel, make_estimator
-from smasense.estimators.particle import (
-    SM_R,
-    SM_V_SMA,
-    SM_VAR_R,
-    propagate_particles,
-    propagate_particles_parallel,
-)
+from smasense.estimators import particle as PARTICLE
 from smasense.experiments import RunData, case_scenario, run_scenario
 
 
@@ -47,36 +55,101 @@ def time_filter(est, run: RunData) -> float:
     return time.perf_counter() - t0
 
 
-def time_kernel(est, run: RunData, steps: int = 200, passes: int = 3) -> float:
-    """Particle-steps per second of the propagation kernel alone (serial, or parallel on the
-    filter's threads): the inputs of the run's first ``steps`` transforming samples are
-    recorded along the filter's own run (its cloud, its draws), then the kernel is timed over
-    them alone, best of ``passes`` passes -- nothing else in the timed loop."""
+def kernel_pass(est, run: RunData, particle_module=None, steps: int = 200):
+    """A function that runs the propagation kernel alone (serial, or parallel on the
+    filter's threads) once over recorded inputs and returns its particle-steps per second:
+    the inputs of the run's first ``steps`` transforming samples are recorded along the
+    filter's own run (its cloud, its draws) -- nothing else in the timed loop.
+    ``particle_module``: the filter's ``estimators.particle`` (another revision's, for
+    ``--against``)."""
+    pm = particle_module or PARTICLE
     f = run.without_truth().frame
     v, r = f.v_sma_V.to_numpy(), f.r_sma_ohm.to_numpy()
     est.reset()
     m = est.model
     n = est.n_particles
-    kernel = propagate_particles if est.threads == 1 else propagate_particles_parallel
-    numba.set_num_threads(est.threads)
+    kernel = pm.propagate_particles if est.threads == 1 else pm.propagate_particles_parallel
     start = int(np.argmax(v > 2.0))  # from the first heating: transforming steps included
     recorded = []
     for k in range(start, min(start + steps, len(v))):
         sample = est._sample.copy()
-        sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v[k], r[k], 0.05
+        sample[pm.SM_V_SMA], sample[pm.SM_R], sample[pm.SM_VAR_R] = v[k], r[k], 0.05
         recorded.append((est.states.copy(), est.pars.copy(), sample,
                          est.rng.standard_normal(est._noise.shape), est.rng.random((n, 2))))
         est.step(v[k], r[k])  # keep the cloud on the data
     out_states, out_pars, loglik = (np.empty_like(est.states), np.empty_like(est.pars),
                                     np.empty(n))
-    best = math.inf
-    for _ in range(passes):
+
+    def one_pass() -> float:
+        numba.set_num_threads(est.threads)
         t0 = time.perf_counter()
         for states, pars, sample, noise, uniforms in recorded:
             kernel(m.p, m.q, states, pars, est._prior, sample, noise, uniforms, est.q_std,
                    out_states, out_pars, loglik)
-        best = min(best, time.perf_counter() - t0)
-    return n * len(recorded) / best
+        return n * len(recorded) / (time.perf_counter() - t0)
+
+    return one_pass
+
+
+def time_kernel(est, run: RunData, steps: int = 200, passes: int = 3) -> float:
+    """Particle-steps per second of the propagation kernel alone, best of ``passes``
+    passes over the recorded inputs of :func:`kernel_pass`."""
+    one_pass = kernel_pass(est, run, steps=steps)
+    return max(one_pass() for _ in range(passes))
+
+
+def package_at(rev: str):
+    """The ``smasense`` package of git revision ``rev``, imported as ``smasense_<rev>`` (its
+    imports within the package are relative), with its numba cache apart from this tree's."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        blob = subprocess.run(["git", "archive", rev, "src/smasense"], cwd=root,
+                              capture_output=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        print(f"bench_particle: --against {rev}: git has no src/smasense at that revision",
+              file=sys.stderr)
+        sys.exit(2)
+    name = "smasense_" + "".join(c if c.isalnum() else "_" for c in rev)
+    base = Path(tempfile.mkdtemp(prefix="smasense-against-"))
+    with tarfile.open(fileobj=io.BytesIO(blob)) as tar:
+        tar.extractall(base, filter="data")
+    (base / "src" / "smasense").rename(base / name)
+    here = os.environ.get("NUMBA_CACHE_DIR")  # this tree's folder (D51): the other's apart
+    sys.path.insert(0, str(base))
+    try:
+        pkg = importlib.import_module(name)
+        for sub in ("estimators", "estimators.particle", "experiments"):
+            importlib.import_module(f"{name}.{sub}")
+    finally:
+        sys.path.remove(str(base))
+        if here is not None:
+            os.environ["NUMBA_CACHE_DIR"] = here
+            numba.config.CACHE_DIR = here
+    return pkg
+
+
+def against(args, run: RunData) -> None:
+    """This tree's kernel and REV's, pass by pass, alternately (``--against``)."""
+    other = package_at(args.against)
+    ours = sys.modules[make_estimator.__module__.split(".")[0]]
+    for n in [int(x) for x in args.particles.split(",")]:
+        for th in dict.fromkeys(int(x) for x in args.threads.split(",")):
+            passes = []
+            for pkg in (ours, other):
+                m = pkg.estimators.FilterModel.from_rig(
+                    pkg.experiments.run_scenario(pkg.experiments.case_scenario(args.case)).rig)
+                est = pkg.estimators.make_estimator(args.estimator, m, particles=n, seed=1,
+                                                    threads=th)
+                passes.append(kernel_pass(est, run, pkg.estimators.particle))
+                passes[-1]()  # compile and warm up
+            here, there = [], []
+            for _ in range(args.pairs):
+                here.append(passes[0]())
+                there.append(passes[1]())
+            ratio = np.median(np.array(here) / np.array(there))
+            print(f"N = {n}, {th} thread(s): this tree {np.median(here) / 1e6:.3f}, "
+                  f"{args.against} {np.median(there) / 1e6:.3f} M particle-steps/s (medians of "
+                  f"{args.pairs} alternating passes; median ratio {ratio:.3f})")
 
 
 def companion_cost(model, run: RunData) -> float:
@@ -124,7 +197,15 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="one JSON object instead of text")
     ap.add_argument("--kernel-only", action="store_true",
                     help="only the propagation kernel's particle-steps/s (for A/B runs)")
+    ap.add_argument("--against", metavar="REV", help="with --kernel-only: also time the "
+                    "kernel of git revision REV, alternately in this process, and print the "
+                    "ratio")
+    ap.add_argument("--pairs", type=int, default=10, help="alternating passes of --against")
     args = ap.parse_args()
+    if args.against and not args.kernel_only:
+        ap.error("--against needs --kernel-only")
+    if args.pairs < 1:
+        ap.error("--pairs must be >= 1")
     counts = [int(x) for x in args.particles.split(",")]
     thread_counts = list(dict.fromkeys(int(x) for x in args.threads.split(",")))
     run = run_scenario(case_scenario(args.case))
@@ -134,6 +215,9 @@ def main() -> None:
     duration = float(run.frame.time_s.iloc[-1] - run.frame.time_s.iloc[0])
     for th in thread_counts:  # compile and warm up both kernels
         make_estimator(args.estimator, model, particles=200, threads=th).run(half)
+    if args.against:
+        against(args, run)
+        return
     if args.kernel_only:
         for n in counts:
             print(f"N = {n}: kernel " + ", ".join(
