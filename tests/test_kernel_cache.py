@@ -1,4 +1,4 @@
-"""numba's cache folder is named by a digest of the kernels' sources (D52): an edit of any
+"""numba's cache folder is named by a digest of the kernels' sources (D51): an edit of any
 file a kernel compiles in gives a new folder, so no kernel runs stale code."""
 
 from __future__ import annotations

@@ -70,7 +70,7 @@ def test_the_kernels_cache_is_found_once_compiled(short_forced_run):
 
 def test_an_empty_numba_cache_dir_means_a_first_run(monkeypatch, tmp_path):
     """With NUMBA_CACHE_DIR set numba caches there alone, in the folder of the kernels'
-    digest (D52): an empty one is a first run, whatever the package's own folder holds (the
+    digest (D51): an empty one is a first run, whatever the package's own folder holds (the
     notice and the bar then show), and so is a cache of other sources beside it."""
     from smasense import kernel_cache
     from smasense.cli import _kernels_cached

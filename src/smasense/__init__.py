@@ -22,7 +22,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 from smasense import kernel_cache
 
-# before any kernel is defined: numba's cache folder named by the kernels' sources (D52)
+# before any kernel is defined: numba's cache folder named by the kernels' sources (D51)
 kernel_cache.configure()
 
 try:

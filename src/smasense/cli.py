@@ -123,7 +123,7 @@ COMPILING = {"demo", "simulate", "estimate", "material", "calibrate", "calibrate
 
 def _kernels_cached() -> bool:
     """Whether numba's cache of the actuator kernels exists, in the folder of the kernels'
-    present sources (D52)."""
+    present sources (D51)."""
     from importlib import resources
 
     from smasense import kernel_cache

@@ -1,13 +1,14 @@
 """Where numba caches smasense's compiled kernels: a folder named by a digest of their
-sources (D52).
+sources (D51).
 
 numba checks a cached function against the source file that defines it alone. A kernel
 inlines the material model, the actuator step and their layout constants from other files,
 so an edit of ``material/kernels.py`` left the particle filters' and the actuator's caches
 in place, with the old code and the old layout compiled in (a checkout, ``git pull`` or an
 editable install sees this; a fresh ``pip install`` writes every file anew). The cache
-folder is therefore named by a digest of every source file that uses numba: any edit of
-any of them gives a new folder, and the first run after it compiles again.
+folder is therefore named by a digest of every file that defines kernels and of the
+package's modules those import (``KERNEL_SOURCES``): any edit of any of them gives a new
+folder, and the first run after it compiles again.
 
 :func:`configure` runs when ``smasense`` is imported, before any kernel is defined. It sets
 ``NUMBA_CACHE_DIR`` (numba reads it when a cached function is defined, and re-reads the
