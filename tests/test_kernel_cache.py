@@ -156,3 +156,19 @@ def test_the_mutation_harness_keeps_numbas_own_locations():
                           "print(os.environ.get('NUMBA_CACHE_DIR', '-'))"], env=env,
                          capture_output=True, text=True, check=True).stdout.strip()
     assert out == "-"
+
+
+def test_a_read_only_package_caches_in_the_users_cache_folder(tmp_path, monkeypatch):
+    """Where the package's folder cannot be written (a system-wide install), the folder is
+    $XDG_CACHE_HOME/smasense/numba-<digest>."""
+    package = tmp_path / "site-packages" / "smasense"
+    package.mkdir(parents=True)
+    monkeypatch.setattr(kernel_cache, "PACKAGE", package)
+    monkeypatch.setattr(kernel_cache, "_writable", lambda folder: False)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert kernel_cache.cache_folder("0123456789abcdef") == (
+        tmp_path / "xdg" / "smasense" / "numba-0123456789abcdef")
+    monkeypatch.setattr(kernel_cache, "_writable", lambda folder: True)
+    assert kernel_cache.cache_folder("0123456789abcdef") == (
+        package / "__pycache__" / "numba-0123456789abcdef")
