@@ -128,9 +128,9 @@ def package_at(rev: str):
     return pkg
 
 
-def against(args, run: RunData) -> None:
-    """This tree's kernel and REV's, pass by pass, alternately (``--against``)."""
-    other = package_at(args.against)
+def against(args, run: RunData, other) -> None:
+    """This tree's kernel and ``other``'s (:func:`package_at`), pass by pass, alternately
+    (``--against``)."""
     ours = sys.modules[make_estimator.__module__.split(".")[0]]
     for n in [int(x) for x in args.particles.split(",")]:
         for th in dict.fromkeys(int(x) for x in args.threads.split(",")):
@@ -206,6 +206,7 @@ def main() -> None:
         ap.error("--against needs --kernel-only")
     if args.pairs < 1:
         ap.error("--pairs must be >= 1")
+    other = package_at(args.against) if args.against else None  # before any work
     counts = [int(x) for x in args.particles.split(",")]
     thread_counts = list(dict.fromkeys(int(x) for x in args.threads.split(",")))
     run = run_scenario(case_scenario(args.case))
@@ -215,8 +216,8 @@ def main() -> None:
     duration = float(run.frame.time_s.iloc[-1] - run.frame.time_s.iloc[0])
     for th in thread_counts:  # compile and warm up both kernels
         make_estimator(args.estimator, model, particles=200, threads=th).run(half)
-    if args.against:
-        against(args, run)
+    if other is not None:
+        against(args, run, other)
         return
     if args.kernel_only:
         for n in counts:
