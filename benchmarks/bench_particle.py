@@ -2,7 +2,7 @@
 
 Run:  python benchmarks/bench_particle.py [--case PC-L-III-high] [--particles 20,200,1000,5000]
       [--threads 1,2] [--estimator pf-h] [--repeat 2] [--json] [--kernel-only]
-      [--kernel-only --against REV [--pairs 10]]
+      [--kernel-only --against REV [--pairs 10]] [--breakdown]
 
 Reported for each N and thread count:
 - the whole filter (online, one ``step`` per sample: propagation, weights, resampling, the
@@ -17,6 +17,11 @@ Reported for each N and thread count:
 - the EKF, UKF, EKF-h and UKF-h on the same run: microseconds per step;
 - memory in online mode: the Python memory the filter holds after a quarter of the run
   and after the whole run (tracemalloc); equal figures mean it does not grow with length.
+
+``--breakdown``: where the whole filter's time goes, for each N and thread count: each
+compiled call the filter makes (the propagation kernel, Bayes' rule, the estimate's moments,
+the resampling's gather, the injection), each draw of its generator, the companion EKF, and
+the rest (Python), as shares of the run.
 
 ``--kernel-only --against REV``: the package of git revision REV (``git archive``), loaded
 under another name in the same process with its own numba cache, and the two propagation
@@ -53,6 +58,53 @@ def time_filter(est, run: RunData) -> float:
     for _ in est.filter(run):
         pass
     return time.perf_counter() - t0
+
+
+class _TimedGenerator:
+    """A ``numpy.random.Generator`` whose methods add their time to ``acc`` (the draws are
+    the generator's own: the filter's results do not change)."""
+
+    def __init__(self, rng, acc: dict):
+        self._rng, self._acc = rng, acc
+
+    def __getattr__(self, name):
+        attr = getattr(self._rng, name)
+        return _timed(attr, self._acc, f"draws: {name}") if callable(attr) else attr
+
+
+def _timed(fn, acc: dict, label: str):
+    def call(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            acc[label] = acc.get(label, 0.0) + time.perf_counter() - t0
+    return call
+
+
+def breakdown(est, run: RunData) -> tuple[float, dict]:
+    """(seconds of the whole run, {part: seconds}) with each part timed call by call."""
+    acc: dict = {}
+    it = est.filter(run)
+    next(it)  # the first sample builds the filter (its generator among it)
+    est.rng = _TimedGenerator(est.rng, acc)
+    est._propagate = _timed(est._propagate, acc, "propagation kernel")
+    if est._companion is not None:
+        est._companion.advance = _timed(est._companion.advance, acc, "companion EKF")
+    names = {"weigh": "Bayes' rule", "weighted_moments": "estimate's moments",
+             "gather_particles": "resampling's gather", "inject_particles": "injection"}
+    saved = {name: getattr(PARTICLE, name) for name in names}
+    try:
+        for name, label in names.items():  # the filter finds them in its module at each call
+            setattr(PARTICLE, name, _timed(saved[name], acc, label))
+        t0 = time.perf_counter()
+        for _ in it:
+            pass
+        total = time.perf_counter() - t0
+    finally:
+        for name, fn in saved.items():
+            setattr(PARTICLE, name, fn)
+    return total, acc
 
 
 def kernel_pass(est, run: RunData, particle_module=None, steps: int = 200):
@@ -201,6 +253,8 @@ def main() -> None:
                     "kernel of git revision REV, alternately in this process, and print the "
                     "ratio")
     ap.add_argument("--pairs", type=int, default=10, help="alternating passes of --against")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="only where the whole filter's time goes, part by part")
     args = ap.parse_args()
     if args.against and not args.kernel_only:
         ap.error("--against needs --kernel-only")
@@ -218,6 +272,16 @@ def main() -> None:
         make_estimator(args.estimator, model, particles=200, threads=th).run(half)
     if other is not None:
         against(args, run, other)
+        return
+    if args.breakdown:
+        for n in counts:
+            for th in thread_counts:
+                est = make_estimator(args.estimator, model, particles=n, seed=1, threads=th)
+                total, parts = breakdown(est, run)
+                rest = total - sum(parts.values())
+                shares = sorted(parts.items(), key=lambda kv: -kv[1]) + [("the rest", rest)]
+                print(f"N = {n}, {est.threads} thread(s): {total:.2f} s; " + ", ".join(
+                    f"{label} {100 * s / total:.1f} %" for label, s in shares))
         return
     if args.kernel_only:
         for n in counts:
