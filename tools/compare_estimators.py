@@ -4,6 +4,8 @@
     python tools/compare_estimators.py --system manipulator --variant open-loop --variant ekf
     python tools/compare_estimators.py --population-seed 123 --wires 4 \\
         --variant "study=pf:q_temperature=0.01,q_stress_transforming=1e5" --variant pf
+    python tools/compare_estimators.py --population-seed 0 --first-wire 121 --wires 8 \
+        --lstm net.pt        # a trained network on wires it neither trained on nor is judged on
 
 Without ``--population-seed`` the runs are every case of the system's matrix (``smasense
 cases --system S``: its PH, PC and NP cases, the study's wire), or those of ``--cases``;
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +32,7 @@ from smasense.estimators import FilterModel, errors_against_truth, make_estimato
 from smasense.estimators.particle import CoolingPrior
 from smasense.experiments import case_scenario, run_scenario
 from smasense.experiments.cases import case_names
+from smasense.experiments.populations import MAX_WIRES
 from smasense.reproduce.robustness import CASES, wire_name
 
 # PF-h's cooling prior takes its scalar fields as ``cooling.<field>=value`` (the bounds stay)
@@ -64,7 +68,12 @@ def one(task) -> tuple[str, list]:
     model = FilterModel.from_rig(run.rig)
     out = []
     for label, est, options in variants:
-        f = make_estimator(est, model, particles=particles, seed=1, threads=1, **options)
+        if est == "lstm":  # a trained network (--lstm FILE)
+            from smasense.estimators.lstm import LSTMEstimator, LSTMModel
+
+            f = LSTMEstimator(LSTMModel.load(options["model_file"]), model)
+        else:
+            f = make_estimator(est, model, particles=particles, seed=1, threads=1, **options)
         m = errors_against_truth(f.run(run), run)
         out.append((label, m["rms_pct"], m["coverage_2sigma"]))
     return name, out
@@ -73,10 +82,15 @@ def one(task) -> tuple[str, list]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--system", choices=sorted(CASES), default="v-wire")
-    ap.add_argument("--variant", action="append", required=True,
+    ap.add_argument("--variant", action="append", default=[],
                     help="[LABEL=]ESTIMATOR[:key=value,...] (repeatable)")
+    ap.add_argument("--lstm", action="append", default=[], metavar="FILE",
+                    help="a trained network (smasense train-lstm) beside the variants "
+                         "(repeatable)")
     ap.add_argument("--population-seed", type=int, default=None)
     ap.add_argument("--wires", type=int, default=4)
+    ap.add_argument("--first-wire", type=int, default=1,
+                    help="the population's wires from this one (W<first>-W<first+wires-1>)")
     ap.add_argument("--particles", type=int, default=1000)
     ap.add_argument("--per-run", action="store_true")
     ap.add_argument("--workers", type=int, default=2)
@@ -87,6 +101,17 @@ def main() -> None:
         variants = [parse_variant(v) for v in args.variant]
     except ValueError as exc:
         ap.error(str(exc))
+    if not variants and not args.lstm:
+        ap.error("give at least one --variant or --lstm")
+    for path in args.lstm:
+        from smasense.errors import SmasenseError
+        from smasense.estimators.lstm import LSTMModel
+
+        try:
+            LSTMModel.load(path, args.system)
+        except (SmasenseError, OSError) as exc:
+            ap.error(f"--lstm {path}: {exc}")
+    lstm_variants = [(Path(p).stem, "lstm", {"model_file": p}) for p in args.lstm]
     if args.cases is not None and args.population_seed is not None:
         ap.error("--cases: only without --population-seed")
     if args.population_seed is None:
@@ -100,14 +125,16 @@ def main() -> None:
             names = chosen
         what = f"{args.system}: the {len(names)} cases of its matrix"
     else:
-        if not 1 <= args.wires <= 99:
-            ap.error(f"--wires must lie in 1-99, got {args.wires}")
+        last = args.first_wire + args.wires - 1
+        if args.wires < 1 or args.first_wire < 1 or last > MAX_WIRES:
+            ap.error(f"--first-wire and --wires must name wires within 1-{MAX_WIRES}, got "
+                     f"{args.first_wire}-{last}")
         if args.population_seed < 0:
             ap.error(f"--population-seed must be >= 0, got {args.population_seed}")
-        names = [f"{wire_name(w)}/{c}" for w in range(1, args.wires + 1)
-                 for c in CASES[args.system]]
-        what = (f"{args.system}: W01-W{args.wires:02d} of population seed "
-                f"{args.population_seed}, {len(names)} runs")
+        wires = range(args.first_wire, last + 1)
+        names = [f"{wire_name(w)}/{c}" for w in wires for c in CASES[args.system]]
+        what = (f"{args.system}: {wire_name(wires[0])}-{wire_name(wires[-1])} of population "
+                f"seed {args.population_seed}, {len(names)} runs")
     # an unknown estimator or option is refused before the grid runs
     first = case_scenario(names[0], population_seed=args.population_seed) \
         if args.population_seed is not None else case_scenario(names[0])
@@ -117,7 +144,8 @@ def main() -> None:
             make_estimator(est, probe, particles=args.particles, **options)
         except Exception as exc:  # noqa: BLE001 -- say what was wrong, in one line
             ap.error(f"--variant {est}: {exc}")
-    tasks = [(n, args.population_seed, variants, args.particles) for n in names]
+    tasks = [(n, args.population_seed, variants + lstm_variants, args.particles)
+             for n in names]
     rows: dict[str, list] = {}
     with ProcessPoolExecutor(max(1, args.workers)) as pool:
         for name, out in pool.map(one, tasks):
@@ -136,10 +164,12 @@ def print_summary(rows: dict[tuple, list], keys: tuple[str, ...]) -> None:
     print("| " + " | ".join(keys) + " | RMS mean | median | worst | ±2σ coverage |")
     print("| --- " * (len(keys) + 4) + "|")
     for key, values in rows.items():
-        a = np.array(values)
+        a = np.array(values, float)
+        band = ("no band" if np.isnan(a[:, 1]).all()  # (a network has none)
+                else f"{100 * a[:, 1].mean():.1f} % ({100 * a[:, 1].min():.0f} %)")
         print("| " + " | ".join(str(k) for k in key)
               + f" | {a[:, 0].mean():.2f} | {np.median(a[:, 0]):.2f} | {a[:, 0].max():.2f} | "
-              f"{100 * a[:, 1].mean():.1f} % ({100 * a[:, 1].min():.0f} %) |")
+              f"{band} |")
 
 
 if __name__ == "__main__":
