@@ -193,6 +193,39 @@ def test_train_lstm_cli_and_the_other_system_refused(tmp_path, capsys):
     assert "trained for the v-wire" in err and "manipulator" in err and not est.exists()
     assert main(["train-lstm", "--system", "linear", "--out", str(tmp_path / "x.txt")]) == 2
     assert main(["train-lstm", "--system", "tripod", "--out", str(out)]) == 2
+    capsys.readouterr()
+    assert main(["train-lstm", "--system", "v-wire", "--out", str(tmp_path / "v.pt"),
+                 "--validation-runs", "24"]) == 2  # refused before any run is simulated
+    err = capsys.readouterr().err
+    assert "--validation-runs" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "v.pt").exists()
+
+
+def test_train_lstm_on_a_population_trains_as_population_training_does(tmp_path,
+                                                                       monkeypatch):
+    """D53: with --population-wires the defaults are POPULATION_TRAINING's (whole runs,
+    64 units, 12 validation runs); flags given still override them."""
+    seen = []
+
+    def record(data, system, config, progress=True):
+        seen.append((data, config))
+        raise InputError("train", None, "stop here")
+
+    monkeypatch.setattr(lstm_module, "simulate_cases", lambda names: names)
+    monkeypatch.setattr(lstm_module, "train_lstm", record)
+    args = ["train-lstm", "--system", "v-wire", "--out", str(tmp_path / "p.pt")]
+    assert main(args + ["--population-wires", "3"]) == 2
+    assert main(args + ["--population-wires", "3", "--context", "windows", "--hidden", "8"]) == 2
+    assert main(args) == 2
+    (names, pop), (_, flags), (nominal_names, nominal) = seen
+    assert len(names) == 27 and names[-1].startswith("W23/") and len(nominal_names) == 24
+    expected = lstm_module.POPULATION_TRAINING
+    assert (pop.context, pop.hidden, pop.validation_runs, pop.batch_size, pop.patience) == (
+        "runs", 64, 12, 16, 30) == (expected.context, expected.hidden,
+                                    expected.validation_runs, expected.batch_size,
+                                    expected.patience)
+    assert (flags.context, flags.hidden, flags.validation_runs) == ("windows", 8, 12)
+    assert nominal == TrainingConfig()
 
 
 def test_reproduce_ch6_quick(tmp_path):
@@ -220,3 +253,22 @@ def test_reproduce_ch6_quick(tmp_path):
                           progress=False)
     assert any(line.startswith("loaded") for line in again)
     assert any("LSTM" in line for line in lines)
+
+
+def test_training_through_whole_runs_carries_the_state_from_window_to_window(data):
+    """D53: ``context="runs"`` trains on every run from its start, in windows whose state
+    is the previous window's. With the learning rate at 0 the network does not change, so
+    the first epoch's loss is the untrained network's error over its training runs run
+    whole, as in use; training windows of 2 s context (``"windows"``) see something else."""
+    frozen = TrainingConfig(**{**TINY.__dict__, "epochs": 1, "learning_rate": 0.0})
+    for context, same in (("runs", True), ("windows", False)):
+        config = TrainingConfig(**{**frozen.__dict__, "context": context})
+        model, history = train_lstm(data, "v-wire", config, progress=False)
+        idx = [data.names.index(n) for n in model.info["training_cases"]]
+        sq = np.concatenate([(model.predict(data.features[i]) - data.targets[i]) ** 2
+                             for i in idx])
+        whole_runs = float(np.mean(sq)) / model.target_std ** 2
+        assert (history["train_loss"][0] == pytest.approx(whole_runs, rel=1e-4)) is same
+    with pytest.raises(InputError, match="context"):
+        train_lstm(data, "v-wire", TrainingConfig(**{**TINY.__dict__, "context": "run"}),
+                   progress=False)

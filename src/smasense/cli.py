@@ -13,6 +13,7 @@ import math
 import os
 import sys
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -1003,7 +1004,8 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
 @click.option("--epochs", type=int, default=300, show_default=True,
               help="Largest number of epochs (early stopping may end sooner).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--hidden", type=int, default=30, show_default=True, help="Units per layer.")
+@click.option("--hidden", type=int, default=None,
+              help="Units per layer [default: 30; 64 with --population-wires].")
 @click.option("--layers", type=int, default=3, show_default=True, help="LSTM layers.")
 @click.option("--population-wires", type=int, default=0, show_default=True,
               help="Also train on this many wires of the system's population (W21, W22, "
@@ -1012,11 +1014,20 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
 @click.option("--study-features", is_flag=True,
               help="The study's five inputs (Sec. 6.6) only, without R relative to the "
                    "run's first sample (D44).")
+@click.option("--context", type=click.Choice(["windows", "runs"]), default=None,
+              help="What a training window sees of its run: 'windows' of 20 s behind 2 s "
+                   "of context (Ch. 6), or 'runs', every run from its start with the "
+                   "state carried from window to window, as in use (D53) [default: "
+                   "windows; runs with --population-wires].")
+@click.option("--validation-runs", type=int, default=None,
+              help="Training runs held out for early stopping [default: 4; 12 with "
+                   "--population-wires].")
 def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wires,
-                       study_features) -> None:
+                       study_features, context, validation_runs) -> None:
     """Train the Chapter 6 LSTM on the Table 6.5 runs (fan 1 s and 5 s) of one system."""
     from .estimators.lstm import (
         FEATURES,
+        POPULATION_TRAINING,
         TrainingConfig,
         population_training_cases,
         require_torch,
@@ -1028,8 +1039,15 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
     from .limits import lstm_bytes, require_memory
     from .systems import system_spec
 
+    # D53: a network of many wires trains as POPULATION_TRAINING does (whole runs, more
+    # units, a validation set that samples the population); flags given override
+    base = POPULATION_TRAINING if population_wires > 0 else TrainingConfig()
+    hidden = base.hidden if hidden is None else hidden
+    context = base.context if context is None else context
+    validation_runs = base.validation_runs if validation_runs is None else validation_runs
     _at_least(("--epochs", epochs, 1), ("--seed", seed, 0), ("--hidden", hidden, 1),
-              ("--layers", layers, 1), ("--population-wires", population_wires, 0))
+              ("--layers", layers, 1), ("--population-wires", population_wires, 0),
+              ("--validation-runs", validation_runs, 0))
     for option, value, most in (("--hidden", hidden, 4096), ("--layers", layers, 64),
                                 ("--epochs", epochs, 100_000),
                                 ("--population-wires", population_wires, MAX_WIRES - 20)):
@@ -1044,10 +1062,15 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
         raise InputError("--system", system, "the study's training runs (Table 6.5) exist "
                          "for the systems with a case matrix only")
     sys_name = spec.name
+    n_runs = len(training_cases(sys_name)) + population_wires
+    if validation_runs >= n_runs:
+        raise InputError("--validation-runs", None, f"{validation_runs} leave none of the "
+                         f"{n_runs} training runs to train on")
+    config = replace(base, hidden=hidden, layers=layers, epochs=epochs, seed=seed,
+                     features="study" if study_features else "relative", context=context,
+                     validation_runs=validation_runs)
     data = simulate_cases(training_cases(sys_name)
                           + population_training_cases(sys_name, population_wires))
-    config = TrainingConfig(hidden=hidden, layers=layers, epochs=epochs, seed=seed,
-                            features="study" if study_features else "relative")
     model, history = train_lstm(data, sys_name, config)
     model.save(out)
     info = model.info

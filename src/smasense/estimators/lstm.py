@@ -21,7 +21,10 @@ test errors are against the simulated truth. A few of the training runs are held
 early stopping (``validation_runs``). Every run, in training and in inference, is preceded
 by ``settle`` copies of its first sample, so that the network's state settles on the
 actuator at rest; training windows of ``window`` scored samples carry ``settle`` samples of
-unscored context (the real history, or that padding at the start of a run).
+unscored context (the real history, or that padding at the start of a run). A network of
+many wires (``POPULATION_TRAINING``, D53) trains on whole runs instead, ``window`` samples at
+a time with its state carried over, so that it learns to tell the wire from its run's
+history as it must in use.
 """
 
 from __future__ import annotations
@@ -50,6 +53,11 @@ STUDY_FEATURES = ("v_sma_V", "dv_sma_dt_V_per_s", "r_sma_ohm", "dr_sma_dt_ohm_pe
 # state), the calibration at rest the filters make; the study's five stay available
 FEATURES = STUDY_FEATURES + ("r_over_first",)
 FEATURE_SETS = {"relative": FEATURES, "study": STUDY_FEATURES}
+# How training windows see a run's history (D53): "windows" of ``window`` scored samples
+# behind ``settle`` samples of context (Ch. 6); "runs": every run from its start, in segments
+# of ``window`` samples with the state carried over (truncated back-propagation), as the
+# network runs in inference
+CONTEXTS = ("windows", "runs")
 MODEL_FORMAT = "smasense-lstm/1"
 TRAIN_ROMANS = ("I", "III", "IV", "VI")   # fan 1 s and 5 s (Table 6.5)
 TEST_ROMANS = ("II", "V")                 # fan 3 s
@@ -448,6 +456,16 @@ class TrainingConfig:
     validation_runs: int = 4   # training runs held out for early stopping
     seed: int = 0
     features: str = "relative"  # FEATURE_SETS: "study" is Sec. 6.6's five inputs (D44)
+    # CONTEXTS (D53): "windows", each with ``settle`` samples of context; "runs", whole runs
+    # in ``window``-sample segments with the network's state carried from one to the next
+    context: str = "windows"
+
+
+# D53: a network trained on many wires (``smasense train-lstm --population-wires N``) learns
+# each wire from its whole run, needs more units to hold what it learns, and a validation
+# set that samples the population
+POPULATION_TRAINING = TrainingConfig(hidden=64, context="runs", batch_size=16, validation_runs=12,
+                                     patience=30)
 
 
 @dataclass
@@ -493,6 +511,19 @@ def _split(names: Sequence[str], n_val: int, rng: np.random.Generator) -> tuple[
     return train, sorted(val)
 
 
+def _run_batch(xs: list, ys: list, settle: int):
+    """Whole runs side by side, each behind its ``settle`` padding: runs shorter than the
+    longest are held at their last sample, unscored; the padding is unscored too."""
+    torch = require_torch()
+    n = max(len(x) for x in xs)
+    xb = torch.stack([torch.cat([x, x[-1:].expand(n - len(x), -1)]) for x in xs])
+    yb = torch.stack([torch.cat([y, y[-1:].expand(n - len(y))]) for y in ys])
+    mask = torch.zeros_like(yb)
+    for k, x in enumerate(xs):
+        mask[k, settle:len(x)] = 1.0
+    return xb, yb, mask
+
+
 def train_lstm(data: TrainingData, system: str, config: TrainingConfig = TrainingConfig(),
                progress: bool = True) -> tuple[LSTMModel, dict]:
     """Train one network; returns the best model (by validation RMS) and its history.
@@ -507,6 +538,9 @@ def train_lstm(data: TrainingData, system: str, config: TrainingConfig = Trainin
     if config.features not in FEATURE_SETS:
         raise InputError("features", None, f"unknown feature set {config.features!r}; valid: "
                          f"{', '.join(FEATURE_SETS)}")
+    if config.context not in CONTEXTS:
+        raise InputError("context", None, f"unknown context {config.context!r}; valid: "
+                         f"{', '.join(CONTEXTS)}")
     names = FEATURE_SETS[config.features]
     torch.manual_seed(config.seed)
     torch.use_deterministic_algorithms(True)
@@ -531,24 +565,34 @@ def train_lstm(data: TrainingData, system: str, config: TrainingConfig = Trainin
                                           data.targets[i]]) - t_mean, dtype=torch.float32)
           / t_std for i in range(len(data.names))]
 
-    # windows of c context + w scored samples, cut with a stride of half a window; the
-    # first window of a run has the rest padding as its context
     w = config.window
-    starts = []
-    for i in train_idx:
-        last = max(len(xs[i]) - (c + w), 0)
-        starts += [(i, s) for s in range(0, last + 1, max(w // 2, 1))]
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=8)
+    if config.context == "windows":
+        # windows of c context + w scored samples, cut with a stride of half a window; the
+        # first window of a run has the rest padding as its context
+        starts = []
+        for i in train_idx:
+            last = max(len(xs[i]) - (c + w), 0)
+            starts += [(i, s) for s in range(0, last + 1, max(w // 2, 1))]
 
-    def windows(order):
-        for b in range(0, len(order), config.batch_size):
-            chunk = [starts[k] for k in order[b:b + config.batch_size]]
-            xb = torch.stack([xs[i][s:s + c + w] for i, s in chunk])
-            yb = torch.stack([ys[i][s:s + c + w] for i, s in chunk])
-            mask = torch.ones_like(yb)
-            mask[:, :c] = 0.0
-            yield xb, yb, mask
+        def batches():
+            order = rng.permutation(len(starts))
+            for b in range(0, len(order), config.batch_size):
+                chunk = [starts[k] for k in order[b:b + config.batch_size]]
+                xb = torch.stack([xs[i][s:s + c + w] for i, s in chunk])
+                yb = torch.stack([ys[i][s:s + c + w] for i, s in chunk])
+                mask = torch.ones_like(yb)
+                mask[:, :c] = 0.0
+                yield [(xb, yb, mask)]
+    else:
+        def batches():
+            order = rng.permutation(train_idx)
+            for b in range(0, len(order), config.batch_size):
+                xb, yb, mask = _run_batch([xs[i] for i in order[b:b + config.batch_size]],
+                                          [ys[i] for i in order[b:b + config.batch_size]], c)
+                yield [(xb[:, k:k + w], yb[:, k:k + w], mask[:, k:k + w])
+                       for k in range(0, xb.shape[1], w)]
 
     def rms_on(idx):
         net.eval()
@@ -565,18 +609,22 @@ def train_lstm(data: TrainingData, system: str, config: TrainingConfig = Trainin
     with epoch_bar(config.epochs, "training LSTM", enabled=progress) as bar:
         for epoch in range(1, config.epochs + 1):
             net.train()
-            order = rng.permutation(len(starts))
             total, count = 0.0, 0.0
-            for xb, yb, mask in windows(order):
-                pred, _ = net(xb)
-                loss = torch.sum(mask * (pred - yb) ** 2) / torch.sum(mask)
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-                opt.step()
-                n_scored = float(torch.sum(mask))
-                total += loss.item() * n_scored
-                count += n_scored
+            for segments in batches():
+                state = None  # each batch starts from rest; a run's segments carry it on
+                for xb, yb, mask in segments:
+                    pred, state = net(xb, state)
+                    state = tuple(h.detach() for h in state)
+                    n_scored = float(torch.sum(mask))
+                    if n_scored == 0.0:  # (a short run's end padding)
+                        continue
+                    loss = torch.sum(mask * (pred - yb) ** 2) / n_scored
+                    opt.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+                    opt.step()
+                    total += loss.item() * n_scored
+                    count += n_scored
             train_loss = total / count
             val_rms = rms_on(val_idx) if val_idx else math.sqrt(train_loss) * t_std
             sched.step(val_rms)
