@@ -22,6 +22,7 @@ worst, and the ±2σ coverage, mean (worst run); ``--per-run`` also every run's.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
 from pathlib import Path
@@ -147,7 +148,10 @@ def main() -> None:
     tasks = [(n, args.population_seed, variants + lstm_variants, args.particles)
              for n in names]
     rows: dict[str, list] = {}
-    with ProcessPoolExecutor(max(1, args.workers)) as pool:
+    # torch, loaded above to check the networks, does not survive a fork: its threads
+    # deadlock the workers, which start afresh instead
+    context = multiprocessing.get_context("spawn") if args.lstm else None
+    with ProcessPoolExecutor(max(1, args.workers), mp_context=context) as pool:
         for name, out in pool.map(one, tasks):
             if args.per_run:
                 print(name, "  ".join(f"{lab} {r:.2f} % ({c:.0%})" for lab, r, c in out),
