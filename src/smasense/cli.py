@@ -1062,15 +1062,14 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
         raise InputError("--system", system, "the study's training runs (Table 6.5) exist "
                          "for the systems with a case matrix only")
     sys_name = spec.name
-    n_runs = len(training_cases(sys_name)) + population_wires
-    if validation_runs >= n_runs:
+    cases = training_cases(sys_name) + population_training_cases(sys_name, population_wires)
+    if validation_runs >= len(cases):
         raise InputError("--validation-runs", None, f"{validation_runs} leave none of the "
-                         f"{n_runs} training runs to train on")
+                         f"{len(cases)} training runs to train on")
     config = replace(base, hidden=hidden, layers=layers, epochs=epochs, seed=seed,
                      features="study" if study_features else "relative", context=context,
                      validation_runs=validation_runs)
-    data = simulate_cases(training_cases(sys_name)
-                          + population_training_cases(sys_name, population_wires))
+    data = simulate_cases(cases)
     model, history = train_lstm(data, sys_name, config)
     model.save(out)
     info = model.info
