@@ -1,0 +1,88 @@
+"""How much of a network's error on population wires is one scale per run (D54).
+
+    python tools/lstm_stroke_scale.py NET.pt [--population-seed 0] [--wires 20]
+        [--workers 2] [--per-wire]
+
+Runs the trained network on the robustness grid's runs of its system (wires W01-W<wires>
+at the population seed, the grid's cases) and prints its RMS in % of δ_max (θ_span) as
+trained, then after the one factor on its excursion from the run's first sample that fits
+each run best (least squares against the truth): what a perfect scale per run would leave.
+Then how much that best factor varies across wires (the standard deviation of the wires'
+means) and within a wire over its cases (the mean of the wires' standard deviations): a
+factor that is the wire's, and not the run's, is what one reading of the stroke can give
+(``smasense calibrate-lstm``). ``--per-wire`` also prints each wire's mean factor.
+
+Never an estimator: it reads the truth columns, which no estimator may.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from smasense.errors import SmasenseError
+from smasense.experiments import case_scenario, run_scenario
+from smasense.experiments.populations import MAX_WIRES
+from smasense.reproduce.robustness import CASES, wire_name
+from smasense.systems import system_spec
+
+
+def truth(args):
+    name, seed = args
+    return name, run_scenario(case_scenario(name, population_seed=seed))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("network", metavar="NET.pt")
+    ap.add_argument("--population-seed", type=int, default=0)
+    ap.add_argument("--wires", type=int, default=20)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--per-wire", action="store_true")
+    args = ap.parse_args()
+    if not 1 <= args.wires <= MAX_WIRES:
+        ap.error(f"--wires: must lie in 1..{MAX_WIRES}, got {args.wires}")
+    if args.population_seed < 0 or args.workers < 1:
+        ap.error("--population-seed must be at least 0 and --workers at least 1")
+    from smasense.estimators.lstm import LSTMEstimator, LSTMModel
+
+    try:
+        network = LSTMModel.load(args.network)
+    except SmasenseError as exc:
+        ap.error(str(exc))
+    coord = system_spec(network.system).coordinate
+    cases = CASES[network.system]
+    names = [f"{wire_name(w)}/{c}" for w in range(1, args.wires + 1) for c in cases]
+    # torch is loaded here: the workers that simulate start afresh rather than fork it
+    with ProcessPoolExecutor(args.workers,
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        runs = dict(pool.map(truth, [(n, args.population_seed) for n in names]))
+    rms, best, factor = [], [], []
+    for name in names:
+        run = runs[name]
+        est = LSTMEstimator(network).run(run).frame[coord.column].to_numpy(float)
+        true = run.frame[coord.truth_column].to_numpy(float)
+        span = coord.span_of(true)
+        move = est - est[0]
+        a = float(move @ (true - est[0]) / (move @ move))
+        rms.append(100 * np.sqrt(np.mean((est - true) ** 2)) / span)
+        best.append(100 * np.sqrt(np.mean((est[0] + a * move - true) ** 2)) / span)
+        factor.append(a)
+    for label, x in (("as trained", rms), ("the best factor per run", best)):
+        x = np.asarray(x)
+        print(f"{label:24s} RMS mean {x.mean():5.2f} %, median {np.median(x):5.2f} %, "
+              f"worst {x.max():5.2f} % ({len(x)} runs)")
+    by_wire = np.asarray(factor).reshape(args.wires, len(cases))
+    print(f"best factor: mean {by_wire.mean():.3f}; across wires (std of their means) "
+          f"{by_wire.mean(axis=1).std():.3f}, within a wire (mean of their stds) "
+          f"{by_wire.std(axis=1).mean():.3f}")
+    if args.per_wire:
+        for w, row in enumerate(by_wire, start=1):
+            print(f"  {wire_name(w)} {row.mean():.3f} (within {row.std():.3f})")
+
+
+if __name__ == "__main__":
+    main()
