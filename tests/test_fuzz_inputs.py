@@ -535,7 +535,8 @@ def model_blob():
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "zero-std", "nan-mean", "shape",
                                     "nan-weight", "huge", "format", "features", "not-a-dict",
-                                    "missing-key", "system"])
+                                    "missing-key", "system", "stroke-scale",
+                                    "nan-stroke-scale"])
 def test_lstm_model_file(capsys, ws, model_blob, damage):
     torch = pytest.importorskip("torch")
     case = _fresh(ws)
@@ -562,6 +563,10 @@ def test_lstm_model_file(capsys, ws, model_blob, damage):
         del blob["target_std"]
     elif damage == "system":
         blob["system"] = "tripod"
+    elif damage == "stroke-scale":  # D54: outside what one reading may scale
+        blob["stroke_scale"] = 7.0
+    elif damage == "nan-stroke-scale":
+        blob["stroke_scale"] = math.nan
     if damage == "garbage":
         path.write_bytes(b"\x80\x02garbage" * 10)
     else:
@@ -570,6 +575,8 @@ def test_lstm_model_file(capsys, ws, model_blob, damage):
             path.write_bytes(path.read_bytes()[:200])
     refused(capsys, ws, "estimate", ws.root / "run.csv", "--estimator", "lstm", "--model", path,
             "--out", ws.root / "out.csv")
+    refused(capsys, ws, "calibrate-lstm", ws.root / "run.csv", "--model", path, "--stroke",
+            "0.009", "--out", ws.root / "out.pt")
 
 
 # -- poly-map files and their calibration -------------------------------------------------------

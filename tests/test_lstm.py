@@ -27,6 +27,7 @@ from smasense.estimators.lstm import (  # noqa: E402
     simulate_cases,
     train_lstm,
     training_cases,
+    with_stroke_reading,
 )
 from smasense.experiments import write_run  # noqa: E402
 
@@ -272,3 +273,112 @@ def test_training_through_whole_runs_carries_the_state_from_window_to_window(dat
     with pytest.raises(InputError, match="context"):
         train_lstm(data, "v-wire", TrainingConfig(**{**TINY.__dict__, "context": "run"}),
                    progress=False)
+
+
+def _stroke_of(model, run):
+    from smasense.calibration.actuator import predicted_stroke
+
+    y = LSTMEstimator(model).run(run).frame.delta_m.to_numpy()
+    return y, predicted_stroke("v-wire", y - y[0])
+
+
+def test_a_stroke_reading_scales_the_network_about_the_wire_at_rest(tmp_path, data, trained):
+    """D54: scaled by one reading, the network's full stroke on that run is the reading;
+    its output at rest does not move (the excursion is scaled, not the coordinate); the
+    scale is the reading over the unscaled network's stroke, not compounded; it is saved,
+    and the online estimator gives what the batch one does."""
+    from dataclasses import replace
+
+    model, _ = trained
+    # an output at rest far from zero, as a manipulator's angle is: scaling about zero
+    # instead of about the first sample would move it
+    shifted = replace(model, target_mean=model.target_mean + 0.05)
+    run = data.runs[0]
+    y0, own = _stroke_of(shifted, run)
+    wire = with_stroke_reading(shifted, run, 1.2 * own)
+    assert wire.stroke_scale == pytest.approx(1.2, rel=1e-12)
+    y1, scaled = _stroke_of(wire, run)
+    assert scaled == pytest.approx(1.2 * own, rel=1e-9)
+    assert y1[0] == pytest.approx(y0[0], abs=1e-12) and abs(y0[0]) > 0.04
+    np.testing.assert_allclose(y1 - y1[0], 1.2 * (y0 - y0[0]), atol=1e-12)
+    assert with_stroke_reading(wire, run, 0.9 * own).stroke_scale == pytest.approx(0.9)
+    loaded = LSTMModel.load(wire.save(tmp_path / "wire.pt"))
+    assert loaded.stroke_scale == wire.stroke_scale
+    assert loaded.info["stroke_reading"] == pytest.approx(1.2 * own)
+    other = data.runs[1]
+    batch = LSTMEstimator(loaded).run(other).frame.delta_m.to_numpy()
+    online = np.array([e.output for e in LSTMEstimator(loaded).filter(other)])
+    np.testing.assert_allclose(online, batch, atol=1e-9)
+    assert not np.allclose(batch, LSTMEstimator(shifted).run(other).frame.delta_m)
+    # a file written before D54 has no scale: it reads as 1
+    blob = torch.load(model.save(tmp_path / "old.pt"), weights_only=True)
+    del blob["stroke_scale"]
+    torch.save(blob, tmp_path / "old.pt")
+    assert LSTMModel.load(tmp_path / "old.pt").stroke_scale == 1.0
+
+
+def test_calibrate_lstm_cli_and_a_reading_it_cannot_be_scaled_to(tmp_path, data, trained,
+                                                                 capsys):
+    model, _ = trained
+    net = model.save(tmp_path / "m.pt")
+    run = data.runs[2]
+    run_file = write_run(run, tmp_path / "first.csv")
+    _, own = _stroke_of(model, run)
+    out = tmp_path / "wire.pt"
+    assert main(["calibrate-lstm", str(run_file), "--model", str(net), "--stroke",
+                 f"{1.1 * own:.9g}", "--out", str(out)]) == 0
+    assert "output scaled by 1.1000" in capsys.readouterr().out
+    assert LSTMModel.load(out).stroke_scale == pytest.approx(1.1, rel=1e-6)
+    # a reading in mm, not m; no number; the input as output: one line, exit 2, nothing
+    for stroke, target, says in ((f"{1e3 * own:g}", "x.pt", "unit"),
+                                 ("nan", "x.pt", "positive number"),
+                                 (f"{own:g}", "m.pt", "never overwrites")):
+        assert main(["calibrate-lstm", str(run_file), "--model", str(net), "--stroke",
+                     stroke, "--out", str(tmp_path / target)]) == 2
+        err = capsys.readouterr().err
+        assert says in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x.pt").exists()
+    assert LSTMModel.load(net).stroke_scale == 1.0
+
+
+def test_the_robustness_grid_judges_each_network_scaled_by_the_wires_reading(tmp_path,
+                                                                           trained,
+                                                                           monkeypatch):
+    """D54 in `reproduce robustness --lstm`: each network as trained and scaled for each
+    wire by the reading its stroke-calibrated preset gets; a reading it cannot be scaled
+    to is reported and the other wires go on (workers spawned: torch ran here)."""
+    from dataclasses import replace
+
+    import pandas as pd
+
+    from smasense.reproduce import robustness
+
+    model, _ = trained
+    # the tiny network's stroke is about half a wire's: doubled, a reading scales it
+    net = replace(model, target_std=2 * model.target_std).save(tmp_path / "tiny.pt")
+    reading = robustness.stroke_reading
+    wire_of = {}
+
+    def calliper(run, wire):
+        wire_of[wire] = reading(run, wire)
+        return wire_of[wire] * (100.0 if wire == 2 else 1.0)  # W02's read in the wrong unit
+
+    monkeypatch.setattr(robustness, "stroke_reading", calliper)
+    rep = robustness.reproduce_robustness(tmp_path / "rob", quick=True, workers=2,
+                                          lstm_models=(str(net),), only=("lstm",),
+                                          systems=("v-wire",))
+    table = pd.read_csv(tmp_path / "rob" / "table_all.csv")
+    rows = table.groupby("estimator").case.apply(set).to_dict()
+    assert rows["lstm (tiny)"] == {"W01/PH-L-natural", "W01/PC-L-II-high",
+                                   "W02/PH-L-natural", "W02/PC-L-II-high"}
+    assert rows["lstm (tiny + stroke reading)"] == {"W01/PH-L-natural", "W01/PC-L-II-high"}
+    scaled = LSTMModel.load(tmp_path / "rob" / "networks" / "W01" / "tiny+stroke.pt")
+    assert scaled.info["stroke_reading"] == wire_of[1]
+    assert not (tmp_path / "rob" / "networks" / "W02" / "tiny+stroke.pt").exists()
+    refused = (tmp_path / "rob" / "refused_fits.md").read_text()
+    assert "W02" in refused and "tiny + stroke reading" in refused
+    assert any("FIT REFUSED W02" in line for line in rep.summary)
+    # on the natural run it was scaled on, the scaled network's stroke is the reading
+    nat = table[(table.case == "W01/PH-L-natural")].set_index("estimator")
+    assert nat.loc["lstm (tiny + stroke reading)", "rms_pct"] != nat.loc["lstm (tiny)",
+                                                                          "rms_pct"]

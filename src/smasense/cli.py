@@ -997,6 +997,37 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
                f"{fit[f'max_{coord.unit}'] * coord.display_scale:.3f} {coord.display_unit}")
 
 
+@cli.command("calibrate-lstm")
+@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--model", "model_file", required=True,
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="The trained network (smasense train-lstm), best one trained with "
+                   "--population-wires.")
+@click.option("--stroke", type=float, required=True, metavar="VALUE",
+              help="The full stroke read during RUN (calliper, protractor), in SI (m, rad): "
+                   "the largest displacement from rest, the range of the angle.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The network for this wire (.pt): use it with estimate --estimator lstm "
+                   "--model.")
+def calibrate_lstm(run_file, model_file, stroke, out) -> None:
+    """Scale a network's output to your wire from one run and one reading of its stroke
+    (D54): RUN heats the wire from rest, no laser or encoder needed."""
+    from .estimators.lstm import LSTMModel, require_torch, with_stroke_reading
+    from .experiments import read_run
+    from .systems import system_spec
+
+    check_output(out, "--out", [run_file, model_file], suffixes=(".pt",))
+    require_torch()
+    run = read_run(run_file)
+    network = LSTMModel.load(model_file, system=run.system)
+    wire = with_stroke_reading(network, run, stroke, str(run_file))
+    wire.save(out)
+    shown = system_spec(wire.system).coordinate.shown
+    click.echo(f"the network's stroke on {run_file} {shown(wire.info['stroke_of_network'], 3)}, "
+               f"the reading {shown(stroke, 3)}: output scaled by {wire.stroke_scale:.4f} "
+               f"-> {out}")
+
+
 @cli.command("train-lstm")
 @click.option("--system", required=True, help=f"The network's system: {SYSTEM_HELP}.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -1153,7 +1184,8 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
 @click.option("--systems", default=None, metavar="LIST",
               help="Only these systems, comma-separated: v-wire, manipulator (default: both).")
 @click.option("--no-fits", is_flag=True,
-              help="Skip the filters with each wire's own fitted preset (no calibration).")
+              help="Skip what uses each wire's own calibration run: the filters with its "
+                   "fitted presets, the networks scaled by its stroke reading.")
 def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wires, systems,
                          no_fits) -> None:
     """Every estimator on 20 wires drawn from tolerance bands (the V-wire's 6 cases, the

@@ -33,7 +33,7 @@ import copy
 import math
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +62,9 @@ MODEL_FORMAT = "smasense-lstm/1"
 TRAIN_ROMANS = ("I", "III", "IV", "VI")   # fan 1 s and 5 s (Table 6.5)
 TEST_ROMANS = ("II", "V")                 # fan 3 s
 LEVELS = ("low", "medium", "high")
+# how far one stroke reading may scale a network's output (D54): the range D38 lets a
+# reading move H in
+STROKE_SCALE_RANGE = (0.5, 1.5)
 
 
 def require_torch():
@@ -170,6 +173,9 @@ MODEL_SPEC = S.Table({
     "torch_version": S.string(nullable=True),
     "info": S.Field("any", nullable=True, check=lambda v: None if isinstance(v, dict)
                     else "must be a table"),
+    # D54: a wire's stroke reading scales the output about the run's first sample; files
+    # written before it have none (1)
+    "stroke_scale": S.number(STROKE_SCALE_RANGE[0], STROKE_SCALE_RANGE[1], default=1.0),
     "state_dict": S.Field("any", required=True),
 })
 
@@ -240,6 +246,9 @@ class LSTMModel:
     settle: int = 40
     info: dict = field(default_factory=dict)
     features: tuple[str, ...] = FEATURES  # its inputs: a prefix of FEATURES (D44)
+    # D54: the output's excursion from the run's first sample times this (one wire's
+    # stroke reading, :func:`with_stroke_reading`)
+    stroke_scale: float = 1.0
 
     @property
     def output_column(self) -> str:
@@ -263,7 +272,13 @@ class LSTMModel:
             x = torch.as_tensor(self.padded(features)[None], dtype=torch.float32)
             y, _ = self.network(x)
         y = y[0, self.settle:].numpy().astype(float)
-        return y * self.target_std + self.target_mean
+        y = y * self.target_std + self.target_mean
+        return self.scaled(y, y[0]) if len(y) else y
+
+    def scaled(self, y, first: float):
+        """The output ``y`` with its excursion from the run's first sample ``first`` (the
+        actuator at rest) scaled by ``stroke_scale`` (D54)."""
+        return y if self.stroke_scale == 1.0 else first + self.stroke_scale * (y - first)
 
     def to_bytes(self) -> bytes:
         """The model file's content (what ``save`` writes)."""
@@ -278,7 +293,8 @@ class LSTMModel:
             "target_mean": float(self.target_mean), "target_std": float(self.target_std),
             "sample_period_s": float(self.sample_period_s), "settle": int(self.settle),
             "package_version": __version__, "torch_version": str(torch.__version__),
-            "info": self.info, "state_dict": self.network.state_dict(),
+            "info": self.info, "stroke_scale": float(self.stroke_scale),
+            "state_dict": self.network.state_dict(),
         }
         buf = io.BytesIO()
         torch.save(blob, buf)
@@ -336,7 +352,34 @@ class LSTMModel:
                    np.asarray(head["feature_std"], float), head["target_mean"],
                    head["target_std"], hidden, layers, head["sample_period_s"], head["settle"],
                    dict(head.get("info") or {}, package_version=head.get("package_version"),
-                        torch_version=head.get("torch_version")), features)
+                        torch_version=head.get("torch_version")), features,
+                   head["stroke_scale"])
+
+
+def with_stroke_reading(network: LSTMModel, run: RunData, stroke: float,
+                        source: str = "run") -> LSTMModel:
+    """The network for one wire (D54): its output's excursion from rest scaled so that its
+    full stroke on ``run`` (the wire's, from rest) is ``stroke``, a calliper's (protractor's)
+    reading of that run, in the coordinate's SI unit. The scale replaces any the network
+    had: it is the reading over the unscaled network's stroke."""
+    from ..calibration.actuator import check_stroke_reading, predicted_stroke
+
+    stroke, _ = check_stroke_reading(stroke, None, use_sensor=False)
+    bare = replace(network, stroke_scale=1.0)
+    y = LSTMEstimator(bare).run(run, source).frame[bare.output_column].to_numpy(float)
+    coord = system_spec(network.system).coordinate
+    own = predicted_stroke(network.system, y - y[0])
+    scale = stroke / own if own > 0 else math.inf
+    lo, hi = STROKE_SCALE_RANGE
+    if not lo <= scale <= hi:
+        raise InputError(source, "--stroke", f"the reading {coord.shown(stroke, 3)} is "
+                         f"{scale:.2f} times the network's stroke on the run "
+                         f"({coord.shown(own, 3)}), outside {lo:g}-{hi:g}: check the "
+                         "reading and its unit (SI: m, rad), and that the run heats the "
+                         "wire from rest")
+    info = dict(network.info, stroke_reading=float(stroke), stroke_run=str(source),
+                stroke_of_network=float(own))
+    return replace(network, stroke_scale=float(scale), info=info)
 
 
 # -- the estimator ----------------------------------------------------------------------------
@@ -366,6 +409,7 @@ class LSTMEstimator(SignalEstimator):
         self._state = None
         self._prev = None  # (t, v, r) of the previous sample
         self._r_first = None  # R_sma of the run's first sample (D44)
+        self._y_first = math.nan  # the output at the run's first sample (D54's pivot)
         self._last = math.nan
         self.time = 0.0
 
@@ -395,7 +439,10 @@ class LSTMEstimator(SignalEstimator):
                                          self._state)
         self._prev = (t, float(v_sma), float(r_sma))
         self.time = t
-        self._last = float(y[0, -1]) * net.target_std + net.target_mean
+        out = float(y[0, -1]) * net.target_std + net.target_mean
+        if math.isnan(self._y_first):
+            self._y_first = out
+        self._last = net.scaled(out, self._y_first)
         return self._estimate(t, self._last)
 
     def _check_run(self, run: RunData, source: str) -> None:

@@ -17,7 +17,9 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import json
+import multiprocessing
 import os
+import sys
 import traceback
 import zlib
 from collections.abc import Iterable, Iterator
@@ -231,7 +233,11 @@ def run_grid(jobs: Iterable[EstimationJob], workers: int | None = None,
             for j in track(pending, description):
                 finished(run_estimation(j))
         else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+            # torch, once run here (a network scaled for a wire, D54), does not survive a
+            # fork: its threads deadlock the workers, which then start afresh instead
+            nets = "torch" in sys.modules and any(j.estimator == "lstm" for j in pending)
+            context = multiprocessing.get_context("spawn") if nets else None
+            with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
                 futures = {pool.submit(run_estimation, j): j for j in pending}
                 for fut in track(as_completed(futures), description, total=len(futures)):
                     finished(fut.result())

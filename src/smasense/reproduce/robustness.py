@@ -52,6 +52,8 @@ VARIANTS = {
 # the virtual calliper: the true full stroke read with 1 % noise (STROKE_READING_SD), one
 # draw per wire from this seed
 READING_SEED = 38
+# a network scaled by the wire's stroke reading (D54): its file's stem ends so
+STROKE_SUFFIX = "+stroke"
 TAGS = {"v-wire": "L", "manipulator": "NL"}
 
 
@@ -88,6 +90,37 @@ def stroke_reading(run, wire: int) -> float:
     x = x - x[zero_window(t)].mean()
     z = np.random.default_rng([READING_SEED, wire]).standard_normal()
     return predicted_stroke(system, x) * (1.0 + STROKE_READING_SD * z)
+
+
+def wire_networks(out_dir: Path, lstm_models: tuple, quick: bool = False,
+                  wires: int | None = None, systems: tuple[str, ...] = ()) -> dict:
+    """Each trained network scaled for each wire by one calliper (protractor) reading of
+    its own natural partial-heating run (D54; the reading the stroke-calibrated presets
+    get, D38): ({(system, wire): [network files]}, written under ``networks/``; and why
+    each refused scaling was refused, keyed (system, wire, the network's row))."""
+    from ..estimators.lstm import LSTMModel, with_stroke_reading
+
+    networks = [LSTMModel.load(path) for path in lstm_models]
+    out, refused = {}, {}
+    for system, (n, _, _) in plan(quick, wires, systems).items():
+        own = [(Path(path), net) for path, net in zip(lstm_models, networks, strict=True)
+               if net.system == system]
+        for wire in range(1, n + 1) if own else ():
+            name = f"{wire_name(wire)}/PH-{TAGS[system]}-natural"
+            run = run_scenario(case_scenario(name))
+            reading = stroke_reading(run, wire)
+            target = Path(out_dir) / "networks" / wire_name(wire)
+            target.mkdir(parents=True, exist_ok=True)
+            for path, net in own:
+                file = target / f"{path.stem}{STROKE_SUFFIX}.pt"
+                try:
+                    scaled = with_stroke_reading(net, run, reading, name)
+                except SmasenseError as exc:  # a reading the network cannot be scaled to:
+                    refused[(system, wire, label(EstimationJob(  # reported, as fits are
+                        name, "lstm", 0, model_file=str(file))))] = str(exc)
+                    continue
+                out.setdefault((system, wire), []).append(str(scaled.save(file)))
+    return out, refused
 
 
 def wire_preset(out_dir: Path, system: str, wire: int, quick: bool = False,
@@ -165,11 +198,19 @@ def plan(quick: bool = False, wires: int | None = None, systems: tuple[str, ...]
     return {s: v for s, v in grid.items() if not systems or s in systems}
 
 
+def variant_label(variant: str) -> str:
+    """A refused fit's row: a preset variant's label, or a scaled network's own row."""
+    return VARIANTS[variant][0] if variant in VARIANTS else variant
+
+
 def label(job: EstimationJob) -> str:
     """The table's name of a job's estimator: an LSTM by its network's file, a filter with
     the wire's calibrated preset as such."""
     if job.estimator == "lstm" and job.model_file:
-        return f"lstm ({Path(job.model_file).stem})"
+        stem = Path(job.model_file).stem
+        if stem.endswith(STROKE_SUFFIX):
+            return f"lstm ({stem.removesuffix(STROKE_SUFFIX)} + stroke reading)"
+        return f"lstm ({stem})"
     if job.preset:
         return f"{job.estimator} {VARIANTS[Path(job.preset).stem.split('_')[0]][0]}"
     return job.estimator
@@ -178,9 +219,11 @@ def label(job: EstimationJob) -> str:
 def jobs(quick: bool = False, particles: int | None = None,
          maps: dict | None = None, lstm_models: tuple = (),
          only: tuple[str, ...] = (), presets: dict | None = None,
-         wires: int | None = None, systems: tuple[str, ...] = ()) -> list[EstimationJob]:
+         wires: int | None = None, systems: tuple[str, ...] = (),
+         wire_nets: dict | None = None) -> list[EstimationJob]:
     """Every (wire, case, estimator); the maps' jobs only with their files (:func:`wire_map`,
-    by (system, wire)); each trained network of ``lstm_models`` on its system's runs; the
+    by (system, wire)); each trained network of ``lstm_models`` on its system's runs, and
+    scaled for the wire by its stroke reading (``wire_nets``, :func:`wire_networks`); the
     ``CALIBRATED`` filters again with each wire's own presets (``presets``, by (system,
     wire, variant), VARIANTS)."""
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
@@ -209,7 +252,8 @@ def jobs(quick: bool = False, particles: int | None = None,
                                           preset=str(path))
                             for (s, w, _), path in presets.items() if (s, w) == (system, wire)
                             for est in CALIBRATED if not only or est in only]
-                for path in networks.get(system, ()):
+                for path in (*networks.get(system, ()),
+                             *(wire_nets or {}).get((system, wire), ())):
                     out.append(EstimationJob(f"{wire_name(wire)}/{case}", "lstm", n_part,
                                              model_file=path))
     return out
@@ -278,7 +322,8 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     (``smasense train-lstm``, with or without ``--population-wires``); ``only``: these
     estimators of the grid alone (the networks are always judged); ``wires``: the first
     that many wires of the population; ``systems``: these systems alone; ``fits=False``: no
-    filter with a wire's own fitted preset (the nominal preset's rows alone)."""
+    filter with a wire's own fitted preset and no network scaled by the wire's stroke
+    reading (the nominal rows alone)."""
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -286,9 +331,13 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     maps = all_maps(out, quick, wires, systems) if not only or "poly-map" in only else None
     presets, refused = (all_presets(out, quick, workers, wires, systems=systems)
                         if fits and (not only or set(only) & set(CALIBRATED)) else (None, {}))
+    wire_nets, refused_nets = (wire_networks(out, lstm_models, quick, wires, systems)
+                               if fits and lstm_models else (None, {}))
+    refused = {**refused, **refused_nets}
     results = {(r.job.case, label(r.job)): r
                for r in run_grid(jobs(quick, particles, maps, lstm_models, only, presets,
-                                      wires, systems), workers, "population runs")}
+                                      wires, systems, wire_nets), workers,
+                                 "population runs")}
     rows = []
     for (case, name), r in results.items():
         system = "manipulator" if "-NL-" in case else "v-wire"
@@ -301,6 +350,7 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
            + (f" --wires {wires}" if wires else "")
            + (f" --estimators {','.join(only)}" if only else "")
            + (f" --systems {','.join(systems)}" if systems else "")
+           + "".join(f" --lstm {Path(path).name}" for path in lstm_models)
            + ("" if fits else " --no-fits") + "`")
     note = (f"Truth: wires of the populations `tolerance` / `tolerance-manipulator` (seed "
             f"{POPULATION_SEED}, docs/populations.md); the filters have the nominal preset "
@@ -311,7 +361,9 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
             "smasense calibrate fitted on the wire's own PH-natural run with its laser "
             "(encoder); '(self-calibrated)': fitted on the same run's resistance alone "
             "(--no-sensor); '(self-calibrated + stroke)': and one calliper reading of that "
-            f"run's full stroke (--stroke, 1 % noise). Command: {cmd} ({n_part} particles).")
+            "run's full stroke (--stroke, 1 % noise); a network '+ stroke reading': its "
+            "output scaled by the same reading (smasense calibrate-lstm, D54). Command: "
+            f"{cmd} ({n_part} particles).")
     cols = ["system", "case", "estimator", "rms_pct", "max_pct", "coverage_pct", "seconds",
             "error"]
     ok = table[table.error.fillna("") == ""]
@@ -329,9 +381,9 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
             "Tasks that failed")
     if refused:
         written += write_table(pd.DataFrame(
-            [{"system": sys_, "wire": wire_name(w), "preset": VARIANTS[v][0], "reason": why}
+            [{"system": sys_, "wire": wire_name(w), "preset": variant_label(v), "reason": why}
              for (sys_, w, v), why in sorted(refused.items())]), out, "refused_fits",
-            "Fits refused, and the runs of their filters left out of the table")
+            "Fits and scalings refused, and their runs left out of the table")
     groups = summarise(table)
     cov_cols = ["coverage_mean_pct", "coverage_worst_pct"]
     written += write_table(groups.drop(columns=cov_cols), out, "table_robustness",
@@ -343,7 +395,7 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     written += plot_worst(table, results, out)
     summary = [f"  FAILED {r.case} {r.estimator}: {r.error.split('|')[0]}"
                for r in failed.itertuples()]
-    summary += [f"  FIT REFUSED {wire_name(w)} {VARIANTS[v][0]} ({sys_}): {why}"
+    summary += [f"  FIT REFUSED {wire_name(w)} {variant_label(v)} ({sys_}): {why}"
                 for (sys_, w, v), why in sorted(refused.items())]
     for g in groups.itertuples():
         cov = ("no band" if np.isnan(g.coverage_mean_pct)
