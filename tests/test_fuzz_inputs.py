@@ -536,7 +536,7 @@ def model_blob():
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "zero-std", "nan-mean", "shape",
                                     "nan-weight", "huge", "format", "features", "not-a-dict",
                                     "missing-key", "system", "stroke-scale",
-                                    "nan-stroke-scale"])
+                                    "nan-stroke-scale", "negative-band", "inf-band"])
 def test_lstm_model_file(capsys, ws, model_blob, damage):
     torch = pytest.importorskip("torch")
     case = _fresh(ws)
@@ -567,6 +567,10 @@ def test_lstm_model_file(capsys, ws, model_blob, damage):
         blob["stroke_scale"] = 7.0
     elif damage == "nan-stroke-scale":
         blob["stroke_scale"] = math.nan
+    elif damage == "negative-band":  # D55: a standard deviation below zero
+        blob["band_floor"] = -1e-4
+    elif damage == "inf-band":
+        blob["band_relative"] = math.inf
     if damage == "garbage":
         path.write_bytes(b"\x80\x02garbage" * 10)
     else:

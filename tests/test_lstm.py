@@ -161,7 +161,7 @@ def test_estimate_cli_with_lstm(tmp_path, data, trained, capsys):
     obj = json.loads(capsys.readouterr().out)
     assert set(obj) == {"rms_pct", "max_pct", "rms_m", "max_m", "rms_mm", "max_mm",
                         "coverage_2sigma", "seconds"}
-    assert obj["coverage_2sigma"] is None  # the network gives no band
+    assert 0.0 < obj["coverage_2sigma"] <= 1.0  # its band (D55)
     assert out.exists()
     # no model: one-line error, exit 2, no output file
     out2 = tmp_path / "est2.csv"
@@ -310,11 +310,16 @@ def test_a_stroke_reading_scales_the_network_about_the_wire_at_rest(tmp_path, da
     online = np.array([e.output for e in LSTMEstimator(loaded).filter(other)])
     np.testing.assert_allclose(online, batch, atol=1e-9)
     assert not np.allclose(batch, LSTMEstimator(shifted).run(other).frame.delta_m)
-    # a file written before D54 has no scale: it reads as 1
+    # a file written before D54 has no scale: it reads as 1; before D55, no band
     blob = torch.load(model.save(tmp_path / "old.pt"), weights_only=True)
-    del blob["stroke_scale"]
+    for key in ("stroke_scale", "band_floor", "band_relative"):
+        del blob[key]
     torch.save(blob, tmp_path / "old.pt")
-    assert LSTMModel.load(tmp_path / "old.pt").stroke_scale == 1.0
+    old = LSTMModel.load(tmp_path / "old.pt")
+    assert old.stroke_scale == 1.0 and not old.has_band
+    est = LSTMEstimator(old).run(other)
+    assert "delta_m_std" not in est.frame
+    assert errors_against_truth(est, other)["coverage_2sigma"] is None
 
 
 def test_calibrate_lstm_cli_and_a_reading_it_cannot_be_scaled_to(tmp_path, data, trained,
@@ -382,3 +387,41 @@ def test_the_robustness_grid_judges_each_network_scaled_by_the_wires_reading(tmp
     nat = table[(table.case == "W01/PH-L-natural")].set_index("estimator")
     assert nat.loc["lstm (tiny + stroke reading)", "rms_pct"] != nat.loc["lstm (tiny)",
                                                                           "rms_pct"]
+
+
+def test_the_band_is_fitted_by_maximum_likelihood_to_known_residuals():
+    """D55: residuals drawn with σ² = a² + (b·|y − y0|)² give back a and b (known answer,
+    60 000 samples: within a few per cent), and the fitted band holds 95 % of them."""
+    rng = np.random.default_rng(5)
+    a, b = 2e-4, 0.06
+    outputs, labels = [], []
+    for k in range(6):
+        y = 9e-3 * np.sin(np.linspace(0, np.pi * (1 + k % 3), 10_000)) ** 2
+        sd = np.sqrt(a**2 + (b * np.abs(y - y[0])) ** 2)
+        outputs.append(y)
+        labels.append(y - sd * rng.standard_normal(y.size))
+    floor, relative = lstm_module.fit_band(outputs, labels)
+    assert floor == pytest.approx(a, rel=0.03) and relative == pytest.approx(b, rel=0.03)
+    y = np.concatenate(outputs)
+    sd = np.sqrt(floor**2 + (relative * np.abs(y)) ** 2)
+    inside = np.mean(np.abs(y - np.concatenate(labels)) <= 2 * sd)
+    assert inside == pytest.approx(0.9545, abs=0.005)
+
+
+def test_training_fits_the_band_on_the_held_out_runs(data, trained):
+    """D55: a trained network's band is the maximum-likelihood band of its validation
+    runs' residuals (with_band on them gives it again), and it is saved."""
+    model, _ = trained
+    assert model.has_band and model.band_floor > 0 and model.band_relative >= 0
+    held = [data.runs[data.names.index(n)] for n in model.info["band_cases"]]
+    assert model.info["band_cases"] == model.info["validation_cases"]
+    again = lstm_module.with_band(model, held)
+    assert again.band_floor == pytest.approx(model.band_floor, rel=1e-9)
+    assert again.band_relative == pytest.approx(model.band_relative, rel=1e-9, abs=1e-12)
+    run = data.runs[0]
+    frame = LSTMEstimator(model).run(run).frame
+    y = frame.delta_m.to_numpy()
+    np.testing.assert_allclose(frame.delta_m_std, np.hypot(
+        model.band_floor, model.band_relative * np.abs(y - y[0])), rtol=1e-12)
+    online = np.array([e.output_std for e in LSTMEstimator(model).filter(run)])
+    np.testing.assert_allclose(online, frame.delta_m_std, rtol=1e-6)

@@ -176,6 +176,10 @@ MODEL_SPEC = S.Table({
     # D54: a wire's stroke reading scales the output about the run's first sample; files
     # written before it have none (1)
     "stroke_scale": S.number(STROKE_SCALE_RANGE[0], STROKE_SCALE_RANGE[1], default=1.0),
+    # D55: the band, σ² = floor² + (relative · excursion)², fitted on held-out runs; files
+    # written before it have none
+    "band_floor": S.number(0.0, nullable=True, default=None),
+    "band_relative": S.number(0.0, nullable=True, default=None),
     "state_dict": S.Field("any", required=True),
 })
 
@@ -249,6 +253,20 @@ class LSTMModel:
     # D54: the output's excursion from the run's first sample times this (one wire's
     # stroke reading, :func:`with_stroke_reading`)
     stroke_scale: float = 1.0
+    # D55: the ±σ band of the output, σ² = band_floor² + (band_relative · |y − y_first|)²
+    # (NaN: none, a file of before)
+    band_floor: float = math.nan
+    band_relative: float = math.nan
+
+    @property
+    def has_band(self) -> bool:
+        return math.isfinite(self.band_floor) and math.isfinite(self.band_relative)
+
+    def band(self, y, first: float):
+        """The output's standard deviation (D55) at the (scaled) output ``y``; NaN without
+        a band."""
+        excursion = np.abs(np.asarray(y, float) - first)
+        return np.sqrt(self.band_floor ** 2 + (self.band_relative * excursion) ** 2)
 
     @property
     def output_column(self) -> str:
@@ -294,6 +312,8 @@ class LSTMModel:
             "sample_period_s": float(self.sample_period_s), "settle": int(self.settle),
             "package_version": __version__, "torch_version": str(torch.__version__),
             "info": self.info, "stroke_scale": float(self.stroke_scale),
+            "band_floor": float(self.band_floor) if self.has_band else None,
+            "band_relative": float(self.band_relative) if self.has_band else None,
             "state_dict": self.network.state_dict(),
         }
         buf = io.BytesIO()
@@ -353,7 +373,44 @@ class LSTMModel:
                    head["target_std"], hidden, layers, head["sample_period_s"], head["settle"],
                    dict(head.get("info") or {}, package_version=head.get("package_version"),
                         torch_version=head.get("torch_version")), features,
-                   head["stroke_scale"])
+                   head["stroke_scale"], *(math.nan if head.get(key) is None else head[key]
+                                           for key in ("band_floor", "band_relative")))
+
+
+def fit_band(outputs: Sequence[np.ndarray], labels: Sequence[np.ndarray]) -> tuple[float,
+                                                                                   float]:
+    """The band of D55 by maximum likelihood on held-out runs: (floor, relative) of
+    σ² = floor² + (relative · |y − y_first|)², the residuals y − label taken as Gaussian
+    with that variance. ``outputs``: the network's output over each run; ``labels``: what
+    it should have given (the runs' sensor)."""
+    from scipy.optimize import minimize
+
+    y = [np.asarray(o, float) for o in outputs]
+    res = np.concatenate([o - np.asarray(lab, float) for o, lab in zip(y, labels,
+                                                                       strict=True)])
+    exc = np.concatenate([np.abs(o - o[0]) for o in y])
+    if not (res.size and np.all(np.isfinite(res)) and np.all(np.isfinite(exc))):
+        raise InputError("band", None, "no finite residuals to fit the band on")
+    scale = float(np.sqrt(np.mean(res ** 2))) or 1e-12
+    big = float(np.max(exc)) or 1.0
+
+    def nll(p):  # in units of the residuals' RMS, the parameters as logs (both positive)
+        var = np.exp(2 * p[0]) + (np.exp(p[1]) * exc / scale) ** 2
+        return float(np.sum(np.log(var) + (res / scale) ** 2 / var))
+
+    start = [np.log(0.5), np.log(0.5 * scale / big)]
+    best = minimize(nll, start, method="Nelder-Mead",
+                    options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000})
+    return float(np.exp(best.x[0]) * scale), float(np.exp(best.x[1]))
+
+
+def with_band(network: LSTMModel, runs: Sequence[RunData]) -> LSTMModel:
+    """The network with the band of D55 fitted on ``runs`` (held out of its training),
+    against each run's sensor; its stroke scale is left out of the fit."""
+    bare = replace(network, stroke_scale=1.0)
+    outputs = [bare.predict(run_features(run)) for run in runs]
+    floor, relative = fit_band(outputs, [run_target(run, network.system) for run in runs])
+    return replace(network, band_floor=floor, band_relative=relative)
 
 
 def with_stroke_reading(network: LSTMModel, run: RunData, stroke: float,
@@ -386,7 +443,7 @@ def with_stroke_reading(network: LSTMModel, run: RunData, stroke: float,
 class LSTMEstimator(SignalEstimator):
     """The network behind the estimators' interface: ``step`` per sample, ``filter``, ``run``.
 
-    It estimates the output (δ or θ) only: no temperature, stress or uncertainty. The
+    It estimates the output (δ or θ) and its band (D55), no temperature or stress. The
     filter model (optional) is the run's: its system and sample period must be the
     network's.
     """
@@ -415,7 +472,8 @@ class LSTMEstimator(SignalEstimator):
 
     def _estimate(self, t: float, y: float) -> StepEstimate:
         nan = float("nan")
-        return StepEstimate(t, y, nan, nan, nan, nan, nan)
+        sd = float(self.network.band(y, self._y_first)) if self.network.has_band else nan
+        return StepEstimate(t, y, sd, nan, nan, nan, nan)
 
     def _current(self) -> StepEstimate:
         return self._estimate(self.time, self._last)
@@ -478,8 +536,10 @@ class LSTMEstimator(SignalEstimator):
         t0 = time.perf_counter()
         y = self.network.predict(x)
         seconds = time.perf_counter() - t0
-        frame = pd.DataFrame({"time_s": run.frame.time_s.to_numpy(float),
-                              self.network.output_column: y})
+        col = self.network.output_column
+        frame = pd.DataFrame({"time_s": run.frame.time_s.to_numpy(float), col: y})
+        if self.network.has_band and len(y):
+            frame[f"{col}_std"] = self.network.band(y, y[0])
         return EstimateResult(frame, self.name, seconds, self.describe())
 
     def describe(self) -> dict:
@@ -688,6 +748,11 @@ def train_lstm(data: TrainingData, system: str, config: TrainingConfig = Trainin
             if stale >= config.patience:
                 break
     net.load_state_dict(best)
+    # D55: the band, fitted on the runs early stopping held out (else the training runs)
+    band_idx = val_idx or train_idx
+    model.band_floor, model.band_relative = fit_band(
+        [model.predict(data.features[i]) for i in band_idx],
+        [data.targets[i] for i in band_idx])
     model.info = {
         "training_cases": [data.names[i] for i in train_idx],
         "validation_cases": [data.names[i] for i in val_idx],
@@ -695,6 +760,7 @@ def train_lstm(data: TrainingData, system: str, config: TrainingConfig = Trainin
         "epochs_run": history["epoch"][-1], "best_validation_rms": best_rms,
         "training_seconds": history["seconds"][-1],
         "label": "sensor channel (laser or encoder)",
+        "band_cases": [data.names[i] for i in band_idx],
         "history": history,
     }
     return model, history

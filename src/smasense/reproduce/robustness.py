@@ -367,8 +367,8 @@ def reproduce_robustness(out_dir: str | Path, quick: bool = False, workers: int 
     cols = ["system", "case", "estimator", "rms_pct", "max_pct", "coverage_pct", "seconds",
             "error"]
     ok = table[table.error.fillna("") == ""]
-    # the CSVs hold every value (D20): an estimator without a band (the LSTM) has no
-    # coverage, so coverage has its own files; the Markdown shows "–" there
+    # the CSVs hold every value (D20): an estimator without a band (a network saved before
+    # D55) has no coverage, so coverage has its own files; the Markdown shows "–" there
     banded = ok[ok.coverage_pct.notna()]
     written = write_table(ok[cols[:-3] + ["seconds"]], out, "table_all",
                           "Every population run", note=note, view=ok[cols[:-1]])
