@@ -10,7 +10,10 @@ each run best (least squares against the truth): what a perfect scale per run wo
 Then how much that best factor varies across wires (the standard deviation of the wires'
 means) and within a wire over its cases (the mean of the wires' standard deviations): a
 factor that is the wire's, and not the run's, is what one reading of the stroke can give
-(``smasense calibrate-lstm``). ``--per-wire`` also prints each wire's mean factor.
+(``smasense calibrate-lstm``). Last, the rank correlation of the wires' factors with
+their drawn H over the nominal preset's (the run's ``truth.wire_values``), the stroke's
+scale R hardly shows (docs/robustness.md, item 1). ``--per-wire`` also prints each wire's
+mean factor and H.
 
 Never an estimator: it reads the truth columns, which no estimator may.
 """
@@ -60,7 +63,13 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers,
                              mp_context=multiprocessing.get_context("spawn")) as pool:
         runs = dict(pool.map(truth, [(n, args.population_seed) for n in names]))
+    from smasense.parameters import load_preset
+
     rms, best, factor = [], [], []
+    first = runs[names[0]]
+    nominal_h = float(load_preset(first.rig["preset"])["H"])
+    h_ratio = [float(runs[names[k * len(cases)]].meta["truth"]["wire_values"].get(
+        "H", nominal_h)) / nominal_h for k in range(args.wires)]
     for name in names:
         run = runs[name]
         est = LSTMEstimator(network).run(run).frame[coord.column].to_numpy(float)
@@ -79,9 +88,15 @@ def main() -> None:
     print(f"best factor: mean {by_wire.mean():.3f}; across wires (std of their means) "
           f"{by_wire.mean(axis=1).std():.3f}, within a wire (mean of their stds) "
           f"{by_wire.std(axis=1).mean():.3f}")
+    if args.wires > 2:
+        from scipy.stats import spearmanr
+
+        rho, p = spearmanr(by_wire.mean(axis=1), h_ratio)
+        print(f"rank correlation of the wires' factors with their H over the nominal's: "
+              f"{rho:.2f} (p = {p:.2g}, {args.wires} wires)")
     if args.per_wire:
-        for w, row in enumerate(by_wire, start=1):
-            print(f"  {wire_name(w)} {row.mean():.3f} (within {row.std():.3f})")
+        for w, (row, h) in enumerate(zip(by_wire, h_ratio, strict=True), start=1):
+            print(f"  {wire_name(w)} {row.mean():.3f} (within {row.std():.3f}), H x {h:.3f}")
 
 
 if __name__ == "__main__":
