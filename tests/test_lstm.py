@@ -425,3 +425,36 @@ def test_training_fits_the_band_on_the_held_out_runs(data, trained):
         model.band_floor, model.band_relative * np.abs(y - y[0])), rtol=1e-12)
     online = np.array([e.output_std for e in LSTMEstimator(model).filter(run)])
     np.testing.assert_allclose(online, frame.delta_m_std, rtol=1e-6)
+
+
+def test_reproduce_all_trains_and_judges_the_population_networks(tmp_path):
+    """`reproduce all` trains the robustness table's population networks (D53) as tasks,
+    beside Ch. 6's, skips those already written, and the table judges every network
+    there is; the quick one is a population network (whole runs, two wires, a band)."""
+    from smasense.reproduce import robustness
+    from smasense.reproduce.all_chapters import robustness_networks, trainings
+
+    keys = [t[0] for t in trainings(tmp_path, ("robustness",), True)]
+    assert keys == ["train-population-v-wire", "train-population-manipulator"]
+    both = trainings(tmp_path, ("ch6", "robustness", "ch4"), True)
+    assert [t[0] for t in both][:2] == ["train-v-wire", "train-manipulator"] and len(both) == 4
+    assert trainings(tmp_path, ("ch4",), True) == []
+    content = robustness.train_population_network("v-wire", quick=True)
+    target = robustness.population_network_file(tmp_path / "robustness", "v-wire")
+    assert target == tmp_path / "robustness" / "lstm_population_L.pt"
+    target.parent.mkdir()
+    target.write_bytes(content)
+    assert [t[0] for t in trainings(tmp_path, ("robustness",), True)] == [
+        "train-population-manipulator"]
+    assert robustness_networks(tmp_path) == (str(target),)
+    (tmp_path / "ch6").mkdir()
+    (tmp_path / "ch6" / "lstm_v-wire.pt").write_bytes(content)
+    assert robustness_networks(tmp_path) == (str(tmp_path / "ch6" / "lstm_v-wire.pt"),
+                                             str(target))
+    model = LSTMModel.load(target)
+    wires = {n.split("/")[0] for n in model.info["training_cases"]
+             + model.info["validation_cases"] if n.startswith("W")}
+    assert wires == {"W21", "W22"} and model.info["config"]["context"] == "runs"
+    assert model.has_band
+    full = lstm_module.POPULATION_TRAINING
+    assert robustness.POPULATION_WIRES == 96 and (full.context, full.hidden) == ("runs", 64)

@@ -1,15 +1,15 @@
 """`smasense reproduce all`: every chapter's tables and figures, and a report.
 
-The estimation grids of Chs 4-6 (case × estimator × seed) and the two LSTM trainings run
-as tasks on dask.distributed: a local cluster of ``workers`` processes by default, or the
-scheduler at ``scheduler`` (``tcp://host:8786``), so that the same command runs on a
-cluster. Each task's result is written atomically to ``DIR/tasks/`` (networks to
-``DIR/ch6/``) by this process as the task completes; a command killed and started again
-computes only what is missing. Then each chapter builds its tables and figures from those
-results (Chs 2 and 3, which are quick, run here), and ``DIR/report.md`` and a
-self-contained ``DIR/report.html`` collect them with the command and the versions that
-made them. A failing task or chapter is reported with its error; the others still finish.
-"""
+The estimation grids of Chs 4-6 (case × estimator × seed) and the LSTM trainings (Ch. 6's
+two, and the robustness table's population networks) run as tasks on dask.distributed: a
+local cluster of ``workers`` processes by default, or the scheduler at ``scheduler``
+(``tcp://host:8786``), so that the same command runs on a cluster. Each task's result is
+written atomically to ``DIR/tasks/`` (networks to ``DIR/ch6/`` and ``DIR/robustness/``) by
+this process as the task completes; a command killed and started again computes only what
+is missing. Then each chapter builds its tables and figures from those results (Chs 2 and
+3, which are quick, run here), and ``DIR/report.md`` and a self-contained
+``DIR/report.html`` collect them with the command and the versions that made them. A
+failing task or chapter is reported with its error; the others still finish."""
 
 from __future__ import annotations
 
@@ -76,24 +76,49 @@ def _client(scheduler: str | None, workers: int):
     return Client(cluster), cluster
 
 
-def _train_networks(client, out: Path, quick: bool, epochs: int | None, seed: int,
+def trainings(out: Path, names: tuple[str, ...], quick: bool) -> list[tuple]:
+    """The networks to train, those not already written: (task key, function, its
+    arguments, the file). Ch. 6's two; and for the robustness table the population
+    networks of both systems (D53), which it judges beside Ch. 6's."""
+    todo = []
+    if "ch6" in names:
+        todo += [(f"train-{s}", ch6.train_network, (s, quick, None, 0),
+                  out / "ch6" / f"lstm_{s}.pt") for s, _ in ch6.SYSTEMS]
+    if "robustness" in names:
+        todo += [(f"train-population-{s}", robustness.train_population_network, (s, quick, 0),
+                  robustness.population_network_file(out / "robustness", s))
+                 for s in robustness.CASES]
+    return [t for t in todo if not t[3].is_file()]
+
+
+def robustness_networks(out: Path) -> tuple[str, ...]:
+    """The trained networks the robustness table judges: Ch. 6's (the nominal wire's) and
+    the population ones, those that exist."""
+    files = [out / "ch6" / f"lstm_{s}.pt" for s, _ in ch6.SYSTEMS]
+    files += [robustness.population_network_file(out / "robustness", s)
+              for s in robustness.CASES]
+    return tuple(str(f) for f in files if f.is_file())
+
+
+def _train_networks(client, out: Path, names: tuple[str, ...], quick: bool,
                     failures: list) -> None:
-    """Train the missing networks of Ch. 6 on the cluster; write each as it completes."""
+    """Train the missing networks on the cluster; write each as it completes."""
     from dask.distributed import as_completed
 
-    todo = [(s, s) for s, _ in ch6.SYSTEMS if not (out / "ch6" / f"lstm_{s}.pt").is_file()]
+    todo = trainings(out, names, quick)
     if not todo:
         return
-    futures = {client.submit(ch6.train_network, s, quick, epochs, seed, key=f"train-{opt}",
-                             pure=False): opt for s, opt in todo}
+    futures = {client.submit(fn, *args, key=key, pure=False): (key, target)
+               for key, fn, args, target in todo}
     for fut in track(as_completed(list(futures)), "training LSTM networks", total=len(futures)):
-        opt = futures[fut]
+        key, target = futures[fut]
         try:
             content = fut.result()
         except Exception as exc:
-            failures.append((f"train-{opt}", f"{type(exc).__name__}: {exc}"))
+            failures.append((key, f"{type(exc).__name__}: {exc}"))
             continue
-        with atomic_path(out / "ch6" / f"lstm_{opt}.pt") as tmp:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(target) as tmp:
             tmp.write_bytes(content)
 
 
@@ -128,7 +153,8 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                                         robustness.all_maps(out / "robustness", quick))
             if "ch6" in names and learn:
                 jobs += ch6.pf_jobs(quick, particles)
-                _train_networks(client, out, quick, None, 0, failures)
+            if learn:
+                _train_networks(client, out, names, quick, failures)
             run_grid(jobs, workers, "estimation tasks")
             runners: dict[str, Callable[[], list[str]]] = {
                 "ch2": lambda: ch2.reproduce_ch2(out / "ch2",
@@ -143,7 +169,8 @@ def reproduce_all(out_dir: str | Path, scheduler: str | None = None,
                                                  progress=False),
                 "flexinol": lambda: flexinol.reproduce_flexinol(data_dir, out / "flexinol"),
                 "robustness": lambda: robustness.reproduce_robustness(
-                    out / "robustness", quick=quick, workers=workers, particles=particles),
+                    out / "robustness", quick=quick, workers=workers, particles=particles,
+                    lstm_models=robustness_networks(out) if learn else ()),
                 "control": lambda: control.reproduce_control(
                     out / "control", quick=quick, workers=workers, particles=particles),
             }

@@ -57,6 +57,49 @@ STROKE_SUFFIX = "+stroke"
 TAGS = {"v-wire": "L", "manipulator": "NL"}
 
 
+# the population networks `reproduce all` trains and judges beside the filters (D53): as
+# `smasense train-lstm --population-wires 96` does; quick, a tiny one on two wires
+POPULATION_WIRES = 96
+QUICK_POPULATION_WIRES = 2
+
+
+def population_network_file(out_dir: str | Path, system: str) -> Path:
+    """Where `reproduce all` keeps a system's population network: ``lstm_population_L.pt``."""
+    return Path(out_dir) / f"lstm_population_{TAGS[system]}.pt"
+
+
+def train_population_network(system: str, quick: bool = False, seed: int = 0,
+                             threads: int | None = 1) -> bytes:
+    """The network `smasense train-lstm --system SYSTEM --population-wires 96` trains (D53),
+    as a model file's bytes (a task of `reproduce all`, held to ``threads`` as Ch. 6's
+    trainings are); ``quick``: a tiny one on Ch. 6's quick runs and two wires, for CI."""
+    from dataclasses import replace
+
+    from ..estimators.lstm import (
+        POPULATION_TRAINING,
+        population_training_cases,
+        require_torch,
+        simulate_cases,
+        train_lstm,
+        training_cases,
+    )
+
+    if threads:
+        require_torch().set_num_threads(threads)
+    if quick:
+        from .ch6 import QUICK_CONFIG, run_names
+
+        names = run_names(system, True)[0] + population_training_cases(
+            system, QUICK_POPULATION_WIRES)
+        config = replace(QUICK_CONFIG, context="runs", seed=seed)
+    else:
+        names = training_cases(system) + population_training_cases(system, POPULATION_WIRES)
+        config = replace(POPULATION_TRAINING, seed=seed)
+    model, _ = train_lstm(simulate_cases(names, progress=False), system, config,
+                          progress=False)
+    return model.to_bytes()
+
+
 def shown(name: str) -> str:
     """A table name as people read it: ``PF-h``, ``LSTM (lstm_population_L)``."""
     base, _, rest = name.partition(" ")
