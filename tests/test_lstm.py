@@ -304,6 +304,7 @@ def test_a_stroke_reading_scales_the_network_about_the_wire_at_rest(tmp_path, da
     assert with_stroke_reading(wire, run, 0.9 * own).stroke_scale == pytest.approx(0.9)
     loaded = LSTMModel.load(wire.save(tmp_path / "wire.pt"))
     assert loaded.stroke_scale == wire.stroke_scale
+    assert LSTMEstimator(loaded).describe()["stroke_scale"] == wire.stroke_scale
     assert loaded.info["stroke_reading"] == pytest.approx(1.2 * own)
     other = data.runs[1]
     batch = LSTMEstimator(loaded).run(other).frame.delta_m.to_numpy()

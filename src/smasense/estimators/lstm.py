@@ -546,7 +546,10 @@ class LSTMEstimator(SignalEstimator):
         net = self.network
         return {"estimator": self.name, "system": net.system, "hidden": net.hidden,
                 "layers": net.layers, "training_cases": net.info.get("training_cases"),
-                "package_version_trained": net.info.get("package_version")}
+                "package_version_trained": net.info.get("package_version"),
+                "stroke_scale": net.stroke_scale,  # D54
+                "band_floor": net.band_floor if net.has_band else None,  # D55
+                "band_relative": net.band_relative if net.has_band else None}
 
 
 # -- training -----------------------------------------------------------------------------------
