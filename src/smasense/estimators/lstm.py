@@ -429,9 +429,9 @@ def with_stroke_reading(network: LSTMModel, run: RunData, stroke: float,
     scale = stroke / own if own > 0 else math.inf
     lo, hi = STROKE_SCALE_RANGE
     if not lo <= scale <= hi:
-        raise InputError(source, "--stroke", f"the reading {coord.shown(stroke, 3)} is "
-                         f"{scale:.2f} times the network's stroke on the run "
-                         f"({coord.shown(own, 3)}), outside {lo:g}-{hi:g}: check the "
+        raise InputError(source, "--stroke", f"the reading {stroke:.4g} {coord.unit} is "
+                         f"{scale:.3g} times the network's stroke on the run "
+                         f"({own:.4g} {coord.unit}), outside {lo:g}-{hi:g}: check the "
                          "reading and its unit (SI: m, rad), and that the run heats the "
                          "wire from rest")
     info = dict(network.info, stroke_reading=float(stroke), stroke_run=str(source),
