@@ -158,9 +158,8 @@ def wire_networks(out_dir: Path, lstm_models: tuple, quick: bool = False,
                 file = target / f"{path.stem}{STROKE_SUFFIX}.pt"
                 try:
                     scaled = with_stroke_reading(net, run, reading, name)
-                except SmasenseError as exc:  # a reading the network cannot be scaled to:
-                    refused[(system, wire, label(EstimationJob(  # reported, as fits are
-                        name, "lstm", 0, model_file=str(file))))] = str(exc)
+                except SmasenseError as exc:  # a reading it cannot be scaled to: listed
+                    refused[(system, wire, network_label(file))] = str(exc)  # as fits are
                     continue
                 out.setdefault((system, wire), []).append(str(scaled.save(file)))
     return out, refused
@@ -246,14 +245,20 @@ def variant_label(variant: str) -> str:
     return VARIANTS[variant][0] if variant in VARIANTS else variant
 
 
+def network_label(model_file: str | Path) -> str:
+    """A network's name in the table, by its file: ``lstm (lstm_population_L)``, and
+    ``lstm (lstm_population_L + stroke reading)`` scaled for the wire (D54)."""
+    stem = Path(model_file).stem
+    if stem.endswith(STROKE_SUFFIX):
+        return f"lstm ({stem.removesuffix(STROKE_SUFFIX)} + stroke reading)"
+    return f"lstm ({stem})"
+
+
 def label(job: EstimationJob) -> str:
     """The table's name of a job's estimator: an LSTM by its network's file, a filter with
     the wire's calibrated preset as such."""
     if job.estimator == "lstm" and job.model_file:
-        stem = Path(job.model_file).stem
-        if stem.endswith(STROKE_SUFFIX):
-            return f"lstm ({stem.removesuffix(STROKE_SUFFIX)} + stroke reading)"
-        return f"lstm ({stem})"
+        return network_label(job.model_file)
     if job.preset:
         return f"{job.estimator} {VARIANTS[Path(job.preset).stem.split('_')[0]][0]}"
     return job.estimator
