@@ -335,6 +335,12 @@ def test_calibrate_lstm_cli_and_a_reading_it_cannot_be_scaled_to(tmp_path, data,
                  f"{1.1 * own:.9g}", "--out", str(out)]) == 0
     assert "output scaled by 1.1000" in capsys.readouterr().out
     assert LSTMModel.load(out).stroke_scale == pytest.approx(1.1, rel=1e-6)
+    out2 = tmp_path / "wire2.pt"
+    assert main(["calibrate-lstm", str(run_file), "--model", str(net), "--stroke",
+                 f"{0.9 * own:.9g}", "--out", str(out2), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["stroke_scale"] == pytest.approx(0.9, rel=1e-6) and obj["out"] == str(out2)
+    assert obj["band_floor"] == model.band_floor and obj["stroke_of_network"] == pytest.approx(own)
     # a reading in mm, not m; no number; the input as output: one line, exit 2, nothing
     for stroke, target, says in ((f"{1e3 * own:g}", "x.pt", "unit"),
                                  ("nan", "x.pt", "positive number"),

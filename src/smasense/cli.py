@@ -1009,7 +1009,8 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="The network for this wire (.pt): use it with estimate --estimator lstm "
                    "--model.")
-def calibrate_lstm(run_file, model_file, stroke, out) -> None:
+@click.option("--json", "as_json", is_flag=True, help="Print the scaling as one JSON object.")
+def calibrate_lstm(run_file, model_file, stroke, out, as_json) -> None:
     """Scale a network's output to your wire from one run and one reading of its stroke
     (D54): RUN heats the wire from rest, no laser or encoder needed."""
     from .estimators.lstm import LSTMModel, require_torch, with_stroke_reading
@@ -1022,6 +1023,13 @@ def calibrate_lstm(run_file, model_file, stroke, out) -> None:
     network = LSTMModel.load(model_file, system=run.system)
     wire = with_stroke_reading(network, run, stroke, str(run_file))
     wire.save(out)
+    if as_json:
+        click.echo(dumps_json({"stroke_scale": wire.stroke_scale, "stroke_reading": stroke,
+                               "stroke_of_network": wire.info["stroke_of_network"],
+                               "band_floor": wire.band_floor if wire.has_band else None,
+                               "band_relative": wire.band_relative if wire.has_band
+                               else None, "out": str(out)}))
+        return
     shown = system_spec(wire.system).coordinate.shown
     click.echo(f"the network's stroke on {run_file} {shown(wire.info['stroke_of_network'], 3)}, "
                f"the reading {shown(stroke, 3)}: output scaled by {wire.stroke_scale:.4f} "
