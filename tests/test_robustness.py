@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from smasense.errors import InputError
 from smasense.estimators import EstimateResult, FilterModel, errors_against_truth, make_estimator
@@ -220,6 +222,56 @@ def test_particles_snap_to_a_pure_phase_within_two_percent():
 @pytest.fixture(scope="module")
 def natural_run():
     return run_scenario(case_scenario("PH-L-natural"))
+
+
+@pytest.fixture(scope="module")
+def rebuild_references():
+    """Filter states along each system's natural heating, stepped by the filters' own model
+    on the run's voltage: pure martensite at rest, transforming, and (V-wire) austenite."""
+    refs = []
+    for case in ("PH-L-natural", "PH-NL-natural"):
+        run = run_scenario(case_scenario(case))
+        model = FilterModel.from_rig(run.rig)
+        v = run.without_truth().frame.v_sma_V.to_numpy()
+        s, out = np.array(model.initial_state), np.empty(W.NW)
+        mat, tan, sub = np.empty(K.NS), np.empty(K.NT), np.empty(W.NW)
+        for k in range(len(v)):
+            assert step_state(model.p, model.q, s, v[k], math.nan, model.dt, out, mat, tan,
+                              sub) >= 0
+            s = out.copy()
+            if k % 10 == 0:
+                refs.append((model, s))
+    return refs
+
+
+@settings(max_examples=300, deadline=None)
+@given(pick=st.floats(0.0, 1.0), d_temp=st.floats(-0.5, 0.5), d_sigma=st.floats(-20e6, 20e6),
+       snap=st.sampled_from([0.0, PURE_SNAP]))
+def test_a_rebuilt_state_is_consistent_to_rounding(rebuild_references, pick, d_temp, d_sigma,
+                                                   snap):
+    """D56: the rebuild from (T, σ) stops its Newton iterations at a step of 1e-9 and moves
+    ε (and, on a pure phase, σ) along their slopes by the last step instead of evaluating
+    again. The state must still be the exact equilibrium to rounding: ε that of its x, the
+    mechanism's σ_eq(x) its σ, the material's ε = S(ξ) σ + α(ξ) ΔT + H ξ (a sign or a stale
+    value in either update is off by 1e-11 in strain or by pascals)."""
+    model, ref = rebuild_references[min(int(pick * len(rebuild_references)),
+                                        len(rebuild_references) - 1)]
+    p, q = model.p, model.q
+    out = np.empty(W.NW)
+    temp, sigma = ref[K.S_T] + d_temp, ref[K.S_SIG] + d_sigma
+    reconstruct(p, q, ref, temp, sigma, out, snap)
+    eps, _, sig_eq, dsig_eq = W.kinematics(q, out[W.W_X], ref[W.W_XP], ref[W.W_VP],
+                                           ref[W.W_AP], ref[W.W_DT])
+    assert out[K.S_T] == temp
+    assert abs(out[K.S_EPS] - eps) < 1e-14
+    assert abs(out[K.S_SIG] - sig_eq) < 1e-3 + 1e-15 * abs(dsig_eq)
+    xi = out[K.S_XI]
+    dt = temp - p[K.P_T0]
+    material_eps = ((p[K.P_S_A] + xi * p[K.P_DS]) * out[K.S_SIG]
+                    + (p[K.P_ALPHA_A] + xi * p[K.P_DALPHA]) * dt + p[K.P_H] * xi)
+    assert abs(out[K.S_EPS] - material_eps) < 1e-14
+    if 0.0 < xi < 1.0:  # not snapped nor clipped: the σ asked for
+        assert out[K.S_SIG] == sigma
 
 
 

@@ -44,6 +44,9 @@ from ..systems import coupled as W
 from ..systems.coupled import INPUT_WIRE
 
 PURE_SNAP = 0.02
+# the Newton iterations that rebuild a state from (T, σ) stop at a step below this [m or
+# rad]: converging quadratically, the error left is below rounding (D56)
+REBUILD_STEP_TOL = 1e-9
 # The estimators' process model needs far less precision than the simulated truth: its
 # process noise is 0.1 MPa and 0.01 K per step. Return mapping to 1e-4 MPa of driving
 # stress, heat balance to 1e-3 K, equilibrium to 1 kPa, δ to 0.1 µm: ten to a hundred
@@ -69,8 +72,8 @@ def reconstruct(p, q, s_ref, temp, sigma, out, snap):
     # the equilibrium of the step that led to s_ref (for the manipulator, its Newmark rule
     # from the previous step: the rebuilt state keeps the same history)
     xp, vp, ap, step_dt = s_ref[W.W_XP], s_ref[W.W_VP], s_ref[W.W_AP], s_ref[W.W_DT]
-    x = W.coordinate_from_stress(q, sigma, s_ref[W.W_X], xp, vp, ap, step_dt)
-    eps = W.kinematics(q, x, xp, vp, ap, step_dt)[0]
+    x, eps = W.coordinate_and_strain(q, sigma, s_ref[W.W_X], xp, vp, ap, step_dt,
+                                     REBUILD_STEP_TOL)
     dt = temp - p[K.P_T0]
     h_t = p[K.P_H]
     den = p[K.P_DS] * sigma + p[K.P_DALPHA] * dt + h_t
@@ -82,15 +85,19 @@ def reconstruct(p, q, s_ref, temp, sigma, out, snap):
         # σ with this ξ: solve σ_material(ε(x), T, ξ) = σ_eq(x) for x
         s_x = p[K.P_S_A] + xi * p[K.P_DS]
         alpha = p[K.P_ALPHA_A] + xi * p[K.P_DALPHA]
+        if pure:  # the reference's own x is this equilibrium at its T and ξ: the nearer guess
+            x = s_ref[W.W_X]
         for _ in range(50):
             eps, deps, sig_eq, dsig_eq = W.kinematics(q, x, xp, vp, ap, step_dt)
             sig_m = (eps - alpha * dt - h_t * xi) / s_x
             f = sig_m - sig_eq
             step = f / (deps / s_x - dsig_eq)
             x -= step
-            if abs(step) < 1e-15:
+            # ε and σ_eq at the new x along their slopes: exact to rounding (D56)
+            eps -= deps * step
+            sigma = sig_eq - dsig_eq * step
+            if abs(step) < REBUILD_STEP_TOL:
                 break
-        eps, _, sigma, _ = W.kinematics(q, x, xp, vp, ap, step_dt)
     out[K.S_SIG] = sigma
     out[K.S_XI] = xi
     out[K.S_EPS_T] = h_t * xi

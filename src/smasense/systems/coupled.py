@@ -174,14 +174,25 @@ def kinematics(q, x, xp, vp, ap, dt):
 @njit(cache=True, _nrt=False)
 def coordinate_from_stress(q, sigma, guess, xp, vp, ap, dt):
     """x with σ_eq(x) = σ (Newton from ``guess``): what an estimator derives from its σ."""
+    return coordinate_and_strain(q, sigma, guess, xp, vp, ap, dt, 1e-14)[0]
+
+
+@njit(cache=True, _nrt=False)
+def coordinate_and_strain(q, sigma, guess, xp, vp, ap, dt, tol):
+    """(x, ε(x)) with σ_eq(x) = σ, Newton from ``guess`` until a step is below ``tol``
+    (m or rad). ε is that of the last iterate moved along its slope by the last step: once
+    Newton converges quadratically, the error of both is below rounding, and no further
+    evaluation is needed (D56)."""
     x = guess
+    eps = 0.0
     for _ in range(50):
-        _, _, sig_eq, dsig_eq = kinematics(q, x, xp, vp, ap, dt)
+        eps, deps, sig_eq, dsig_eq = kinematics(q, x, xp, vp, ap, dt)
         step = (sig_eq - sigma) / dsig_eq
         x -= step
-        if abs(step) < 1e-14:
+        eps -= deps * step
+        if abs(step) < tol:
             break
-    return x
+    return x, eps
 
 
 @njit(cache=True, inline="always")
