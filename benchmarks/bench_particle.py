@@ -2,7 +2,7 @@
 
 Run:  python benchmarks/bench_particle.py [--case PC-L-III-high] [--particles 20,200,1000,5000]
       [--threads 1,2] [--estimator pf-h] [--repeat 2] [--json] [--kernel-only]
-      [--kernel-only --against REV [--pairs 10]] [--breakdown]
+      [[--kernel-only] --against REV [--pairs 10]] [--breakdown]
 
 Reported for each N and thread count:
 - the whole filter (online, one ``step`` per sample: propagation, weights, resampling, the
@@ -27,7 +27,8 @@ the rest (Python), as shares of the run.
 under another name in the same process with its own numba cache, and the two propagation
 kernels timed pass by pass, alternately, ``--pairs`` times: on a machine whose speed varies
 by half between minutes, the median ratio is the figure to trust (separate processes
-differed by more than the change they were to measure, D51).
+differed by more than the change they were to measure, D51). ``--against REV`` alone does
+the same for the whole filter, the two stepped in turns of 20 samples over the run.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import io
+import itertools
 import json
 import os
 import subprocess
@@ -180,28 +182,64 @@ def package_at(rev: str):
     return pkg
 
 
+def interleaved(est_a, run_a, est_b, run_b, chunk: int = 20) -> tuple[float, float]:
+    """Particle-steps per second of two whole filters, each over its own run, stepped in
+    turns of ``chunk`` samples: both see the same minutes of a machine whose speed drifts
+    (whole runs one after the other, seconds apart, do not)."""
+    its = [iter(est_a.filter(run_a)), iter(est_b.filter(run_b))]
+    seconds, samples = [0.0, 0.0], [0, 0]
+    live = [True, True]
+    while any(live):
+        for k in (0, 1):
+            if not live[k]:
+                continue
+            t0 = time.perf_counter()
+            for _ in range(chunk):
+                if next(its[k], None) is None:
+                    live[k] = False
+                    break
+                samples[k] += 1
+            seconds[k] += time.perf_counter() - t0
+    return (est_a.n_particles * samples[0] / seconds[0],
+            est_b.n_particles * samples[1] / seconds[1])
+
+
 def against(args, run: RunData, other) -> None:
-    """This tree's kernel and ``other``'s (:func:`package_at`), pass by pass, alternately
-    (``--against``)."""
+    """This tree and ``other`` (:func:`package_at`), alternately, ``--pairs`` times for
+    each N and thread count: the kernels pass by pass over this tree's recorded run
+    (``--kernel-only``), or the whole filters in turns of a few samples
+    (:func:`interleaved`), each package simulating the case itself (``--against`` alone).
+    Seed 1."""
     ours = sys.modules[make_estimator.__module__.split(".")[0]]
+    what = "passes" if args.kernel_only else "runs of the whole filter, in turns"
     for n in [int(x) for x in args.particles.split(",")]:
         for th in dict.fromkeys(int(x) for x in args.threads.split(",")):
             passes = []
             for pkg in (ours, other):
-                m = pkg.estimators.FilterModel.from_rig(
-                    pkg.experiments.run_scenario(pkg.experiments.case_scenario(args.case)).rig)
+                own = pkg.experiments.run_scenario(pkg.experiments.case_scenario(args.case))
+                m = pkg.estimators.FilterModel.from_rig(own.rig)
                 est = pkg.estimators.make_estimator(args.estimator, m, particles=n, seed=1,
                                                     threads=th)
-                passes.append(kernel_pass(est, run, pkg.estimators.particle))
-                passes[-1]()  # compile and warm up
+                if args.kernel_only:
+                    passes.append(kernel_pass(est, run, pkg.estimators.particle))
+                    passes[-1]()  # compile and warm up
+                else:
+                    for _ in itertools.islice(est.filter(own), 200):  # compile and warm up
+                        pass
+                    passes.append((est, own))
             here, there = [], []
             for _ in range(args.pairs):
-                here.append(passes[0]())
-                there.append(passes[1]())
+                if args.kernel_only:
+                    here.append(passes[0]())
+                    there.append(passes[1]())
+                else:
+                    a, b = interleaved(*passes[0], *passes[1])
+                    here.append(a)
+                    there.append(b)
             ratio = np.median(np.array(here) / np.array(there))
             print(f"N = {n}, {th} thread(s): this tree {np.median(here) / 1e6:.3f}, "
                   f"{args.against} {np.median(there) / 1e6:.3f} M particle-steps/s (medians of "
-                  f"{args.pairs} alternating passes; median ratio {ratio:.3f})")
+                  f"{args.pairs} alternating {what}; median ratio {ratio:.3f})")
 
 
 def companion_cost(model, run: RunData) -> float:
@@ -249,15 +287,13 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="one JSON object instead of text")
     ap.add_argument("--kernel-only", action="store_true",
                     help="only the propagation kernel's particle-steps/s (for A/B runs)")
-    ap.add_argument("--against", metavar="REV", help="with --kernel-only: also time the "
-                    "kernel of git revision REV, alternately in this process, and print the "
-                    "ratio")
+    ap.add_argument("--against", metavar="REV", help="also time git revision REV's whole "
+                    "filter (with --kernel-only: its kernel), alternately in this process, "
+                    "and print the ratio")
     ap.add_argument("--pairs", type=int, default=10, help="alternating passes of --against")
     ap.add_argument("--breakdown", action="store_true",
                     help="only where the whole filter's time goes, part by part")
     args = ap.parse_args()
-    if args.against and not args.kernel_only:
-        ap.error("--against needs --kernel-only")
     if args.pairs < 1:
         ap.error("--pairs must be >= 1")
     other = package_at(args.against) if args.against else None  # before any work
