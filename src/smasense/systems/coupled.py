@@ -427,7 +427,9 @@ def system_step(p, q, s, v, mode, air_speed, h_scale, dt, out, mat, tan):
                         s[W_X], out, mat, tan)
     if st < 0:
         return st
-    eps_e = kinematics(q, out[W_X], s[W_X], s[W_VEL], s[W_ACC], dt)[0]
+    # the predictor's iterate keeps its own ε(x) with its x (the material state of the same
+    # evaluation): the kinematics again would give it bit for bit
+    eps_e = out[K.S_EPS]
     branch = K.material_update(p, s, eps_e, out[K.S_T], mat, tan, np.bool_(True),
                                np.int64(K.TRIAL))
     if branch < 0:
