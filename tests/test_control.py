@@ -114,6 +114,33 @@ def test_reproduce_control_quick(tmp_path):
     assert (tmp_path / "control_staircase.png").stat().st_size > 10_000
 
 
+def test_reproduce_control_on_wires_the_controller_was_not_tuned_on(tmp_path):
+    """--first-wire 21 --wires 1: the loops close on W21 alone, the one wire the table names."""
+    from smasense.reproduce.control import reproduce_control
+
+    rep = reproduce_control(tmp_path, quick=True, workers=1, wires=1, first_wire=21)
+    assert set(rep.tables["all"].wire) == {"W21"}
+    assert (rep.tables["groups"].wires == 1).all()
+    text = (tmp_path / "table_control.md").read_text()
+    assert "wires W21-W21" in text and "--wires 1 --first-wire 21" in text
+
+
+@pytest.mark.parametrize("args,expect", [
+    (["--wires", "0"], "--wires: must be 1 or more"),
+    (["--first-wire", "0"], "--first-wire: must be 1 to 999"),
+    (["--first-wire", "990"], "--wires: wires 990-1009 go past"),
+    (["--first-wire", "x"], "--first-wire"),
+])
+def test_reproduce_control_refuses_wires_outside_the_population(tmp_path, capsys, args,
+                                                                expect):
+    from smasense.cli import main
+
+    out = tmp_path / "ctl"
+    code = main(["reproduce", "control", "--out", str(out), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and expect in err and err.count("\n") == 1 and not out.exists()
+
+
 def test_mpc_tracks_on_the_filter_model(nominal):
     """The predictive controller on the laser (its shadow): within the supply's range, better
     than open loop (docs/control.md: 0.48 mm against the PI's 0.17 mm on this wire)."""

@@ -1229,13 +1229,28 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wire
 
 @reproduce.command("control")
 @_grid_options("2 wires, laser / PF-h / open loop, 200 particles, for CI.")
-def reproduce_control(out, quick, workers, particles) -> None:
+@click.option("--wires", type=int, default=None,
+              help="How many wires of the population (default 20; 2 with --quick).")
+@click.option("--first-wire", type=int, default=1, show_default=True,
+              help="The first of them: 21 for wires the controller was not tuned on.")
+def reproduce_control(out, quick, workers, particles, wires, first_wire) -> None:
     """Sensorless position control on 20 population wires: the staircase with two fan gusts,
     the PI on the laser, on PF-h (nominal and calibrated preset), on the EKF and open loop."""
+    from .experiments.populations import MAX_WIRES
     from .reproduce.control import reproduce_control as run
+    from .reproduce.control import wire_numbers
 
+    if wires is not None and wires < 1:
+        raise InputError("--wires", None, f"must be 1 or more, got {wires}")
+    if not 1 <= first_wire <= MAX_WIRES:
+        raise InputError("--first-wire", None, f"must be 1 to {MAX_WIRES}, got {first_wire}")
+    last = wire_numbers(quick, wires, first_wire)[-1]
+    if last > MAX_WIRES:
+        raise InputError("--wires", None, f"wires {first_wire}-{last} go past the "
+                         f"population's last, W{MAX_WIRES}")
     _check_grid(out, workers, particles, tasks=10)
-    for line in run(out, quick=quick, workers=workers, particles=particles).lines():
+    for line in run(out, quick=quick, workers=workers, particles=particles, wires=wires,
+                    first_wire=first_wire).lines():
         click.echo(line)
 
 

@@ -62,23 +62,33 @@ def _one(task) -> dict:
     return row
 
 
+def wire_numbers(quick: bool = False, wires: int | None = None,
+                 first_wire: int = 1) -> range:
+    """The wires a control reproduction closes its loops on: ``wires`` of them (20, or 2
+    with ``quick``) from ``first_wire`` on. The PI's preview leads were chosen on W01-W20
+    (D33): W21 on are wires they were not chosen on."""
+    count = wires if wires is not None else (QUICK["wires"] if quick else WIRES)
+    return range(first_wire, first_wire + count)
+
+
 def reproduce_control(out_dir: str | Path, quick: bool = False, workers: int | None = None,
-                      particles: int | None = None) -> Reproduction:
+                      particles: int | None = None, wires: int | None = None,
+                      first_wire: int = 1) -> Reproduction:
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    wires = QUICK["wires"] if quick else WIRES
+    numbers = wire_numbers(quick, wires, first_wire)
     n_part = particles or (QUICK["particles"] if quick else PF_PARTICLES)
     feedbacks = QUICK["feedbacks"] if quick else FEEDBACKS
     # the calibrations first (one per wire), so that no two tasks fit the same wire
     if any(c for _, c, _ in feedbacks):
         from .robustness import wire_preset
 
-        for w in track(range(1, wires + 1), "calibrating wires"):
+        for w in track(numbers, "calibrating wires"):
             path = out / "presets" / f"calibrated_L_W{w:02d}.toml"
             if not path.is_file():
                 wire_preset(out, "v-wire", w, quick)
-    tasks = [(str(out), w, fb, cal, ctl, n_part, quick) for w in range(1, wires + 1)
+    tasks = [(str(out), w, fb, cal, ctl, n_part, quick) for w in numbers
              for fb, cal, ctl in feedbacks]
     n = max(1, min(workers or default_workers(), len(tasks)))
     if n == 1:
@@ -97,9 +107,12 @@ def reproduce_control(out_dir: str | Path, quick: bool = False, workers: int | N
                    compute_us_mean=("compute_us_per_sample", "mean"),
                    compute_us_max=("compute_us_max", "max"))
             .reset_index())
-    cmd = "`smasense reproduce control --out DIR" + (" --quick" if quick else "") + "`"
+    cmd = "`smasense reproduce control --out DIR" + (" --quick" if quick else "") + (
+        f" --wires {wires}" if wires is not None else "") + (
+        f" --first-wire {first_wire}" if first_wire != 1 else "") + "`"
     note = ("Staircase 0-2-4-6-8-4-0 mm (15 s each after 5 s of rest), two 3 s medium gusts "
-            "(45 s, 85 s); truth: wires of the `tolerance` population (seed 0); RMS and max "
+            f"(45 s, 85 s); truth: wires W{numbers[0]:02d}-W{numbers[-1]:02d} of the "
+            "`tolerance` population (seed 0); RMS and max "
             "of the true δ against the reference after the rest; vs_laser: RMS over the "
             "laser loop's RMS on the same wire; compute: the feedback's and the controller's "
             f"time per 50 ms sample on one core. PI: KP {KP:g} V and KI {KI:g} V/s per "
@@ -146,5 +159,5 @@ def _figure(table: pd.DataFrame, traces: dict, out: Path) -> Path:
     return target
 
 
-__all__ = ["reproduce_control"]
+__all__ = ["reproduce_control", "wire_numbers"]
 
