@@ -185,12 +185,15 @@ def package_at(rev: str):
 def interleaved(est_a, run_a, est_b, run_b, chunk: int = 20) -> tuple[float, float]:
     """Particle-steps per second of two whole filters, each over its own run, stepped in
     turns of ``chunk`` samples: both see the same minutes of a machine whose speed drifts
-    (whole runs one after the other, seconds apart, do not)."""
+    (whole runs one after the other, seconds apart, do not). The one that goes first
+    alternates from turn to turn; each filter's first estimate (the initial state, before
+    any propagation) is not counted, as in the whole runs of :func:`main`."""
     its = [iter(est_a.filter(run_a)), iter(est_b.filter(run_b))]
-    seconds, samples = [0.0, 0.0], [0, 0]
+    seconds, samples = [0.0, 0.0], [-1, -1]
     live = [True, True]
+    turn = 0
     while any(live):
-        for k in (0, 1):
+        for k in ((0, 1) if turn % 2 == 0 else (1, 0)):
             if not live[k]:
                 continue
             t0 = time.perf_counter()
@@ -200,6 +203,7 @@ def interleaved(est_a, run_a, est_b, run_b, chunk: int = 20) -> tuple[float, flo
                     break
                 samples[k] += 1
             seconds[k] += time.perf_counter() - t0
+        turn += 1
     return (est_a.n_particles * samples[0] / seconds[0],
             est_b.n_particles * samples[1] / seconds[1])
 
@@ -296,6 +300,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.pairs < 1:
         ap.error("--pairs must be >= 1")
+    if args.against and (args.breakdown or args.json):
+        ap.error("--against prints its own ratios: not with --breakdown or --json")
     other = package_at(args.against) if args.against else None  # before any work
     counts = [int(x) for x in args.particles.split(",")]
     thread_counts = list(dict.fromkeys(int(x) for x in args.threads.split(",")))
