@@ -115,21 +115,35 @@ def test_reproduce_control_quick(tmp_path):
 
 
 def test_reproduce_control_on_wires_the_controller_was_not_tuned_on(tmp_path):
-    """--first-wire 21 --wires 1: the loops close on W21 alone, the one wire the table names."""
+    """--first-wire 21 --wires 1 --seeds 2: the loops close on W21 alone, the one wire the
+    table names; PF-h's loop once per seed, each its own draw, the laser's once."""
     from smasense.reproduce.control import reproduce_control
 
-    rep = reproduce_control(tmp_path, quick=True, workers=1, wires=1, first_wire=21)
-    assert set(rep.tables["all"].wire) == {"W21"}
-    assert (rep.tables["groups"].wires == 1).all()
+    rep = reproduce_control(tmp_path, quick=True, workers=1, wires=1, first_wire=21, seeds=2)
+    table = rep.tables["all"]
+    assert set(table.wire) == {"W21"}
+    groups = rep.tables["groups"].set_index("feedback")
+    assert (groups.wires == 1).all()
+    assert groups.runs.to_dict() == {"laser": 1, "pf-h": 2, "open-loop": 1}
+    pf = table[table.feedback == "pf-h"].set_index("seed").rms_mm
+    assert sorted(pf.index) == [1, 2] and pf[1] != pf[2]
+    g = groups.loc["pf-h"]
+    assert g.seed_mean_min_mm == pf.min() and g.seed_mean_max_mm == pf.max()
+    assert g.wire_mean_worst_mm == pytest.approx(pf.mean())
+    assert groups.loc["laser", "seed_mean_min_mm"] == groups.loc["laser", "rms_mm_mean"]
     text = (tmp_path / "table_control.md").read_text()
-    assert "wires W21-W21" in text and "--wires 1 --first-wire 21" in text
+    assert "wires W21-W21" in text and "--wires 1 --first-wire 21 --seeds 2" in text
 
 
 @pytest.mark.parametrize("args,expect", [
     (["--wires", "0"], "--wires: must be 1 or more"),
     (["--first-wire", "0"], "--first-wire: must be 1 to 999"),
-    (["--first-wire", "990"], "--wires: wires 990-1009 go past"),
+    (["--first-wire", "990"], "--first-wire: wires 990-1009 go past"),
+    (["--first-wire", "990", "--wires", "20"], "--wires: wires 990-1009 go past"),
+    (["--workers", "1000"], "--workers"),  # 120 loops: 1000 processes would start
     (["--first-wire", "x"], "--first-wire"),
+    (["--seeds", "0"], "--seeds: must be 1 to 50"),
+    (["--seeds", "51"], "--seeds: must be 1 to 50"),
 ])
 def test_reproduce_control_refuses_wires_outside_the_population(tmp_path, capsys, args,
                                                                 expect):
@@ -139,6 +153,47 @@ def test_reproduce_control_refuses_wires_outside_the_population(tmp_path, capsys
     code = main(["reproduce", "control", "--out", str(out), *args])
     err = capsys.readouterr().err
     assert code == 2 and expect in err and err.count("\n") == 1 and not out.exists()
+
+
+@pytest.mark.parametrize("args,first,count", [
+    (["--first-wire", "980"], 980, None),
+    (["--first-wire", "999", "--wires", "1"], 999, 1),
+    (["--first-wire", "998", "--quick"], 998, None),
+    (["--quick", "--wires", "1", "--workers", "1000"], 1, 1),  # 3 loops: 3 processes
+])
+def test_reproduce_control_takes_wires_up_to_the_populations_last(tmp_path, monkeypatch,
+                                                                   args, first, count):
+    import smasense.reproduce.control as rc
+    from smasense.cli import main
+
+    asked = {}
+
+    def stub(out, **kw):
+        asked.update(kw)
+        raise SystemExit(0)  # the checks passed: no work
+
+    monkeypatch.setattr(rc, "reproduce_control", stub)
+    with pytest.raises(SystemExit) as done:
+        main(["reproduce", "control", "--out", str(tmp_path / "ctl"), *args])
+    assert done.value.code == 0
+    assert asked["first_wire"] == first and asked["wires"] == count
+
+
+def test_the_wires_a_reproduction_calibrates(tmp_path):
+    """Each wire whose calibrated loops are asked for, once, unless its preset is there."""
+    from smasense.reproduce.control import loop_tasks, wire_numbers, wires_to_calibrate
+
+    (tmp_path / "presets").mkdir()
+    (tmp_path / "presets" / "calibrated_L_W22.toml").write_text("")
+    loops = loop_tasks(wires=3, first_wire=21, seeds=2)
+    assert wires_to_calibrate(tmp_path, loops) == [21, 23]
+    assert wires_to_calibrate(tmp_path, loop_tasks(quick=True, first_wire=21)) == []
+    # the laser, the open loop and the EKF once (no draws), PF-h's three loops once a seed
+    assert len(loops) == 3 * (3 + 3 * 2)
+    assert {seed for _, fb, _, _, seed in loops if fb == "ekf"} == {1}
+    for bad in ({"wires": 0}, {"first_wire": 0}, {"first_wire": 999, "wires": 2}):
+        with pytest.raises(ValueError):
+            wire_numbers(**bad)
 
 
 def test_mpc_tracks_on_the_filter_model(nominal):

@@ -1233,24 +1233,30 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wire
               help="How many wires of the population (default 20; 2 with --quick).")
 @click.option("--first-wire", type=int, default=1, show_default=True,
               help="The first of them: 21 for wires the controller was not tuned on.")
-def reproduce_control(out, quick, workers, particles, wires, first_wire) -> None:
+@click.option("--seeds", type=int, default=1, show_default=True,
+              help="Close each estimator's loop with its seeds 1 to this (a closed loop is "
+                   "chaotic in the draws: one seed per wire is one draw of the figure).")
+def reproduce_control(out, quick, workers, particles, wires, first_wire, seeds) -> None:
     """Sensorless position control on 20 population wires: the staircase with two fan gusts,
     the PI on the laser, on PF-h (nominal and calibrated preset), on the EKF and open loop."""
     from .experiments.populations import MAX_WIRES
+    from .reproduce.control import MAX_SEEDS, loop_tasks
     from .reproduce.control import reproduce_control as run
-    from .reproduce.control import wire_numbers
 
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise InputError("--seeds", None, f"must be 1 to {MAX_SEEDS}, got {seeds}")
     if wires is not None and wires < 1:
         raise InputError("--wires", None, f"must be 1 or more, got {wires}")
     if not 1 <= first_wire <= MAX_WIRES:
         raise InputError("--first-wire", None, f"must be 1 to {MAX_WIRES}, got {first_wire}")
-    last = wire_numbers(quick, wires, first_wire)[-1]
-    if last > MAX_WIRES:
-        raise InputError("--wires", None, f"wires {first_wire}-{last} go past the "
-                         f"population's last, W{MAX_WIRES}")
-    _check_grid(out, workers, particles, tasks=10)
+    try:
+        loops = loop_tasks(quick, wires, first_wire, seeds)
+    except ValueError as exc:  # past the population's last wire
+        raise InputError("--wires" if wires is not None else "--first-wire", None,
+                         str(exc)) from None
+    _check_grid(out, workers, particles, tasks=len(loops))
     for line in run(out, quick=quick, workers=workers, particles=particles, wires=wires,
-                    first_wire=first_wire).lines():
+                    first_wire=first_wire, seeds=seeds).lines():
         click.echo(line)
 
 
