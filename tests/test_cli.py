@@ -174,3 +174,67 @@ def test_calibrate_map_then_estimate(tmp_path, capsys):
     assert 0 < metrics["rms_pct"] < 5.0
     est = pd.read_csv(tmp_path / "est.csv", comment="#")
     assert list(est.columns) == ["time_s", "delta_m", "delta_m_std"]
+
+
+@pytest.fixture(scope="module")
+def overwrite_inputs(tmp_path_factory):
+    """Inputs a command reads besides its run: a preset chain (child extends parent extends
+    a shipped preset), a reference, a scenario naming the child preset, a material test."""
+    d = tmp_path_factory.mktemp("inputs")
+    assert main(["simulate", "PH-L-natural", "--out", str(d / "run.csv")]) == 0
+    (d / "parent.toml").write_text('[preset]\nname = "parent"\nextends = "wire-table4.3"\n')
+    (d / "child.toml").write_text('[preset]\nname = "child"\nextends = "parent.toml"\n')
+    (d / "ref.csv").write_text("time_s,delta_ref_m\n0,0\n5,0\n10,0.002\n20,0.002\n")
+    (d / "sc.toml").write_text('[scenario]\nname = "short"\nsystem = "v-wire"\n'
+                               'preset = "child.toml"\ntime_step_s = 0.01\n'
+                               'sample_rate_Hz = 20.0\nseed = 1\n'
+                               '[voltage]\npoints = [[0.0, 1.0], [5.0, 20.0], [20.0, 1.0]]\n')
+    (d / "mat.csv").write_text("temperature_K,strain,stress_Pa\n300,0.04,1e8\n360,0.0,1e8\n")
+    # the same chain under names a run output may take (a preset file is TOML by any name)
+    (d / "pparent.csv").write_text((d / "parent.toml").read_text())
+    (d / "pchild.csv").write_text('[preset]\nname = "child"\nextends = "pparent.csv"\n')
+    (d / "scen.csv").write_text((d / "sc.toml").read_text().replace("child.toml",
+                                                                    "pchild.csv"))
+    return d
+
+
+@pytest.mark.parametrize("argv,option", [
+    (["calibrate", "run.csv", "--base", "child.toml", "--out", "child.toml"], "--out"),
+    (["calibrate", "run.csv", "--base", "child.toml", "--out", "parent.toml"], "--out"),
+    (["calibrate-material", "mat.csv", "--kind", "isobaric", "--base", "child.toml",
+      "--out", "parent.toml"], "--out"),
+    (["control", "--feedback", "laser", "--reference", "ref.csv", "--out", "ref.csv"], "--out"),
+    (["control", "scen.csv", "--feedback", "laser", "--out", "scen.csv"], "--out"),
+    (["control", "scen.csv", "--feedback", "laser", "--out", "pparent.csv"], "--out"),
+    (["simulate", "scen.csv", "--out", "pparent.csv"], "--out"),
+    (["estimate", "run.csv", "--estimator", "ekf", "--preset", "pchild.csv", "--out",
+      "pparent.csv"], "--out"),
+    (["material", "--preset", "pchild.csv", "--temperature", "300", "--strain-path",
+      "0,0.01", "--out", "pparent.csv"], "--out"),
+    (["calibrate", "run.csv", "--report", "fit.toml", "--out", "fit.toml"], "--report"),
+    (["calibrate-map", "run.csv", "--out", "map.toml", "--residuals", "map.toml"],
+     "--residuals"),
+])
+def test_no_output_overwrites_an_input_or_another_output(overwrite_inputs, capsys,
+                                                         monkeypatch, argv, option):
+    """The file named, a preset the named one extends, a scenario's preset, a reference:
+    each refused as --out before any work, in one line; two outputs of one command may
+    not be one file."""
+    d = overwrite_inputs
+    monkeypatch.chdir(d)
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and err.count("\n") == 1 and err.startswith(f"smasense: error: {option}")
+    assert ("never overwrites an input" in err) == (option == "--out")
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+
+
+def test_preset_files_follow_the_extends_chain(tmp_path):
+    from smasense.parameters import preset_files
+
+    (tmp_path / "a.toml").write_text('[preset]\nextends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('[preset]\nextends = "a.toml"\n')  # a loop ends
+    (tmp_path / "c.toml").write_text('[preset]\nextends = "wire-table4.3"\n')
+    assert preset_files(tmp_path / "a.toml") == [tmp_path / "a.toml", tmp_path / "b.toml"]
+    assert preset_files(tmp_path / "c.toml") == [tmp_path / "c.toml"]
+    assert preset_files("wire-table4.3") == [] and preset_files(None) == []

@@ -20,7 +20,7 @@ import click
 
 from . import __version__
 from .errors import InputError, SmasenseError
-from .fileio import check_output, dumps_json
+from .fileio import check_distinct, check_output, dumps_json
 
 EXIT_USAGE = 2
 
@@ -289,7 +289,9 @@ def material(preset, sets, model, hardening, yield_function, temperature, strain
     steps = float(max(segments, 1)) * steps_per_segment
     require_memory(steps * BYTES_PER_MATERIAL_STEP, "--steps-per-segment", None,
                    f"{steps:.3g} steps ({segments} segments of {steps_per_segment})")
-    check_output(out, "--out", [preset if Path(preset).is_file() else None], suffixes=(".csv",))
+    from .parameters import preset_files
+
+    check_output(out, "--out", preset_files(preset), suffixes=(".csv",))
 
     mat = Material.from_preset(preset, model, hardening, yield_function, _overrides(sets))
     if strains is not None:
@@ -416,13 +418,13 @@ def simulate(scenario, out, seed, population, population_seed) -> None:
     and records the drawn wire in the run's truth."""
     from .experiments import run_scenario, write_run
     from .experiments.runfile import check_run_output, validate_run_frame
+    from .parameters import preset_files
     from .systems import system_spec
 
     check_run_output(out, [scenario if Path(scenario).is_file() else None])
     _at_least(("--seed", seed, 0), ("--population-seed", population_seed, 0))
     sc = _scenario_from_arg(scenario, population, population_seed)
-    if sc.preset and Path(sc.preset).is_file():
-        check_run_output(out, [sc.preset])
+    check_run_output(out, preset_files(sc.preset))  # and every file its extends names
     run = run_scenario(sc, seed=seed, command=" ".join(sys.argv))
     validate_run_frame(run.frame, f"{sc.name} (simulated)")  # what we write can be read
     write_run(run, out)
@@ -526,10 +528,10 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
     from .experiments import RunData, read_run, write_run
     from .experiments.runfile import check_run_output
     from .limits import check_particles
+    from .parameters import preset_files
     from .systems import system_spec
 
-    check_run_output(out, [run_file, model_file]
-                     + ([Path(preset_name)] if preset_name else []))
+    check_run_output(out, [run_file, model_file, *preset_files(preset_name)])
     _at_least(("--particles", particles, 2), ("--seed", seed, 0), ("--threads", threads, 1))
     preset = None
     if preset_name is not None:
@@ -689,9 +691,13 @@ def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fa
     from .experiments import write_run
     from .experiments.runfile import check_run_output
     from .limits import check_particles
+    from .parameters import preset_files
     from .systems import system_spec
 
-    check_run_output(out, [model_file] + ([Path(preset_name)] if preset_name else []))
+    reference_file = Path(reference_name) if Path(reference_name).is_file() else None
+    check_run_output(out, [model_file, reference_file,
+                           Path(scenario) if scenario and Path(scenario).is_file() else None,
+                           *preset_files(preset_name)])
     _at_least(("--particles", particles, 2), ("--seed", seed, 0))
     check_particles(particles)
     check_choices(feedback, controller)
@@ -711,6 +717,7 @@ def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fa
 
         parse_wire(wire, "--wire")
     sc = control_scenario(scenario, system, wire)
+    check_run_output(out, preset_files(sc.preset))  # the preset the scenario names
     ref = reference(reference_name, sc.system)
     preset = None
     if preset_name is not None:
@@ -787,12 +794,14 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor,
     from .calibration import calibrate_actuator, load_run
     from .calibration.presetfile import write_preset
     from .calibration.report import write_report
-    from .parameters import load_preset, shipped_preset_names
+    from .parameters import load_preset, preset_files, shipped_preset_names
     from .progress import epoch_bar
 
-    check_output(out, "--out", run_files, suffixes=(".toml",))
+    inputs = [*run_files, *preset_files(base_name)]
+    check_output(out, "--out", inputs, suffixes=(".toml",))
+    check_distinct(report_dir, "--report", {"--out": out})
     if report_dir is not None:
-        check_output(report_dir, "--report", run_files, folder=True)
+        check_output(report_dir, "--report", inputs, folder=True)
     for name, value, lo, hi in (("--step-s", step_s, 1e-5, 1.0),
                                 ("--thermocouple-tau-s", thermocouple_tau_s, 0.0, 60.0),
                                 ("--sd-limit", sd_limit, 1e-6, 1e3)):
@@ -912,12 +921,14 @@ def calibrate_material_command(data, kind, base_name, out, free, sd_limit, repor
     from .calibration.material import calibrate_material, load_material_test
     from .calibration.presetfile import write_preset
     from .calibration.report import write_material_report
-    from .parameters import load_preset
+    from .parameters import load_preset, preset_files
     from .progress import epoch_bar
 
-    check_output(out, "--out", data, suffixes=(".toml",))
+    inputs = [*data, *preset_files(base_name)]
+    check_output(out, "--out", inputs, suffixes=(".toml",))
+    check_distinct(report_dir, "--report", {"--out": out})
     if report_dir is not None:
-        check_output(report_dir, "--report", data, folder=True)
+        check_output(report_dir, "--report", inputs, folder=True)
     if not (math.isfinite(sd_limit) and 1e-6 <= sd_limit <= 1e3):
         raise InputError("--sd-limit", None, f"must be 1e-06 to 1000, got {sd_limit:g}")
     tests = [load_material_test(path, kind) for path in data]
@@ -972,7 +983,8 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
         raise InputError("--degree", None, f"must be 1 to 9, got {degree}")
     if not (math.isfinite(smoothing_s) and 0 <= smoothing_s <= 3600):
         raise InputError("--smoothing-s", None, f"must be 0 to 3600 s, got {smoothing_s:g}")
-    check_output(out, "--out", [run_file, residuals], suffixes=(".toml",))
+    check_output(out, "--out", [run_file], suffixes=(".toml",))
+    check_distinct(residuals, "--residuals", {"--out": out})
     if residuals is not None:
         check_run_output(residuals, [run_file, out], option="--residuals")
     run = read_run(run_file)

@@ -118,6 +118,17 @@ def check_output(path: str | os.PathLike, option: str = "out",
     return out
 
 
+def check_distinct(path: str | os.PathLike | None, option: str,
+                   others: dict[str, str | os.PathLike | None]) -> None:
+    """Refuse an output that is another output of the same command (``others``: option ->
+    path): the second write would replace the first."""
+    if path is None:
+        return
+    for other, given in others.items():
+        if given is not None and _same(Path(path), Path(given)):
+            raise InputError(option, str(path), f"is also {other}: choose another name")
+
+
 def check_finite_frame(frame, source: str, what: str = "output") -> None:
     """Refuse a table with NaN or infinity in a numeric column (names column and row)."""
     for col in frame.columns:

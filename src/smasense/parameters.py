@@ -16,6 +16,7 @@ temperatures each give one :class:`~smasense.errors.ParameterError` naming the k
 from __future__ import annotations
 
 import math
+import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -34,6 +35,7 @@ __all__ = [
     "load_preset",
     "parse_override",
     "param",
+    "preset_files",
     "preset_from_values",
     "register_parameters",
     "shipped_preset_names",
@@ -521,6 +523,30 @@ def _load(text: str, depth: int = 0) -> Preset:
         f"unknown preset{S.close_match(text, shipped)}; valid: {', '.join(sorted(shipped))} "
         "(or a path to a .toml file)",
     )
+
+
+def preset_files(name_or_path: str | Path | None) -> list[Path]:
+    """The user's files a preset reads: its own file and those its ``extends`` chain names
+    (not the shipped presets), for a command to refuse an output that would overwrite one.
+    A file that cannot be read ends the chain: loading the preset reports it."""
+    files: list[Path] = []
+    text = None if name_or_path is None else str(name_or_path)
+    shipped = _shipped()
+    while text is not None and text not in shipped and len(files) <= MAX_EXTENDS:
+        path = Path(text)
+        if not path.is_file() or any(path.resolve() == f.resolve() for f in files):
+            break
+        files.append(path)
+        try:
+            with path.open("rb") as fh:
+                meta = tomllib.load(fh).get("preset", {})
+        except (OSError, ValueError):
+            break
+        base = meta.get("extends") if isinstance(meta, Mapping) else None
+        if not isinstance(base, str):
+            break
+        text = base if base in shipped or Path(base).is_absolute() else str(path.parent / base)
+    return files
 
 
 def load_preset(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Preset:
