@@ -102,6 +102,21 @@ def test_cli_control_refuses_in_one_line(tmp_path, capsys, args, expect):
     assert code == 2 and expect in err and err.count("\n") == 1 and not out.exists()
 
 
+@pytest.mark.parametrize("text,expect", [
+    ("", "not a readable CSV"),
+    ("time_s,delta_ref_m\n0,0\n1e9,0.002\n", "time_s: ends at 1e+09 s"),
+    ("time_s,delta_ref_m\n0,0\n5,1\n", "beyond the actuator's stroke"),
+])
+def test_cli_control_refuses_a_bad_reference_file(tmp_path, capsys, text, expect):
+    from smasense.cli import main
+
+    ref, out = tmp_path / "ref.csv", tmp_path / "x.csv"
+    ref.write_text(text)
+    code = main(["control", "--feedback", "laser", "--reference", str(ref), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and expect in err and err.count("\n") == 1 and not out.exists()
+
+
 def test_reproduce_control_quick(tmp_path):
     from smasense.reproduce.control import reproduce_control
 

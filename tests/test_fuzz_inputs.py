@@ -406,6 +406,21 @@ def test_mapping_bad_values(capsys, ws, item):
             ws.root / "out.csv")
 
 
+def test_a_mapping_without_its_rig_table_is_the_default_rig(capsys, ws):
+    """An absent [rig] is the rig of its defaults (a V-wire, a 5 Ω resistor), as an empty
+    one is; it used to end in a KeyError."""
+    from smasense.experiments import read_run
+
+    mapping = _fresh(ws) / "m.toml"
+    mapping.write_text(tomli_w.dumps({k: v for k, v in MAPPING.items() if k != "rig"}))
+    out = _fresh(ws) / "converted.csv"
+    code = main(["convert", str(ws.root / "raw.csv"), "--mapping", str(mapping), "--out",
+                 str(out)])
+    assert code == 0, capsys.readouterr().err
+    rig = read_run(out).rig
+    assert rig["system"] == "v-wire" and rig["series_resistor_ohm"] == 5.0
+
+
 @FUZZ
 @given(damage=st.sampled_from(["nan-time", "text-vr", "vr-negative", "laser-nan", "missing",
                                "empty", "utf8", "one-row", "tdms-truncated", "tdms-garbage",

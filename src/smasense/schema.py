@@ -241,5 +241,9 @@ class Table:
             if spec.required:
                 raise InputError(source, name(key), "missing value")
             if spec.default is not MISSING:
-                out[key] = spec.default
+                # an absent nested table is its default read like a given one: the defaults
+                # of its own keys apply (a mapping without [rig] is a v-wire rig)
+                out[key] = (spec.read(spec.default, source, name(key))
+                            if spec.kind == "table" and isinstance(spec.default, Mapping)
+                            else spec.default)
         return out

@@ -13,6 +13,7 @@ import numpy as np
 from ..errors import InputError
 
 REST_S = 5.0
+MAX_REFERENCE_S = 86400.0  # a day of closed loop (D22): the run is held in memory
 # the full stroke the references span, per system (the V-wire's δ, the manipulator's θ)
 STROKE = {"v-wire": 8e-3, "manipulator": math.radians(24.0)}
 STAIR = (0.0, 0.25, 0.5, 0.75, 1.0, 0.5, 0.0)  # 0 -> 2 -> 4 -> 6 -> 8 -> 4 -> 0 mm
@@ -78,7 +79,11 @@ def reference(spec: str, system: str) -> Reference:
 
     if not path.is_file():
         raise InputError(spec, None, "no such file")
-    frame = pd.read_csv(path)
+    try:
+        frame = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise InputError(spec, None, f"not a readable CSV ({str(exc).splitlines()[0]})"
+                         ) from None
     col = "delta_ref_m" if system == "v-wire" else "theta_ref_rad"
     for name in ("time_s", col):
         if name not in frame:
@@ -89,6 +94,9 @@ def reference(spec: str, system: str) -> Reference:
     t = frame.time_s.to_numpy(float)
     if len(t) < 2 or np.any(np.diff(t) <= 0) or t[0] < 0:
         raise InputError(spec, "time_s", "must start at 0 or later and increase")
+    if t[-1] > MAX_REFERENCE_S:
+        raise InputError(spec, "time_s", f"ends at {t[-1]:g} s; a reference may last "
+                         f"{MAX_REFERENCE_S:g} s (a day) at most")
     y = frame[col].to_numpy(float)
     if np.max(np.abs(y)) > 3 * STROKE[system]:
         raise InputError(spec, col, f"beyond the actuator's stroke (|x| <= "
