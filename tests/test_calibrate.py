@@ -272,7 +272,8 @@ def test_calibrate_material_pseudoelastic_recovers_known_parameters(tmp_path):
     assert inside >= 11  # of 12
 
 
-@pytest.mark.parametrize("bad", ["no-stress", "flat-temperature", "not-isothermal"])
+@pytest.mark.parametrize("bad", ["no-stress", "flat-temperature", "not-isothermal",
+                                 "below-zero-kelvin", "strain-in-percent", "stress-in-kPa"])
 def test_calibrate_material_refuses_bad_data_in_one_line(tmp_path, capsys, bad):
     import pandas as pd
 
@@ -285,6 +286,12 @@ def test_calibrate_material_refuses_bad_data_in_one_line(tmp_path, capsys, bad):
         frame, expect = frame.drop(columns=["stress_Pa"]), "stress_Pa, stress_MPa"
     elif bad == "flat-temperature":
         frame["temperature_K"], expect = 330.0, "must cycle"
+    elif bad == "below-zero-kelvin":
+        frame.loc[9, "temperature_K"], expect = -500.0, "temperature_K: -500 K at row 9"
+    elif bad == "strain-in-percent":
+        frame["strain"], expect = frame.strain * 100, "strain: 0.20202 at row 5 is outside"
+    elif bad == "stress-in-kPa":
+        frame["stress_Pa"], expect = 1e8 * 1e3, "stress_Pa: 1e+11 Pa at row 0"
     else:
         kind, expect = "pseudoelastic", "isothermal"
     frame.to_csv(path, index=False)

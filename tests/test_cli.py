@@ -238,3 +238,19 @@ def test_preset_files_follow_the_extends_chain(tmp_path):
     assert preset_files(tmp_path / "a.toml") == [tmp_path / "a.toml", tmp_path / "b.toml"]
     assert preset_files(tmp_path / "c.toml") == [tmp_path / "c.toml"]
     assert preset_files("wire-table4.3") == [] and preset_files(None) == []
+
+
+@pytest.mark.parametrize("argv,expect", [
+    (["robustness", "--estimators", ""], "--estimators: empty list"),
+    (["robustness", "--systems", ""], "--systems: empty list"),
+    (["robustness", "--estimators", "ekf,"], "--estimators: empty item in 'ekf,'"),
+    (["all", "--chapters", "ch2,,ch4"], "--chapters: empty item"),
+    (["all", "--data", "nope", "--chapters", "flexinol"], "nope/filtered_data_50MPa.txt"),
+    (["ch6", "--epochs", "100000000"], "--epochs: at most 100000"),
+])
+def test_reproductions_refuse_before_any_work(tmp_path, capsys, argv, expect):
+    """Each of these used to start its grid (or to skip a chapter and write a report)."""
+    out = tmp_path / "rp"
+    code, _, err = run(capsys, "reproduce", argv[0], "--out", str(out), *argv[1:])
+    assert code == 2 and err.count("\n") == 1 and expect in err
+    assert not out.exists()

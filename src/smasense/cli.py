@@ -29,6 +29,20 @@ MAX_ABS_STRAIN = 0.5  # far beyond any NiTi wire (H is a few percent)
 MAX_ABS_STRESS_PA = 1e10  # 10 GPa: beyond the strength of any alloy
 MIN_TEMPERATURE_K, MAX_TEMPERATURE_K = 1.0, 2000.0  # NiTi melts at about 1580 K
 MAX_PATH_POINTS = 100_000
+MAX_EPOCHS = 100_000  # train-lstm and reproduce ch6: days of training at most (D22)
+
+
+def _names(option: str, text: str | None, example: str) -> tuple[str, ...] | None:
+    """A comma-separated list of names (None: not given). An empty list or an empty item
+    is refused: '' or 'ekf,' would otherwise read as every name, or a typo as fewer."""
+    if text is None:
+        return None
+    items = tuple(x.strip() for x in text.split(","))
+    if not any(items):
+        raise InputError(option, None, f"empty list; give names such as {example}")
+    if not all(items):
+        raise InputError(option, None, f"empty item in {text[:60]!r}")
+    return items
 
 
 def _parse_list(option: str, text: str | None, bound: float | None = None,
@@ -875,10 +889,7 @@ def _free_keys(free: str | None) -> list[str] | None:
     """``--free KEY,...`` as a list (None: not given)."""
     if free is None:
         return None
-    keys = [k.strip() for k in free.split(",") if k.strip()]
-    if not keys:
-        raise InputError("--free", free, "name at least one preset key")
-    return keys
+    return list(_names("--free", free, "M_s_K,H"))
 
 
 def _print_fit(result, out: Path, as_json: bool, headline: str, lines: list[str]) -> None:
@@ -1100,7 +1111,7 @@ def train_lstm_command(system, out, epochs, seed, hidden, layers, population_wir
               ("--layers", layers, 1), ("--population-wires", population_wires, 0),
               ("--validation-runs", validation_runs, 0))
     for option, value, most in (("--hidden", hidden, 4096), ("--layers", layers, 64),
-                                ("--epochs", epochs, 100_000),
+                                ("--epochs", epochs, MAX_EPOCHS),
                                 ("--population-wires", population_wires, MAX_WIRES - 20)):
         if value > most:
             raise InputError(option, None, f"at most {most}, got {value}")
@@ -1215,13 +1226,13 @@ def reproduce_robustness(out, quick, workers, particles, lstm_models, only, wire
     from .reproduce.robustness import jobs, plan
     from .reproduce.robustness import reproduce_robustness as run
 
-    only = tuple(x.strip() for x in only.split(",") if x.strip()) if only else ()
+    only = _names("--estimators", only, "ekf,pf-h") or ()
     for name in only:
         if name not in estimator_names():
             raise InputError("--estimators", name, f"unknown estimator; valid: "
                              f"{', '.join(estimator_names())}")
 
-    systems = tuple(x.strip() for x in systems.split(",") if x.strip()) if systems else ()
+    systems = _names("--systems", systems, "v-wire,manipulator") or ()
     for name in systems:
         if name not in plan(quick):
             raise InputError("--systems", name, f"not in the {'quick ' if quick else ''}grid; "
@@ -1288,6 +1299,8 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
     from .reproduce.ch6 import reproduce_ch6 as run
 
     _at_least(("--epochs", epochs, 1), ("--seed", seed, 0))
+    if epochs is not None and epochs > MAX_EPOCHS:
+        raise InputError("--epochs", None, f"at most {MAX_EPOCHS}, got {epochs}")
     _check_grid(out, workers, particles, tasks=len(pf_jobs(quick, particles)))
     if model_dir is not None and not model_dir.is_dir():
         raise InputError("--model-dir", str(model_dir), "no such folder")
@@ -1312,18 +1325,18 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
 def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters) -> None:
     """Every chapter's tables and figures on dask, resumable, with report.md and .html."""
     from .reproduce.all_chapters import reproduce_all as run
+    from .reproduce.flexinol import load_isobaric
 
     _check_grid(out, workers, particles, [data_dir])
-    names = None
-    if chapters is not None:
-        names = tuple(c.strip() for c in chapters.split(",") if c.strip())
-        if not names:
-            raise InputError("--chapters", None, "empty list; give chapters such as ch2,ch4")
+    names = _names("--chapters", chapters, "ch2,ch4")
+    if data_dir is not None:
+        load_isobaric(data_dir)  # the measurements are there and readable, before any work
     command = " ".join(["smasense reproduce all --out", str(out)]
                        + ([f"--scheduler {scheduler}"] if scheduler else [])
                        + ([f"--workers {workers}"] if workers else [])
                        + (["--quick"] if quick else [])
                        + ([f"--particles {particles}"] if particles else [])
+                       + ([f"--data {data_dir}"] if data_dir is not None else [])
                        + ([f"--chapters {chapters}"] if chapters else []))
     for line in run(out, scheduler=scheduler, workers=workers, quick=quick,
                     particles=particles, data_dir=data_dir, chapters=names,

@@ -77,6 +77,12 @@ class MaterialTest:
         return self.strain - self.strain.min() if self.kind == "isobaric" else self.stress_Pa
 
 
+# what a material test of NiTi wire can hold, in SI: above 0 K and below the melt, strains of
+# a few percent, stresses below the ultimate (a value outside is a unit or a typo)
+RANGES = {"temperature": (1.0, 2000.0, "K"), "strain": (-0.2, 0.2, ""),
+          "stress": (-5e9, 5e9, "Pa")}
+
+
 def _column(frame: pd.DataFrame, quantity: str, src: str) -> np.ndarray:
     for name, factor in COLUMNS[quantity].items():
         if name in frame:
@@ -84,7 +90,14 @@ def _column(frame: pd.DataFrame, quantity: str, src: str) -> np.ndarray:
             if not np.all(np.isfinite(values)):
                 row = int(np.argmax(~np.isfinite(values)))
                 raise InputError(src, name, f"NaN or non-numeric value at row {row}")
-            return values + CELSIUS if factor is None else values * factor
+            values = values + CELSIUS if factor is None else values * factor
+            lo, hi, unit = RANGES[quantity]
+            outside = (values < lo) | (values > hi)
+            if outside.any():
+                row = int(np.argmax(outside))
+                raise InputError(src, name, f"{values[row]:g} {unit} at row {row} is outside "
+                                 f"{lo:g} to {hi:g} {unit}".replace("  ", " "))
+            return values
     raise InputError(src, quantity, f"missing column; valid names: "
                      f"{', '.join(COLUMNS[quantity])}")
 
