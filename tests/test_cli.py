@@ -222,11 +222,11 @@ def test_no_output_overwrites_an_input_or_another_output(overwrite_inputs, capsy
     not be one file."""
     d = overwrite_inputs
     monkeypatch.chdir(d)
-    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    before = {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()}
     code, _, err = run(capsys, *argv)
     assert code == 2 and err.count("\n") == 1 and err.startswith(f"smasense: error: {option}")
     assert ("never overwrites an input" in err) == (option == "--out")
-    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()} == before
 
 
 def test_preset_files_follow_the_extends_chain(tmp_path):
@@ -254,3 +254,30 @@ def test_reproductions_refuse_before_any_work(tmp_path, capsys, argv, expect):
     code, _, err = run(capsys, "reproduce", argv[0], "--out", str(out), *argv[1:])
     assert code == 2 and err.count("\n") == 1 and expect in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("argv,expect", [
+    (["demo", "--out", ""], "Invalid value for '--out': empty path"),
+    (["simulate", "folder", "--out", "o.csv"], "folder: is a folder, not a scenario file"),
+    (["params", "show", "folder"], "folder: is a folder, not a preset file"),
+    (["estimate", "run.csv", "--estimator", "pf-h", "--particles", "20", "--threads",
+      "100000", "--out", "e.csv"], "--threads: must be 1 to 1024, got 100000"),
+    (["plot", "run.csv", "--estimate", "pin.png", "--out", "p.png"],
+     "--estimate: pin.png: must end in .csv or .parquet"),
+    (["simulate", "nopreset.toml", "--out", "o.csv"],
+     "nopreset.toml: scenario.preset: nope: unknown preset"),
+    (["simulate", "badtruth.toml", "--out", "o.csv"],
+     "badtruth.toml: truth_overrides.E_A_Pa: must lie in"),
+])
+def test_errors_name_what_is_wrong(overwrite_inputs, capsys, monkeypatch, argv, expect):
+    d = overwrite_inputs
+    monkeypatch.chdir(d)
+    (d / "folder").mkdir(exist_ok=True)
+    (d / "pin.png").write_bytes(b"")
+    scenario = (d / "sc.toml").read_text()
+    (d / "nopreset.toml").write_text(scenario.replace('"child.toml"', '"nope"'))
+    (d / "badtruth.toml").write_text(scenario + '[truth_overrides]\nE_A_Pa = "=-75e9"\n')
+    before = sorted(p.name for p in d.iterdir())
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and err.count("\n") == 1 and expect in err, err
+    assert sorted(p.name for p in d.iterdir()) == before

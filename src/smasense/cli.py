@@ -32,6 +32,16 @@ MAX_PATH_POINTS = 100_000
 MAX_EPOCHS = 100_000  # train-lstm and reproduce ch6: days of training at most (D22)
 
 
+class FilePath(click.Path):
+    """click's path, refusing an empty one: '' would otherwise be the current folder (an
+    empty --out wrote the demo there)."""
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str) and not value.strip():
+            self.fail("empty path", param, ctx)
+        return super().convert(value, param, ctx)
+
+
 def _names(option: str, text: str | None, example: str) -> tuple[str, ...] | None:
     """A comma-separated list of names (None: not given). An empty list or an empty item
     is refused: '' or 'ekf,' would otherwise read as every name, or a typo as fewer."""
@@ -115,7 +125,7 @@ def _check_grid(out: Path, workers: int | None, particles: int | None,
 def _grid_options(quick_help: str):
     """The options every grid reproduction shares: --out, --quick, --workers, --particles."""
     options = [
-        click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path)),
+        click.option("--out", required=True, type=FilePath(file_okay=False, path_type=Path)),
         click.option("--quick", is_flag=True, help=quick_help),
         click.option("--workers", type=int, default=None,
                      help="Processes for the grid (default: the machine's cores)."),
@@ -271,7 +281,7 @@ def params_show(name, sets, as_json, derived, model, hardening, yield_function) 
 @click.option("--initial-xi", type=float, default=None,
               help="Initial martensite fraction (default 0 for strain paths; for stress paths "
                    "1 below M_f(sigma), else 0).")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="Output CSV file.")
 def material(preset, sets, model, hardening, yield_function, temperature, strain_path,
              stress_path, temperature_path, steps_per_segment, initial_xi, out) -> None:
@@ -418,7 +428,7 @@ def _wire_summary(overrides) -> str:
 
 @cli.command()
 @click.argument("scenario", metavar="CASE|SCENARIO.toml")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="Run file to write (.csv or .parquet).")
 @click.option("--seed", type=int, default=None, help="Noise seed (default: the scenario's).")
 @click.option("--population", default=None, metavar="NAME",
@@ -449,10 +459,10 @@ def simulate(scenario, out, seed, population, population_seed) -> None:
 
 
 @cli.command()
-@click.argument("data", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--mapping", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.argument("data", type=FilePath(dir_okay=False, path_type=Path))
+@click.option("--mapping", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="TOML file naming the columns and their units (see README).")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path))
 def convert(data, mapping, out) -> None:
     """Convert your own CSV, Parquet or TDMS measurements into a run file."""
     from .experiments import import_measurements, load_mapping, write_run
@@ -467,11 +477,11 @@ def convert(data, mapping, out) -> None:
 
 
 @cli.command()
-@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.argument("run_file", metavar="RUN", type=FilePath(dir_okay=False, path_type=Path))
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="PNG file to write.")
 @click.option("--estimate", "estimates", multiple=True,
-              type=click.Path(dir_okay=False, path_type=Path),
+              type=FilePath(dir_okay=False, path_type=Path),
               help="An EST file of `smasense estimate` to overlay (repeatable).")
 def plot(run_file, out, estimates) -> None:
     """Plot a run: voltage, resistance, displacement and temperature, fan shaded; with
@@ -493,7 +503,7 @@ def plot(run_file, out, estimates) -> None:
 
 # -- estimators -------------------------------------------------------------------------
 @cli.command()
-@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("run_file", metavar="RUN", type=FilePath(dir_okay=False, path_type=Path))
 @click.option("--estimator", "name", required=True,
               help="A registered estimator: ekf | ukf | pf | ekf-h | ukf-h | pf-h | "
                    "pf-h-wire | lstm | brinson-ekf | poly-map | open-loop.")
@@ -505,7 +515,7 @@ def plot(run_file, out, estimates) -> None:
               help="multinomial | systematic | stratified | residual")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--model", "model_file", default=None,
-              type=click.Path(dir_okay=False, path_type=Path),
+              type=FilePath(dir_okay=False, path_type=Path),
               help="The trained model of --estimator lstm (smasense train-lstm) or "
                    "poly-map (smasense calibrate-map).")
 @click.option("--preset", "preset_name", default=None, metavar="PRESET",
@@ -514,7 +524,7 @@ def plot(run_file, out, estimates) -> None:
 @click.option("--threads", type=int, default=None,
               help="Cores the particle filters propagate on (default: all); the estimates "
                    "are the same for any number.")
-@click.option("--out", default=None, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", default=None, type=FilePath(dir_okay=False, path_type=Path),
               help="Estimate file (.csv or .parquet); not with --follow.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the errors and compute time as one JSON object.")
@@ -522,7 +532,7 @@ def plot(run_file, out, estimates) -> None:
               help="Live: RUN is '-' (standard input) or --listen; CSV lines of time_s, "
                    "v_total_V, v_r0_V in, one estimate line per sample out (flushed, with "
                    "its latency).")
-@click.option("--rig", "rig_file", default=None, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--rig", "rig_file", default=None, type=FilePath(dir_okay=False, path_type=Path),
               help="With --follow: the rig file (TOML [rig]: system, preset, "
                    "sample_rate_Hz, series_resistor_ohm, ambient_temperature_K, ...).")
 @click.option("--listen", default=None, metavar="HOST:PORT",
@@ -690,9 +700,9 @@ def _estimate_live(run_file, name, particles, resampling, seed, model_file, pres
 @click.option("--particles", type=int, default=1000, show_default=True)
 @click.option("--seed", type=int, default=1, show_default=True)
 @click.option("--model", "model_file", default=None,
-              type=click.Path(dir_okay=False, path_type=Path),
+              type=FilePath(dir_okay=False, path_type=Path),
               help="The trained network of --feedback lstm.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="The closed-loop run (.csv or .parquet): smasense plot draws it.")
 @click.option("--json", "as_json", is_flag=True, help="Print the tracking metrics as JSON.")
 def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fall_s,
@@ -762,7 +772,7 @@ def _fit_options(command):
                          help="Identifiable: the standard error is below this many "
                               "tolerances."),
             click.option("--report", "report_dir", default=None,
-                         type=click.Path(file_okay=False, path_type=Path),
+                         type=FilePath(file_okay=False, path_type=Path),
                          help="Also write figures and a Markdown summary of the fit here."),
             click.option("--json", "as_json", is_flag=True,
                          help="Print the fit as one JSON object."))):
@@ -772,10 +782,10 @@ def _fit_options(command):
 
 @cli.command("calibrate")
 @click.argument("run_files", metavar="RUN...", nargs=-1, required=True,
-                type=click.Path(dir_okay=False, path_type=Path))
+                type=FilePath(dir_okay=False, path_type=Path))
 @click.option("--base", "base_name", default=None, metavar="PRESET",
               help="The preset to start from and extend (default: the run's, if shipped).")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="The fitted preset (.toml): use it with estimate --preset.")
 @click.option("--free", "free", default=None, metavar="KEY,...",
               help="Fit exactly these keys (default: every candidate the data identify).")
@@ -913,13 +923,13 @@ def _print_fit(result, out: Path, as_json: bool, headline: str, lines: list[str]
 
 @cli.command("calibrate-material")
 @click.argument("data", metavar="DATA...", nargs=-1, required=True,
-                type=click.Path(dir_okay=False, path_type=Path))
+                type=FilePath(dir_okay=False, path_type=Path))
 @click.option("--kind", required=True, type=click.Choice(["isobaric", "pseudoelastic"]),
               help="isobaric: strain-temperature cycles at constant stress; pseudoelastic: "
                    "isothermal stress-strain loops.")
 @click.option("--base", "base_name", required=True, metavar="PRESET",
               help="The preset to start from and extend.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="The fitted preset (.toml).")
 @click.option("--free", "free", default=None, metavar="KEY,...",
               help="Fit exactly these keys (default: the candidates the data identify).")
@@ -965,7 +975,7 @@ def calibrate_material_command(data, kind, base_name, out, free, sd_limit, repor
 
 
 @cli.command("calibrate-map")
-@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("run_file", metavar="RUN", type=FilePath(dir_okay=False, path_type=Path))
 @click.option("--degree", type=int, default=3, show_default=True,
               help="Polynomial degree (total degree in R and P for --variant power).")
 @click.option("--variant", type=click.Choice(["static", "power", "hysteretic"]),
@@ -975,9 +985,9 @@ def calibrate_material_command(data, kind, base_name, out, free, sd_limit, repor
 @click.option("--smoothing-s", type=float, default=0.1, show_default=True,
               help="Time constant of the first-order low-pass on R (and P), as firmware "
                    "smooths; 0 for none.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="The map file (.toml) for --estimator poly-map --model.")
-@click.option("--residuals", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--residuals", type=FilePath(dir_okay=False, path_type=Path), default=None,
               help="Also write the per-sample fit (smoothed R, sensor, fitted, residual) as "
                    ".csv or .parquet.")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit metrics as JSON.")
@@ -1021,15 +1031,15 @@ def calibrate_map(run_file, degree, variant, smoothing_s, out, residuals, as_jso
 
 
 @cli.command("calibrate-lstm")
-@click.argument("run_file", metavar="RUN", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("run_file", metavar="RUN", type=FilePath(dir_okay=False, path_type=Path))
 @click.option("--model", "model_file", required=True,
-              type=click.Path(dir_okay=False, path_type=Path),
+              type=FilePath(dir_okay=False, path_type=Path),
               help="The trained network (smasense train-lstm), best one trained with "
                    "--population-wires.")
 @click.option("--stroke", type=float, required=True, metavar="VALUE",
               help="The full stroke read during RUN (calliper, protractor), in SI (m, rad): "
                    "the largest displacement from rest, the range of the angle.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="The network for this wire (.pt): use it with estimate --estimator lstm "
                    "--model.")
 @click.option("--json", "as_json", is_flag=True, help="Print the scaling as one JSON object.")
@@ -1061,7 +1071,7 @@ def calibrate_lstm(run_file, model_file, stroke, out, as_json) -> None:
 
 @cli.command("train-lstm")
 @click.option("--system", required=True, help=f"The network's system: {SYSTEM_HELP}.")
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--out", required=True, type=FilePath(dir_okay=False, path_type=Path),
               help="The model file (.pt).")
 @click.option("--epochs", type=int, default=300, show_default=True,
               help="Largest number of epochs (early stopping may end sooner).")
@@ -1149,7 +1159,7 @@ def reproduce() -> None:
 
 
 @reproduce.command("ch2")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--out", required=True, type=FilePath(file_okay=False, path_type=Path))
 @click.option("--steps-per-segment", type=int, default=600, show_default=True)
 def reproduce_ch2(out, steps_per_segment) -> None:
     """Figs 2.4 and 2.5 (a, b), the effect of gamma, and the start-stress table."""
@@ -1166,7 +1176,7 @@ def reproduce_ch2(out, steps_per_segment) -> None:
 
 
 @reproduce.command("ch3")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--out", required=True, type=FilePath(file_okay=False, path_type=Path))
 @click.option("--seed", type=int, default=3, show_default=True, help="Sensor-noise seed.")
 def reproduce_ch3(out, seed) -> None:
     """Figs 3.5 and 3.6: fine-step truth (0.01 s) against the EKF at a 0.5 s step."""
@@ -1205,7 +1215,7 @@ def reproduce_ch5(out, quick, workers, particles) -> None:
 @reproduce.command("robustness")
 @_grid_options("2 wires x 2 cases, 200 particles, for CI.")
 @click.option("--lstm", "lstm_models", multiple=True, metavar="MODEL.pt",
-              type=click.Path(dir_okay=False, path_type=Path),
+              type=FilePath(dir_okay=False, path_type=Path),
               help="A trained network to judge beside the filters (repeatable): "
                    "smasense train-lstm, with or without --population-wires.")
 @click.option("--estimators", "only", default=None, metavar="LIST",
@@ -1284,14 +1294,14 @@ def reproduce_control(out, quick, workers, particles, wires, first_wire, seeds) 
 
 
 @reproduce.command("ch6")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--out", required=True, type=FilePath(file_okay=False, path_type=Path))
 @click.option("--quick", is_flag=True, help="A tiny network and a few runs, for CI.")
 @click.option("--workers", type=int, default=None,
               help="Processes for the PF-h runs (default: the machine's cores).")
 @click.option("--particles", type=int, default=None, help="Particles for PF-h (default 1000).")
 @click.option("--epochs", type=int, default=None, help="Largest number of training epochs.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Training seed.")
-@click.option("--model-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+@click.option("--model-dir", type=FilePath(file_okay=False, path_type=Path), default=None,
               help="Reuse lstm_v-wire.pt and lstm_manipulator.pt from this folder.")
 def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> None:
     """Figs 6.4-6.13: the LSTM networks against PF-h on the Table 6.5 test runs."""
@@ -1310,7 +1320,7 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
 
 
 @reproduce.command("all")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--out", required=True, type=FilePath(file_okay=False, path_type=Path))
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="A running dask scheduler (tcp://host:8786); default: a local cluster.")
 @click.option("--workers", type=int, default=None,
@@ -1318,7 +1328,7 @@ def reproduce_ch6(out, quick, workers, particles, epochs, seed, model_dir) -> No
 @click.option("--quick", is_flag=True, help="Every chapter's quick subset (minutes, for CI).")
 @click.option("--particles", type=int, default=None,
               help="Particles for pf and pf-h (default 1000; quick: fewer).")
-@click.option("--data", "data_dir", default=None, type=click.Path(path_type=Path),
+@click.option("--data", "data_dir", default=None, type=FilePath(path_type=Path),
               help="A folder of Flexinol-format measurements (default: the shipped data).")
 @click.option("--chapters", default=None, metavar="LIST",
               help="Only these, comma-separated (ch2,ch3,ch4,ch5,ch6,flexinol).")
@@ -1345,11 +1355,11 @@ def reproduce_all(out, scheduler, workers, quick, particles, data_dir, chapters)
 
 
 @reproduce.command("flexinol")
-@click.option("--data", "data_dir", default=None, type=click.Path(path_type=Path),
+@click.option("--data", "data_dir", default=None, type=FilePath(path_type=Path),
               help="Folder with filtered_data_{50,100,200}MPa.txt (default: the data that "
                    "ships with smasense).")
 @click.option("--preset", default="flexinol-isobaric", show_default=True)
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--out", required=True, type=FilePath(file_okay=False, path_type=Path))
 def reproduce_flexinol(data_dir, preset, out) -> None:
     """Model against the real Flexinol isobaric cycles at 50, 100 and 200 MPa."""
     from .reproduce.flexinol import reproduce_flexinol as run
@@ -1362,7 +1372,7 @@ def reproduce_flexinol(data_dir, preset, out) -> None:
 # -- demo -------------------------------------------------------------------------------
 @cli.command()
 @click.option("--out", default="smasense-demo", show_default=True,
-              type=click.Path(file_okay=False, path_type=Path))
+              type=FilePath(file_okay=False, path_type=Path))
 def demo(out) -> None:
     """Run the main job on built-in defaults and write its figures and tables to OUT."""
     from .demo import run_demo
@@ -1394,7 +1404,7 @@ OPTION_OF_PARAMETER = {
     "hardening": "--hardening", "yield_function": "--yield", "temperature": "--temperature-path",
     "strain_points": "--strain-path", "stress_points": "--stress-path",
     "steps_per_segment": "--steps-per-segment", "set": "--set", "system": "--system",
-    "chapters": "--chapters", "population": "--population",
+    "chapters": "--chapters", "population": "--population", "threads": "--threads",
 }
 
 

@@ -516,7 +516,8 @@ def _load(text: str, depth: int = 0) -> Preset:
     if text.endswith(".toml") or Path(text).exists():
         path = Path(text)
         if not path.is_file():
-            raise ParameterError(text, None, "no such preset file")
+            raise ParameterError(text, None, "is a folder, not a preset file" if path.is_dir()
+                                 else "no such preset file")
         return _parse(_read_toml(path, text), text, path.stem, depth, folder=path.parent)
     raise ParameterError(
         "preset", text,

@@ -46,12 +46,20 @@ def shown(value: Any, width: int = 40) -> str:
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
+def require_file(path: str | Path, where: str, what: str = "file") -> None:
+    """One InputError unless ``path`` is a file: a folder is said to be one, not missing."""
+    path = Path(path)
+    if path.is_file():
+        return
+    raise InputError(where, None, f"is a folder, not a {what}" if path.is_dir()
+                     else f"no such {what}")
+
+
 def read_toml(path: str | Path, what: str = "file", source: str | None = None) -> dict:
     """Parse a TOML file; one InputError (naming ``source`` or the path) for any problem."""
     path = Path(path)
     where = source or str(path)
-    if not path.is_file():
-        raise InputError(where, None, f"no such {what}")
+    require_file(path, where, what)
     try:
         size = path.stat().st_size
         if size > MAX_TOML_BYTES:

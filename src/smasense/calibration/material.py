@@ -25,6 +25,7 @@ from ..errors import InputError, ReturnMappingError, SmasenseError
 from ..material import Material
 from ..material import kernels as K
 from ..parameters import Preset
+from ..schema import require_file
 from .actuator import TEMPERATURES, _noise_sd, parameters_for
 from .fit import (
     FAILED_RESIDUAL,
@@ -108,8 +109,7 @@ def load_material_test(path: str | Path, kind: str) -> MaterialTest:
     if kind not in KINDS:
         raise InputError("--kind", kind, f"unknown test kind; valid: {', '.join(KINDS)}")
     path = Path(path)
-    if not path.is_file():
-        raise InputError(src, None, "no such file")
+    require_file(path, src)
     suffix = path.suffix.lower()
     try:
         if suffix == ".txt":

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..schema import require_file
 
 REST_S = 5.0
 MAX_REFERENCE_S = 86400.0  # a day of closed loop (D22): the run is held in memory
@@ -77,8 +78,7 @@ def reference(spec: str, system: str) -> Reference:
                          f"{', '.join(REFERENCES)}, or a .csv of time_s and the coordinate")
     import pandas as pd
 
-    if not path.is_file():
-        raise InputError(spec, None, "no such file")
+    require_file(path, spec)
     try:
         frame = pd.read_csv(path)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:

@@ -46,6 +46,8 @@ from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
 from .model import PURE_SNAP, FilterModel, measured_resistance, reconstruct, step_state
 from .resampling import get_resampler
 
+MAX_THREADS = 1024  # a propagation on more cores than any machine has is a typo (D22)
+
 # layout of the packed cooling prior (CoolingPrior.packed), read by the compiled walk
 CP_START = 0  # probability that a fan is proposed to start in a sample (the proposal's)
 CP_STOP = 1  # probability that a running fan stops in a sample
@@ -489,8 +491,8 @@ class ParticleFilter(Estimator):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
         cores = numba_config.NUMBA_NUM_THREADS
-        if threads is not None and not 1 <= int(threads) <= 1024:
-            raise InputError("threads", None, f"must be 1 or more, got {threads}")
+        if threads is not None and not 1 <= int(threads) <= MAX_THREADS:
+            raise InputError("threads", None, f"must be 1 to {MAX_THREADS}, got {threads}")
         # the cores the propagation runs on (D30): the estimates are the same for any count
         self.threads = cores if threads is None else min(int(threads), cores)
         self.name = "pf-h" if estimate_h else "pf"

@@ -189,14 +189,13 @@ def _check_header(names: list[str], source: str) -> None:
         seen.add(name)
 
 
-def read_table(path: str | Path, what: str = "run file") -> RunData:
+def read_table(path: str | Path, what: str = "run file", option: str = "RUN") -> RunData:
     """Any smasense table (run or estimate file) with its metadata checked against the
     metadata schema; the columns are checked by the readers that use them."""
     path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise InputError(src, None, f"no such {what}")
-    suffix = _check_suffix(path, "RUN")
+    S.require_file(path, src, what)
+    suffix = _check_suffix(path, option)
     meta: dict[str, Any] = {}
     try:
         if suffix == ".csv":
@@ -260,9 +259,10 @@ def output_columns() -> tuple[str, ...]:
     return tuple(dict.fromkeys(spec.coordinate.column for spec in all_systems()))
 
 
-def read_estimate(path: str | Path) -> RunData:
-    """An estimate file of ``smasense estimate``: time and the output, finite, checked."""
-    est = read_table(path, "estimate file")
+def read_estimate(path: str | Path, option: str = "--estimate") -> RunData:
+    """An estimate file of ``smasense estimate``: time and the output, finite, checked
+    (``option``: what a wrong suffix is blamed on)."""
+    est = read_table(path, "estimate file", option)
     src = str(path)
     f = est.frame
     outputs = output_columns()
@@ -560,8 +560,7 @@ def import_measurements(path: str | Path, mapping: dict[str, Any]) -> RunData:
     R_sma and V_SMA are computed from V_t and V_r as the rig does (3.51).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(str(path), None, "no such data file")
+    S.require_file(path, str(path), "data file")
     msrc = mapping.get("_source", "mapping")
     fmt = mapping.get("source", {}).get("format") or path.suffix.lower().lstrip(".")
     if fmt not in FORMATS:

@@ -417,7 +417,7 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
         raise InputError(source, "scenario.duration_s", f"{end:g} s at {rate:g} Hz gives fewer "
                          "than 2 samples")
     fm = FAN_MODEL_SPEC.read(data.get("fan_model", {}), source, "fan_model")
-    return Scenario(
+    scenario = Scenario(
         name=head.get("name", Path(source).stem), description=head.get("description", ""),
         system=system, preset=head.get("preset", spec.default_preset), model=head["model"],
         hardening=head.get("hardening"), yield_function=head.get("yield"),
@@ -428,6 +428,27 @@ def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
         rig=Rig(**RIG_SPEC.read(data.get("rig", {}), source, "rig")),
         truth_overrides=_read_truth_overrides(data, source), wire=head.get("wire", ""),
     )
+    _check_truth(scenario, source)
+    return scenario
+
+
+def _check_truth(scenario: Scenario, source: str) -> None:
+    """The scenario's preset and its truth's overrides, checked now, the file named: a
+    preset that cannot be loaded, or an override it refuses, is the scenario's error."""
+    from .simulate import truth_preset
+
+    try:
+        truth_preset(scenario)
+    except InputError as exc:
+        inner: list[str] = []
+        if str(exc.source).startswith("truth_overrides"):  # an override the preset refuses
+            field = f"truth_overrides.{exc.field}" if exc.field else "truth_overrides"
+        elif str(exc.field).startswith("truth_overrides"):
+            field = str(exc.field)
+        else:  # the preset itself: its name, or its file's own error
+            field = "scenario.preset"
+            inner = [str(x) for x in (exc.source, exc.field) if x and x != "preset"]
+        raise InputError(source, field, ": ".join([*inner, exc.problem])) from None
 
 
 def load_scenario(path: str | Path) -> Scenario:
