@@ -281,3 +281,21 @@ def test_errors_name_what_is_wrong(overwrite_inputs, capsys, monkeypatch, argv, 
     code, _, err = run(capsys, *argv)
     assert code == 2 and err.count("\n") == 1 and expect in err, err
     assert sorted(p.name for p in d.iterdir()) == before
+
+
+def test_an_estimate_no_actuator_can_make_is_its_models_fault(overwrite_inputs, capsys,
+                                                              monkeypatch):
+    """A finite but absurd model file (a poly-map coefficient of 1e300) is refused with the
+    model named, nothing written; it used to write δ = 1e300 m on every row."""
+    d = overwrite_inputs
+    monkeypatch.chdir(d)
+    (d / "huge.toml").write_text(
+        'format = "smasense-poly-map/1"\nsystem = "v-wire"\nvariant = "static"\ndegree = 1\n'
+        'smoothing_s = 0.1\nswitch_band_ohm = 0.2\nr_center_ohm = 48.0\nr_scale_ohm = 2.5\n'
+        'p_center_W = 3.0\np_scale_W = 3.5\n[coefficients]\nall = [1e300, 0.01]\n'
+        '[residual_rms]\nall = 0.001\n')
+    code, _, err = run(capsys, "estimate", "run.csv", "--estimator", "poly-map", "--model",
+                       "huge.toml", "--out", "e.csv")
+    assert code == 2 and err.count("\n") == 1, err
+    assert "--model huge.toml: delta_m: the estimate is 1e+300 m" in err
+    assert not (d / "e.csv").exists()

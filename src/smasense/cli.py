@@ -42,6 +42,21 @@ class FilePath(click.Path):
         return super().convert(value, param, ctx)
 
 
+def _check_physical(frame, spec, source: str) -> None:
+    """An estimate the actuator cannot make (not finite, or beyond the coordinate's physical
+    limit) is its model's fault: refused before anything is written, the model named."""
+    import numpy as np
+
+    coord = spec.coordinate
+    x = frame[coord.column].to_numpy(float)
+    bad = ~np.isfinite(x) | (np.abs(x) > coord.physical_limit)
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise InputError(source, coord.column, f"the estimate is {x[row]:.4g} {coord.unit} at "
+                         f"row {row}, beyond what a {spec.name} can do (|x| <= "
+                         f"{coord.physical_limit:.4g} {coord.unit}); nothing was written")
+
+
 def _names(option: str, text: str | None, example: str) -> tuple[str, ...] | None:
     """A comma-separated list of names (None: not given). An empty list or an empty item
     is refused: '' or 'ekf,' would otherwise read as every name, or a typo as fewer."""
@@ -574,6 +589,8 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
                          model_file=model_file, threads=threads)
     result = est.run(run)
     system = model.system
+    _check_physical(result.frame, system_spec(system),
+                    f"--model {model_file}" if model_file else f"--estimator {name}")
     metrics = errors_against_truth(result, run)
     meta = {"format": "smasense-estimate/1", "run": str(run_file), "estimator": result.meta,
             "metrics": metrics}

@@ -39,6 +39,9 @@ class Coordinate:
     span: str = "max"
     span_label: str = "x_max"  # its name in metrics and tables: "delta_max", "theta_span"
     still_below: float = 1e-6  # a reference that moves less than this has no span
+    # |x| beyond this no actuator of the kind reaches: an estimate there is a broken model
+    # file (a coefficient of 1e300), not an estimate
+    physical_limit: float = math.inf
 
     @property
     def column(self) -> str:
@@ -81,9 +84,10 @@ class Coordinate:
         return f"{value * self.display_scale:.{digits}f} {self.display_unit}"
 
 
-DISPLACEMENT = Coordinate("delta", "m", "displacement δ", "mm", 1e3, "max", "delta_max", 1e-6)
+DISPLACEMENT = Coordinate("delta", "m", "displacement δ", "mm", 1e3, "max", "delta_max", 1e-6,
+                          physical_limit=1.0)  # a metre: more than any actuator wire's length
 ANGLE = Coordinate("theta", "rad", "link angle θ", "deg", 180.0 / math.pi, "range", "theta_span",
-                   1e-5)
+                   1e-5, physical_limit=2 * math.pi)  # a full turn of the link
 
 
 @dataclass(frozen=True)
