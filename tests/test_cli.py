@@ -299,3 +299,18 @@ def test_an_estimate_no_actuator_can_make_is_its_models_fault(overwrite_inputs, 
     assert code == 2 and err.count("\n") == 1, err
     assert "--model huge.toml: delta_m: the estimate is 1e+300 m" in err
     assert not (d / "e.csv").exists()
+
+
+@pytest.mark.parametrize("argv,expect", [
+    (["cases", "--wires", "3"], "--wires: 3: only with --population"),
+    (["cases", "--seed", "7"], "--seed: 7: only with --population"),
+    (["control", "--feedback", "laser", "--model", "m.pt", "--out", "c.csv"],
+     "--model: m.pt: --feedback laser takes no model file"),
+    (["calibrate", "run.csv", "./run.csv", "--out", "c.toml"],
+     "RUN: run.csv: given twice"),  # click normalises ./run.csv
+])
+def test_an_option_that_would_be_ignored_is_refused(overwrite_inputs, capsys, monkeypatch,
+                                                    argv, expect):
+    monkeypatch.chdir(overwrite_inputs)
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and err.count("\n") == 1 and expect in err, err

@@ -42,6 +42,13 @@ class FilePath(click.Path):
         return super().convert(value, param, ctx)
 
 
+def _same_file(a, b) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return Path(a).resolve() == Path(b).resolve()
+
+
 def _check_physical(frame, spec, source: str) -> None:
     """An estimate the actuator cannot make (not finite, or beyond the coordinate's physical
     limit) is its model's fault: refused before anything is written, the model named."""
@@ -377,10 +384,10 @@ SYSTEM_HELP = ("a system by name or alias: v-wire (L, linear), the spring-biased
               help="List the cases on wires of a population (tolerance, "
                    "tolerance-manipulator): W01/<case>, ... each wire's truth drawn from "
                    "its tolerance bands.")
-@click.option("--wires", type=int, default=20, show_default=True,
-              help="How many wires of the population.")
-@click.option("--seed", type=int, default=0, show_default=True,
-              help="The population's seed (which wires are drawn).")
+@click.option("--wires", type=int, default=None,
+              help="How many wires of the population (default 20).")
+@click.option("--seed", type=int, default=None,
+              help="The population's seed (which wires are drawn; default 0).")
 def cases(system, show, population, wires, seed) -> None:
     """List the named virtual experiments, one line each."""
     from .experiments.cases import (
@@ -394,6 +401,13 @@ def cases(system, show, population, wires, seed) -> None:
     from .experiments.populations import population as population_named
     from .systems import system_spec
 
+    if population is None:
+        for option, value in (("--wires", wires), ("--seed", seed)):
+            if value is not None:
+                raise InputError(option, str(value), "only with --population: the study's "
+                                 "cases have no wires to draw")
+    wires = 20 if wires is None else wires
+    seed = 0 if seed is None else seed
     _at_least(("--seed", seed, 0), ("--wires", wires, 1))
     if wires > MAX_WIRES:
         raise InputError("--wires", str(wires), f"at most {MAX_WIRES}")
@@ -729,6 +743,7 @@ def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fa
     laser, on an estimator's output (sensorless), or open loop."""
     from .control import control_scenario, reference, run_control
     from .control.loop import check_choices
+    from .estimators import estimator_spec
     from .experiments import write_run
     from .experiments.runfile import check_run_output
     from .limits import check_particles
@@ -752,6 +767,10 @@ def control(scenario, reference_name, feedback, controller, lead_rise_s, lead_fa
     if feedback == "lstm" and model_file is None:
         raise InputError("--model", None, "--feedback lstm needs --model MODEL.pt "
                          "(smasense train-lstm)")
+    if model_file is not None and (feedback in ("laser", "open-loop")
+                                   or not estimator_spec(feedback).model_file):
+        raise InputError("--model", str(model_file), f"--feedback {feedback} takes no model "
+                         "file (lstm and poly-map do)")
     system = system_spec(system).name
     if wire is not None:
         from .experiments.populations import parse_wire
@@ -838,6 +857,9 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor,
     from .parameters import load_preset, preset_files, shipped_preset_names
     from .progress import epoch_bar
 
+    for k, path in enumerate(run_files):
+        if any(_same_file(path, other) for other in run_files[:k]):
+            raise InputError("RUN", str(path), "given twice: each run counts once in a fit")
     inputs = [*run_files, *preset_files(base_name)]
     check_output(out, "--out", inputs, suffixes=(".toml",))
     check_distinct(report_dir, "--report", {"--out": out})
