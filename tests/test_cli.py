@@ -306,11 +306,19 @@ def test_an_estimate_no_actuator_can_make_is_its_models_fault(overwrite_inputs, 
     (["cases", "--seed", "7"], "--seed: 7: only with --population"),
     (["control", "--feedback", "laser", "--model", "m.pt", "--out", "c.csv"],
      "--model: m.pt: --feedback laser takes no model file"),
+    (["estimate", "run.csv", "--estimator", "ekf", "--particles", "100", "--out", "e.csv"],
+     "--particles: 100: --estimator ekf has no particles"),
+    (["estimate", "future.csv", "--estimator", "ekf", "--out", "e.csv"],
+     "future.csv: format: unknown value 'smasense-run/9'"),
     (["calibrate", "run.csv", "./run.csv", "--out", "c.toml"],
      "RUN: run.csv: given twice"),  # click normalises ./run.csv
 ])
 def test_an_option_that_would_be_ignored_is_refused(overwrite_inputs, capsys, monkeypatch,
                                                     argv, expect):
+    """... and a run file of a format this smasense does not write, read as if it were."""
     monkeypatch.chdir(overwrite_inputs)
+    text = (overwrite_inputs / "run.csv").read_text()
+    (overwrite_inputs / "future.csv").write_text(text.replace('"smasense-run/1"',
+                                                              '"smasense-run/9"', 1))
     code, _, err = run(capsys, *argv)
     assert code == 2 and err.count("\n") == 1 and expect in err, err

@@ -391,6 +391,7 @@ MAPPING_BAD = [(("columns", "time"), 3), (("columns", "time", "unit"), 5),
                (("rig", "series_resistor_ohm"), 0.0), (("rig", "ambient_temperature_K"), 1e300),
                (("rig", "preset"), "no-such-preset"), (("rig", "preset"), "missing.toml"),
                (("rig", "system"), "tripod"), (("rig", "bogus"), 1.0),
+               (("columns", "v_r0", "name"), "Vt"),  # one channel read as two
                (("source", "format"), "xlsx"), (("source", "group"), 3), (("extra",), {}),
                (("columns", "v_r0", "name"), "NoSuchColumn"), (("rig",), "x")]
 

@@ -593,6 +593,9 @@ def estimate(run_file, name, particles, resampling, seed, model_file, preset_nam
         preset = load_preset(preset_name)
     get_resampler(resampling)
     spec = estimator_spec(name)
+    if particles is not None and not spec.samples:
+        raise InputError("--particles", str(particles), f"--estimator {name} has no particles "
+                         "(the particle filters do)")
     check_particles(spec.particles if particles is None else particles)
     if spec.model_file and model_file is None:
         raise InputError("--model", None, f"--estimator {name} needs --model MODEL "

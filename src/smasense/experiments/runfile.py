@@ -96,8 +96,11 @@ RIG_META_SPEC = S.Table({
     "v_r0_range_V": S.number(0.01, 1e4),
     "source_file": S.string(),
 }, strict=False)
+# the table formats smasense writes with the run columns' layout (major version 1); a file
+# of another version is refused, not read as if it were this one
+TABLE_FORMATS = ("smasense-run/1", "smasense-estimate/1", "smasense-map-fit/1")
 META_SPEC = S.Table({
-    "format": S.string(),
+    "format": S.string(TABLE_FORMATS),
     "rig": S.table(RIG_META_SPEC),
     "truth": S.Field("any"),
     "provenance": S.Field("any"),
@@ -485,10 +488,15 @@ def load_mapping(path: str | Path) -> dict[str, Any]:
     rig["system"] = system_spec(rig["system"]).name
     mapped = mapped_columns(rig["system"])
     roles = {role for role, _, _ in mapped.values()}
-    for role in data["columns"]:
+    seen: dict[str, str] = {}
+    for role, column in data["columns"].items():
         if role not in roles:
             raise InputError(src, f"columns.{role}", f"the {rig['system']} rig has no such "
                              f"channel; valid: {', '.join(sorted(roles))}")
+        if column["name"] in seen:  # one channel cannot be two (V_r read as V_t: R = 0)
+            raise InputError(src, f"columns.{role}", f"the same column {column['name']!r} as "
+                             f"columns.{seen[column['name']]}")
+        seen[column["name"]] = role
     _resolve_preset(rig, path.parent, src)
     data["_source"] = src
     return data
