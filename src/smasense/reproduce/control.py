@@ -205,10 +205,15 @@ def reproduce_control(out_dir: str | Path, quick: bool = False, workers: int | N
 
 
 def _figure(table: pd.DataFrame, traces: dict, out: Path) -> Path:
-    """The loop where sensorless PF-h feedback does worst (its wire and seed): every
-    feedback's true δ on that wire, the estimators' with that seed."""
-    pf = table[table.feedback.str.startswith("pf-h")]
+    """The loop where sensorless PF-h feedback does worst (its wire and seed), PF-h with the
+    wire's calibrated preset where the table has it (the headline feedback; the nominal
+    preset's is worst everywhere): every feedback's true δ on that wire, the estimators'
+    with that seed."""
+    pf = table[table.feedback == _label("pf-h", True)]
+    if not len(pf):
+        pf = table[table.feedback.str.startswith("pf-h")]
     worst = pf.loc[pf.rms_mm.idxmax()] if len(pf) else table.iloc[0]
+    headline = worst.feedback if len(pf) else "PF-h"
     wire, seed = worst.wire, int(worst.seed)
     labels = dict.fromkeys(f for (w, f, _) in traces if w == wire)
     # a feedback without draws closed its loop once, as seed 1
@@ -232,8 +237,8 @@ def _figure(table: pd.DataFrame, traces: dict, out: Path) -> Path:
     axes[0].set_ylabel("δ [mm]")
     axes[1].set_ylabel("supply [V]")
     axes[1].set_xlabel("time [s]")
-    fig.suptitle(f"Staircase on {wire} (the loop where PF-h feedback is worst; estimator seed "
-                 f"{seed})", fontsize=10)
+    fig.suptitle(f"Staircase on {wire} (the loop where {headline} feedback is worst; "
+                 f"estimator seed {seed})", fontsize=10)
     target = out / "control_staircase.png"
     save_figure(fig, target)
     return target
