@@ -20,7 +20,7 @@ import click
 
 from . import __version__
 from .errors import InputError, SmasenseError
-from .fileio import check_distinct, check_output, dumps_json
+from .fileio import check_distinct, check_output, dumps_json, same_file
 
 EXIT_USAGE = 2
 
@@ -40,13 +40,6 @@ class FilePath(click.Path):
         if isinstance(value, str) and not value.strip():
             self.fail("empty path", param, ctx)
         return super().convert(value, param, ctx)
-
-
-def _same_file(a, b) -> bool:
-    try:
-        return os.path.samefile(a, b)
-    except OSError:
-        return Path(a).resolve() == Path(b).resolve()
 
 
 def _check_physical(frame, spec, source: str) -> None:
@@ -861,7 +854,7 @@ def calibrate(run_files, base_name, out, free, forms, no_temperature, no_sensor,
     from .progress import epoch_bar
 
     for k, path in enumerate(run_files):
-        if any(_same_file(path, other) for other in run_files[:k]):
+        if any(same_file(path, other) for other in run_files[:k]):
             raise InputError("RUN", str(path), "given twice: each run counts once in a fit")
     inputs = [*run_files, *preset_files(base_name)]
     check_output(out, "--out", inputs, suffixes=(".toml",))

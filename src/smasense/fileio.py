@@ -60,7 +60,10 @@ def write_text_atomic(target: str | os.PathLike, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
-def _same(a: Path, b: Path) -> bool:
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether two paths name one file (links included; by their resolved paths where
+    one does not exist yet)."""
+    a, b = Path(a), Path(b)
     try:
         if a.exists() and b.exists():
             return os.path.samefile(a, b)
@@ -94,7 +97,7 @@ def check_output(path: str | os.PathLike, option: str = "out",
         if given is None:
             continue
         inp = Path(given)
-        if _same(out, inp):
+        if same_file(out, inp):
             raise InputError(option, str(out), f"is the input {inp}: smasense never overwrites "
                              "an input; choose another name")
     if out.exists():
@@ -125,7 +128,7 @@ def check_distinct(path: str | os.PathLike | None, option: str,
     if path is None:
         return
     for other, given in others.items():
-        if given is not None and _same(Path(path), Path(given)):
+        if given is not None and same_file(path, given):
             raise InputError(option, str(path), f"is also {other}: choose another name")
 
 

@@ -450,11 +450,7 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
         if _depth > MAX_EXTENDS:
             raise ParameterError(where, "preset.extends", f"more than {MAX_EXTENDS} presets "
                                  "extend each other (a loop?)")
-        base_name = meta["extends"]
-        if (folder is not None and base_name not in _shipped()
-                and not Path(base_name).is_absolute()):
-            base_name = str(folder / base_name)
-        base = _load(base_name, _depth + 1)
+        base = _load(_extended(meta["extends"], folder), _depth + 1)
         own = {g for g in data if g in SYSTEM_GROUPS}
         inherited = {k: v for k, v in base.values.items()
                      if not own or not set(SCHEMA[k].groups) <= set(SYSTEM_GROUPS)
@@ -477,6 +473,14 @@ def _parse(data: Mapping[str, Any], where: str, default_name: str, _depth: int =
         origin=where,
         calibration=MappingProxyType(dict(calibration)),
     )
+
+
+def _extended(base_name: str, folder: Path | None) -> str:
+    """What ``extends = base_name`` names: a shipped preset, or a file relative to the
+    folder of the preset that names it."""
+    if folder is None or base_name in _shipped() or Path(base_name).is_absolute():
+        return base_name
+    return str(folder / base_name)
 
 
 def _read_toml(path: Path, where: str) -> Mapping[str, Any]:
@@ -546,7 +550,7 @@ def preset_files(name_or_path: str | Path | None) -> list[Path]:
         base = meta.get("extends") if isinstance(meta, Mapping) else None
         if not isinstance(base, str):
             break
-        text = base if base in shipped or Path(base).is_absolute() else str(path.parent / base)
+        text = _extended(base, path.parent)
     return files
 
 
