@@ -6,16 +6,14 @@ calibrate``), on the EKF with the calibrated preset, and open loop (feedforward 
 from __future__ import annotations
 
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pandas as pd
 
 from ..control.loop import KI, KP, LEAD_FALL_S, LEAD_RISE_S
 from ..plotting import plt, save_figure
-from ..progress import track
 from .common import Reproduction, write_table
-from .grid import PF_PARTICLES, default_workers
+from .grid import PF_PARTICLES, map_in_processes
 
 WIRES = 20
 MAX_SEEDS = 50
@@ -69,16 +67,6 @@ def _calibrate(task) -> Path:
 
     out_dir, wire, quick = task
     return wire_preset(Path(out_dir), "v-wire", wire, quick)
-
-
-def _in_pool(fn, tasks: list, workers: int | None, what: str) -> list:
-    """``fn`` over ``tasks`` in order, in a pool of processes (one task each) where there
-    are workers for it."""
-    n = max(1, min(workers or default_workers(), len(tasks)))
-    if n == 1:
-        return [fn(t) for t in track(tasks, what)]
-    with ProcessPoolExecutor(n) as pool:
-        return list(track(pool.map(fn, tasks), what, total=len(tasks)))
 
 
 def wire_numbers(quick: bool = False, wires: int | None = None,
@@ -164,11 +152,11 @@ def reproduce_control(out_dir: str | Path, quick: bool = False, workers: int | N
     loops = loop_tasks(quick, wires, first_wire, seeds)
     # the calibrations first (one per wire, one process per fit), so that no two loops fit
     # the same wire
-    _in_pool(_calibrate, [(str(out), w, quick) for w in wires_to_calibrate(out, loops)],
+    map_in_processes(_calibrate, [(str(out), w, quick) for w in wires_to_calibrate(out, loops)],
              workers, "calibrating wires")
     tasks = [(str(out), w, fb, cal, ctl, n_part, quick, seed)
              for w, fb, cal, ctl, seed in loops]
-    rows = _in_pool(_one, tasks, workers, "control runs")
+    rows = map_in_processes(_one, tasks, workers, "control runs")
     traces = {(r["wire"], r["feedback"], r["seed"]): r.pop("_trace") for r in rows}
     table = pd.DataFrame(rows)
     laser = table[table.feedback == "laser"].set_index("wire").rms_mm

@@ -100,6 +100,17 @@ def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+def map_in_processes(fn, tasks: list, workers: int | None, what: str) -> list:
+    """``fn`` over ``tasks``, results in order, one process per task at a time (``workers``
+    of them, default :func:`default_workers`; in this process where that is one), under a
+    progress bar labelled ``what``."""
+    n = max(1, min(workers or default_workers(), len(tasks)))
+    if n == 1:
+        return [fn(t) for t in track(tasks, what)]
+    with ProcessPoolExecutor(n) as pool:
+        return list(track(pool.map(fn, tasks), what, total=len(tasks)))
+
+
 class TaskStore:
     """One file per finished task under ``root``: ``<key>.parquet`` holds the estimate
     table, with the job, its metrics and the package version in the file's metadata."""

@@ -209,21 +209,12 @@ def all_presets(out_dir: Path, quick: bool = False, workers: int | None = None,
     """Every wire's own presets, one per variant, fitted in parallel (one process per fit):
     (the preset files, and why each refused fit was refused), both keyed (system, wire,
     variant)."""
-    from concurrent.futures import ProcessPoolExecutor
-
-    from ..progress import track
-    from .grid import default_workers
+    from .grid import map_in_processes
 
     tasks = [(out_dir, system, wire, quick, variant)
              for system, (n, _, _) in plan(quick, wires, systems).items()
              for wire in range(1, n + 1) for variant in variants]
-    n = max(1, min(workers or default_workers(), len(tasks)))
-    if n == 1:
-        done = [_calibrate_one(t) for t in track(tasks, "calibrating wires")]
-    else:
-        with ProcessPoolExecutor(n) as pool:
-            done = list(track(pool.map(_calibrate_one, tasks), "calibrating wires",
-                              total=len(tasks)))
+    done = map_in_processes(_calibrate_one, tasks, workers, "calibrating wires")
     return ({key: path for key, path, _ in done if path is not None},
             {key: why for key, path, why in done if path is None})
 
