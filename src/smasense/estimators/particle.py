@@ -135,11 +135,15 @@ def cooling_walk(c, regime, prior, z, u_switch, u_start):
 # convection (±20 %: log-std 0.1) and the batch shift of the transformation temperatures
 # (±5 K uniform: std 3 K); each walks slowly so that a drifting rig is followed.
 WIRE_PRIOR = {"p0_ka": 0.04, "p0_natural": 0.1, "q_natural": 0.002, "p0_shift_K": 3.0,
-              "q_shift_K": 0.01, "p_delta_cv": 0.5}
+              "q_shift_K": 0.01, "p_delta_cv": 0.5, "companion_gap_weight": 0.0}  # (D57)
 
 # the model-error scale a particle learns from the residuals (D35): a log-normal prior of
 # std 0.5 and a walk of 0.02 per sample in log m, within MN_BOUNDS of the floor
 MODEL_NOISE_LEARNING = {"p0_model_noise": 0.5, "q_model_noise": 0.02}
+
+# D57: PF-h's band adds this share of the squared gap to its fan-free companion EKF, the
+# smallest that held the truth in >= 85 % of the samples on a population set not judged
+COMPANION_GAP_WEIGHT = 1.5
 
 LOGLIK_FLOOR = -1e6  # the log-likelihood increment recorded for a sample no particle explains
 # layout of a particle's parameters (the columns of ``pars``): c of h = c (h0 + h1 T²), the
@@ -487,7 +491,8 @@ class ParticleFilter(Estimator):
                  p0_shift_K: float = 0.0, q_shift_K: float = 0.0, p_delta_cv: float = 0.0,
                  p0_model_noise: float = 0.0, q_model_noise: float = 0.0,
                  q_stress_transforming: float | None = None, threads: int | None = None,
-                 move_steps: int = 0, move_correlation: float = 0.9):
+                 move_steps: int = 0, move_correlation: float = 0.9,
+                 companion_gap_weight: float | None = None):
         if n_particles < 2:
             raise InputError("particles", None, f"must be >= 2, got {n_particles}")
         cores = numba_config.NUMBA_NUM_THREADS
@@ -557,6 +562,14 @@ class ParticleFilter(Estimator):
             raise InputError("move_correlation", None,
                              f"must lie in [0, 1), got {move_correlation}")
         self.move_steps, self.move_correlation = int(move_steps), float(move_correlation)
+        # the band covers the companion EKF's hypothesis too (D57): the reported variance of
+        # δ (θ), T and σ adds companion_gap_weight x (the gap between the two estimates)²
+        if companion_gap_weight is None:
+            companion_gap_weight = COMPANION_GAP_WEIGHT if estimate_h else 0.0
+        if not (math.isfinite(companion_gap_weight) and 0.0 <= companion_gap_weight <= 100.0):
+            raise InputError("companion_gap_weight", None,
+                             f"must lie in [0, 100], got {companion_gap_weight}")
+        self.companion_gap_weight = float(companion_gap_weight)
         super().__init__(model, calibrate, model_noise_ohm)
 
     def reset(self) -> None:
@@ -636,6 +649,7 @@ class ParticleFilter(Estimator):
             from .kalman import EKF
 
             self._companion = EKF(m, estimate_h=False, calibrate=False)
+            self._companion.current()  # (its state exists from the start: D57's band reads it)
 
     @property
     def hs(self) -> np.ndarray:
@@ -661,6 +675,12 @@ class ParticleFilter(Estimator):
                            resampled=resampled, recovered=recovered)
         if self.estimates_h:
             est.h_W_m2K, est.h_std = mom[3, 0], mom[3, 1]
+        if self.companion_gap_weight > 0.0 and self._companion is not None:
+            s, k = self._companion.s, math.sqrt(self.companion_gap_weight)
+            est.output_std = math.hypot(est.output_std, k * (est.output - s[W.W_X]))
+            est.temperature_std = math.hypot(est.temperature_std,
+                                             k * (est.temperature_K - s[K.S_T]))
+            est.stress_std = math.hypot(est.stress_std, k * (est.stress_Pa - s[K.S_SIG]))
         return est
 
     def _current(self) -> StepEstimate:
@@ -815,6 +835,7 @@ class ParticleFilter(Estimator):
                    failed_particle_steps=self.failed_particle_steps,
                    injection_rate=self.injection_rate, injections=self.injections,
                    move_steps=self.move_steps, move_correlation=self.move_correlation,
+                   companion_gap_weight=self.companion_gap_weight,
                    move_acceptance=(self.moves_accepted / self.moves_proposed
                                     if self.moves_proposed else math.nan),
                    companion_failures=self.companion_failures,
