@@ -281,6 +281,19 @@ def test_unknown_unit_named(tmp_path, run_ph, capsys):
     assert "valid: V, mV" in err
 
 
+def test_a_column_without_its_unit_is_refused(tmp_path, run_ph, capsys):
+    """D58: a laser column in mm whose unit is left out is refused, not read as metres."""
+    data = tmp_path / "raw.csv"
+    pd.DataFrame(_raw_columns(run_ph)).to_csv(data, index=False)
+    mapping = tmp_path / "map.toml"
+    mapping.write_text(MAPPING.format(fmt="csv", group="").replace(', unit = "mm"', ""))
+    out = tmp_path / "o.csv"
+    code = main(["convert", str(data), "--mapping", str(mapping), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and not out.exists()
+    assert "columns.displacement.unit: missing value; valid: m, mm, um" in err
+
+
 def test_bad_run_file_rejected(tmp_path, run_ph, capsys):
     path = tmp_path / "run.csv"
     write_run(run_ph, path)

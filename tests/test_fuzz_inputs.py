@@ -386,7 +386,8 @@ MAPPING = {
 }
 MAPPING_BAD = [(("columns", "time"), 3), (("columns", "time", "unit"), 5),
                (("columns", "time", "unit"), "hours"), (("columns", "v_r0", "name"), ["Vr"]),
-               (("columns", "v_total"), {"unit": "V"}), (("columns", "speed"), {"name": "S"}),
+               (("columns", "v_total"), {"unit": "V"}), (("columns", "v_total"), {"name": "Vt"}),
+               (("columns", "speed"), {"name": "S"}),
                (("rig", "series_resistor_ohm"), "x"), (("rig", "series_resistor_ohm"), math.nan),
                (("rig", "series_resistor_ohm"), 0.0), (("rig", "ambient_temperature_K"), 1e300),
                (("rig", "preset"), "no-such-preset"), (("rig", "preset"), "missing.toml"),

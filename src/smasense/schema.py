@@ -246,8 +246,9 @@ class Table:
         for key, spec in self.fields.items():
             if key in out:
                 continue
-            if spec.required:
-                raise InputError(source, name(key), "missing value")
+            if spec.required:  # (a choice lists what it may be)
+                raise InputError(source, name(key), "missing value" + (
+                    f"; valid: {', '.join(spec.choices)}" if spec.choices else ""))
             if spec.default is not MISSING:
                 # an absent nested table is its default read like a given one: the defaults
                 # of its own keys apply (a mapping without [rig] is a v-wire rig)

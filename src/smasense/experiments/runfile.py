@@ -380,8 +380,6 @@ BASE_MAPPED = {
     "v_r0_V": ("v_r0", "voltage", True),
     "measured_temperature_K": ("temperature", "temperature", False),
 }
-DEFAULT_UNIT = {"time": "s", "voltage": "V", "length": "m", "temperature": "K", "angle": "rad",
-                "force": "N"}
 FORMATS = ("csv", "parquet", "tdms")
 
 
@@ -396,9 +394,9 @@ def mapped_columns(system: str | None = None) -> dict[str, tuple[str, str, bool]
 
 
 def _column_spec(quantity: str, required: bool) -> S.Field:
+    # a unit is said, never assumed (D58): a laser's 5 (mm) read as metres is a wire of 5 m
     return S.table(S.Table({"name": S.string(required=True),
-                            "unit": S.string(tuple(UNITS[quantity]),
-                                             default=DEFAULT_UNIT[quantity])}),
+                            "unit": S.string(tuple(UNITS[quantity]), required=True)}),
                    required=required)
 
 
