@@ -106,6 +106,8 @@ def test_cli_control_refuses_in_one_line(tmp_path, capsys, args, expect):
     ("", "not a readable CSV"),
     ("time_s,delta_ref_m\n0,0\n1e9,0.002\n", "time_s: ends at 1e+09 s"),
     ("time_s,delta_ref_m\n0,0\n5,1\n", "beyond the actuator's stroke"),
+    ("time_s,delta_ref_m\n0,0\n5,-0.002\n10,0\n", "delta_ref_m: -0.002 at time_s = 5 is "
+     "below rest"),  # (D59)
 ])
 def test_cli_control_refuses_a_bad_reference_file(tmp_path, capsys, text, expect):
     from smasense.cli import main

@@ -19,6 +19,8 @@ MAX_REFERENCE_S = 86400.0  # a day of closed loop (D22): the run is held in memo
 STROKE = {"v-wire": 8e-3, "manipulator": math.radians(24.0)}
 STAIR = (0.0, 0.25, 0.5, 0.75, 1.0, 0.5, 0.0)  # 0 -> 2 -> 4 -> 6 -> 8 -> 4 -> 0 mm
 STAIR_S = 15.0
+# how far a reference file may dip below rest, as a share of the stroke (D59)
+BELOW_REST_SHARE = 0.02
 
 
 @dataclass(frozen=True)
@@ -101,5 +103,12 @@ def reference(spec: str, system: str) -> Reference:
     if np.max(np.abs(y)) > 3 * STROKE[system]:
         raise InputError(spec, col, f"beyond the actuator's stroke (|x| <= "
                          f"{3 * STROKE[system]:g})")
+    # a wire only contracts when heated: below rest is out of reach, most often a sign
+    # convention the other way round; a recorded trajectory's noise about rest is not (D59)
+    low = int(np.argmin(y))
+    if y[low] < -BELOW_REST_SHARE * STROKE[system]:
+        raise InputError(spec, col, f"{y[low]:g} at time_s = {t[low]:g} is below rest (0) by "
+                         f"more than {BELOW_REST_SHARE:.0%} of the stroke: the wire contracts "
+                         f"only when heated, so the coordinate is positive away from rest")
     return Reference(path.stem, np.concatenate([[0.0], REST_S + t]),
                      np.concatenate([[y[0]], y]))
