@@ -431,7 +431,7 @@ def test_map_refuses_bad_options_and_a_sensor_with_a_hole():
     holed = run.frame.copy()
     holed.loc[7, "measured_delta_m"] = np.nan
     with pytest.raises(InputError, match=r"^run: measured_delta_m: NaN or non-numeric value "
-                                         r"at row 7$"):
+                                         r"at data row 8$"):  # (D60: counted from 1)
         fit_map(RunData(holed, run.meta))
 
 

@@ -287,11 +287,11 @@ def test_calibrate_material_refuses_bad_data_in_one_line(tmp_path, capsys, bad):
     elif bad == "flat-temperature":
         frame["temperature_K"], expect = 330.0, "must cycle"
     elif bad == "below-zero-kelvin":
-        frame.loc[9, "temperature_K"], expect = -500.0, "temperature_K: -500 K at row 9"
+        frame.loc[9, "temperature_K"], expect = -500.0, "temperature_K: -500 K at data row 10"
     elif bad == "strain-in-percent":
-        frame["strain"], expect = frame.strain * 100, "strain: 0.20202 at row 5 is outside"
+        frame["strain"], expect = frame.strain * 100, "strain: 0.20202 at data row 6 is outside"
     elif bad == "stress-in-kPa":
-        frame["stress_Pa"], expect = 1e8 * 1e3, "stress_Pa: 1e+11 Pa at row 0"
+        frame["stress_Pa"], expect = 1e8 * 1e3, "stress_Pa: 1e+11 Pa at data row 1"
     else:
         kind, expect = "pseudoelastic", "isothermal"
     frame.to_csv(path, index=False)

@@ -228,7 +228,7 @@ def test_the_errors_need_a_finite_reference_and_say_when_it_does_not_move(short_
     holed = f.copy()
     holed.loc[7, "true_delta_m"] = np.nan
     with pytest.raises(InputError,
-                       match=r"^run: true_delta_m: NaN or non-numeric value at row 7"):
+                       match=r"^run: true_delta_m: NaN or non-numeric value at data row 8"):
         errors_against_truth(result, RunData(holed, short_run.meta))
     still = f.copy()
     still["true_delta_m"] = 0.0  # δ_max = 0: a wire that never moved

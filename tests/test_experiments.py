@@ -249,11 +249,11 @@ def test_users_data_import(tmp_path, run_ph, fmt):
     [
         (lambda d: d.drop(columns=["Vr"]), "Vr: missing column"),
         (lambda d: d.assign(Vt=np.where(np.arange(len(d)) == 7, np.nan, d.Vt)),
-         "NaN or non-numeric value at row 7"),
+         "NaN or non-numeric value at data row 8"),
         (lambda d: d.assign(Time=np.where(np.arange(len(d)) == 9, 0.0, d.Time)),
-         "time does not increase at row 9"),
+         "time does not increase at data row 10"),
         (lambda d: d.assign(Vr=np.where(np.arange(len(d)) == 4, 0.0, d.Vr)),
-         "divider voltage <= 0 at row 4"),
+         "divider voltage <= 0 at data row 5"),
     ],
 )
 def test_bad_user_data_one_line_exit_2_no_file(tmp_path, run_ph, capsys, damage, fragment):

@@ -19,7 +19,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import InputError, SmasenseError
+from .errors import InputError, SmasenseError, data_row
 from .fileio import check_distinct, check_output, dumps_json, same_file
 
 EXIT_USAGE = 2
@@ -53,7 +53,7 @@ def _check_physical(frame, spec, source: str) -> None:
     if bad.any():
         row = int(np.argmax(bad))
         raise InputError(source, coord.column, f"the estimate is {x[row]:.4g} {coord.unit} at "
-                         f"row {row}, beyond what a {spec.name} can do (|x| <= "
+                         f"{data_row(row)}, beyond what a {spec.name} can do (|x| <= "
                          f"{coord.physical_limit:.4g} {coord.unit}); nothing was written")
 
 

@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 
+def data_row(index: int) -> str:
+    """Where a value sits in a table, for a message: its data row counted from 1, the header
+    not counted (MATLAB's row of a readtable, a spreadsheet's row less one; D60)."""
+    return f"data row {int(index) + 1}"
+
+
 class SmasenseError(Exception):
     """Base class of every error smasense raises on purpose."""
 

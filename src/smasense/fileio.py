@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, data_row
 
 
 @contextlib.contextmanager
@@ -141,7 +141,7 @@ def check_finite_frame(frame, source: str, what: str = "output") -> None:
         bad = ~np.isfinite(values.astype(float, copy=False))
         if bad.any():
             row = int(np.argmax(bad))
-            raise InputError(source, col, f"the {what} is not finite at row {row} "
+            raise InputError(source, col, f"the {what} is not finite at {data_row(row)} "
                              f"({float(values[row]):g}); nothing was written")
 
 

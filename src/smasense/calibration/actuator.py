@@ -29,7 +29,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from .. import __version__
-from ..errors import InputError, ReturnMappingError, SmasenseError
+from ..errors import InputError, ReturnMappingError, SmasenseError, data_row
 from ..estimators.base import STROKE_TOLERANCE
 from ..estimators.model import PRECISE_TOLERANCES
 from ..experiments.runfile import RunData, check_rig_meta, read_run
@@ -221,7 +221,7 @@ def load_run(path_or_run, use_temperature: bool = True, source: str | None = Non
     if np.max(np.abs(dt - period)) > 0.01 * period:
         k = int(np.argmax(np.abs(dt - period)))
         raise InputError(src, "time_s", f"not sampled evenly at {rig['sample_rate_Hz']:g} Hz "
-                         f"(step {dt[k]:.4g} s at row {k + 1}); resample the run first")
+                         f"(step {dt[k]:.4g} s at {data_row(k + 1)}); resample the run first")
     zero = zero_window(t)
     y, y_sd = None, math.nan
     if use_sensor:

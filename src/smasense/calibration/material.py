@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..errors import InputError, ReturnMappingError, SmasenseError
+from ..errors import InputError, ReturnMappingError, SmasenseError, data_row
 from ..material import Material
 from ..material import kernels as K
 from ..parameters import Preset
@@ -90,13 +90,13 @@ def _column(frame: pd.DataFrame, quantity: str, src: str) -> np.ndarray:
             values = pd.to_numeric(frame[name], errors="coerce").to_numpy(float)
             if not np.all(np.isfinite(values)):
                 row = int(np.argmax(~np.isfinite(values)))
-                raise InputError(src, name, f"NaN or non-numeric value at row {row}")
+                raise InputError(src, name, f"NaN or non-numeric value at {data_row(row)}")
             values = values + CELSIUS if factor is None else values * factor
             lo, hi, unit = RANGES[quantity]
             outside = (values < lo) | (values > hi)
             if outside.any():
                 row = int(np.argmax(outside))
-                raise InputError(src, name, f"{values[row]:g} {unit} at row {row} is outside "
+                raise InputError(src, name, f"{values[row]:g} {unit} at {data_row(row)} is outside "
                                  f"{lo:g} to {hi:g} {unit}".replace("  ", " "))
             return values
     raise InputError(src, quantity, f"missing column; valid names: "
@@ -199,7 +199,7 @@ class MaterialProblem:
         states, _, _, done = K.run_path(m.p, s0, np.ascontiguousarray(drive),
                                         np.ascontiguousarray(temps), strain_driven)
         if done <= n - 1:
-            raise ReturnMappingError(f"{test.source}: the model fails at row {done}")
+            raise ReturnMappingError(f"{test.source}: the model fails at {data_row(done)}")
         if test.kind == "isobaric":
             eps = states[:, K.S_EPS]
             return eps - eps.min()

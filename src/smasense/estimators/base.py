@@ -290,10 +290,10 @@ def errors_against_truth(result: EstimateResult, run: RunData) -> dict | None:
         return None
     ref = pd.to_numeric(f[ref_col], errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(ref)):  # no metric is better than "RMS nan" (D20)
-        from ..errors import InputError
+        from ..errors import InputError, data_row
 
         row = int(np.argmax(~np.isfinite(ref)))
-        raise InputError("run", ref_col, f"NaN or non-numeric value at row {row}: the errors "
+        raise InputError("run", ref_col, f"NaN or non-numeric value at {data_row(row)}: the errors "
                          "against it cannot be computed")
     err = result.frame[coord.column].to_numpy(float) - ref
     rms = float(np.sqrt(np.mean(err**2)))

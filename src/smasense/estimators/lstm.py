@@ -41,7 +41,7 @@ import pandas as pd
 
 from .. import __version__
 from .. import schema as S
-from ..errors import InputError
+from ..errors import InputError, data_row
 from ..experiments.runfile import RunData
 from ..systems import check_system, system_spec
 from .base import EstimateResult, SignalEstimator, StepEstimate
@@ -131,7 +131,7 @@ def run_features(run: RunData, source: str = "run") -> np.ndarray:
                       f.r_sma_ohm.to_numpy(float))
     if not np.all(np.isfinite(x)):
         row = int(np.argmax(~np.all(np.isfinite(x), axis=1)))
-        raise InputError(source, "v_sma_V/r_sma_ohm", f"non-finite input at row {row}")
+        raise InputError(source, "v_sma_V/r_sma_ohm", f"non-finite input at {data_row(row)}")
     return x
 
 

@@ -39,7 +39,7 @@ import numpy as np
 import pandas as pd
 
 from .. import schema as S
-from ..errors import InputError
+from ..errors import InputError, data_row
 from ..experiments.runfile import RunData
 from ..systems import check_system, system_spec
 from .base import EstimateResult, SignalEstimator, StepEstimate
@@ -272,7 +272,8 @@ def fit_map(run: RunData, degree: int = DEFAULT_DEGREE, variant: str = "static",
     y = pd.to_numeric(f[coord.sensor_column], errors="coerce").to_numpy(float)
     if not np.all(np.isfinite(y)):
         row = int(np.argmax(~np.isfinite(y)))
-        raise InputError(source, coord.sensor_column, f"NaN or non-numeric value at row {row}")
+        raise InputError(source, coord.sensor_column,
+                         f"NaN or non-numeric value at {data_row(row)}")
     t = f.time_s.to_numpy(float)
     v, r = f.v_sma_V.to_numpy(float), f.r_sma_ohm.to_numpy(float)
     check_inputs(v, r)

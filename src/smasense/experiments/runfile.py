@@ -36,7 +36,7 @@ import pandas as pd
 
 from .. import __version__
 from .. import schema as S
-from ..errors import InputError
+from ..errors import InputError, data_row
 from ..fileio import atomic_path, check_finite_frame, check_output, dumps_json
 from ..material.constants import MODELS
 from ..parameters import HARDENING_KINDS, YIELD_KINDS
@@ -276,11 +276,11 @@ def read_estimate(path: str | Path, option: str = "--estimate") -> RunData:
         values = pd.to_numeric(f[col], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
         if bad.any():
-            raise InputError(src, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
+            raise InputError(src, col, f"NaN or non-numeric value at {data_row(np.argmax(bad))}")
         bound = 100.0 if col in outputs else 1e12  # m or rad; anything else
         if (np.abs(values) > bound).any():
             row = int(np.argmax(np.abs(values) > bound))
-            raise InputError(src, col, f"{values[row]:g} at row {row} is beyond any actuator "
+            raise InputError(src, col, f"{values[row]:g} at {data_row(row)} is beyond any actuator "
                              f"(|value| <= {bound:g})")
     if (np.diff(f["time_s"].to_numpy(float)) <= 0).any():
         raise InputError(src, "time_s", "time does not increase")
@@ -322,11 +322,11 @@ def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
         values = pd.to_numeric(frame[col], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(values)
         if bad.any():
-            raise InputError(source, col, f"NaN or non-numeric value at row {int(np.argmax(bad))}")
+            raise InputError(source, col, f"NaN or non-numeric value at {data_row(np.argmax(bad))}")
         out = (values < lo) | (values > hi)
         if out.any():
             row = int(np.argmax(out))
-            raise InputError(source, col, f"{values[row]:g} at row {row} is outside "
+            raise InputError(source, col, f"{values[row]:g} at {data_row(row)} is outside "
                              f"[{lo:g}, {hi:g}], what a rig reads")
         return values
 
@@ -337,24 +337,24 @@ def validate_run_frame(frame: pd.DataFrame, source: str) -> None:
     dt = np.diff(t)
     if (dt <= 0).any():
         row = int(np.argmax(dt <= 0)) + 1
-        raise InputError(source, "time_s", f"time does not increase at row {row} "
+        raise InputError(source, "time_s", f"time does not increase at {data_row(row)} "
                          f"({t[row]:g} s after {t[row - 1]:g} s)")
     if (v_r <= 0).any():
         row = int(np.argmax(v_r <= 0))
-        raise InputError(source, "v_r0_V", f"divider voltage <= 0 at row {row} "
+        raise InputError(source, "v_r0_V", f"divider voltage <= 0 at {data_row(row)} "
                          f"({v_r[row]:g} V): R_sma = R0 (V_t - V_r)/V_r is undefined")
     v_sma = finite("v_sma_V", -MAX_ABS_VOLTAGE_V, MAX_ABS_VOLTAGE_V)
     # V_SMA = V_t - V_r, within the rounding of a file written to 10 digits
     off = np.abs(v_sma - (v_t - v_r)) > 1e-6 * (np.abs(v_t) + np.abs(v_r)) + 1e-9
     if off.any():
         row = int(np.argmax(off))
-        raise InputError(source, "v_sma_V", f"{v_sma[row]:g} V at row {row} is not "
+        raise InputError(source, "v_sma_V", f"{v_sma[row]:g} V at {data_row(row)} is not "
                          f"v_total_V - v_r0_V = {v_t[row] - v_r[row]:g} V")
     r = finite("r_sma_ohm", -MAX_RESISTANCE_OHM, MAX_RESISTANCE_OHM)
     if (r < MIN_RESISTANCE_OHM).any():
         row = int(np.argmax(r < MIN_RESISTANCE_OHM))
-        raise InputError(source, "r_sma_ohm", f"resistance {r[row]:g} ohm at row {row}: below "
-                         f"{MIN_RESISTANCE_OHM:g} ohm (V_t below V_r?)")
+        raise InputError(source, "r_sma_ohm", f"resistance {r[row]:g} ohm at {data_row(row)}: "
+                         f"below {MIN_RESISTANCE_OHM:g} ohm (V_t below V_r?)")
     # a sensor channel or a truth column, where present, has no gaps either: the errors
     # against it must mean something (D20)
     for col in frame.columns:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import InputError
+from ..errors import InputError, data_row
 from ..material import Material
 from ..material import kernels as K
 from ..plotting import plt, save_figure
@@ -59,7 +59,7 @@ def load_isobaric(data_dir: str | Path | None = None) -> list[IsobaricCycle]:
             raise InputError(str(path), None, f"expected 3 columns, got shape {raw.shape}")
         if not np.all(np.isfinite(raw)):
             row = int(np.argmax(~np.all(np.isfinite(raw), axis=1)))
-            raise InputError(str(path), f"row {row}", "NaN or infinite value")
+            raise InputError(str(path), data_row(row), "NaN or infinite value")
         cycles.append(IsobaricCycle(mpa * 1e6, raw[:, 0] + CELSIUS, raw[:, 1], raw[:, 2] * 1e6))
     return cycles
 
