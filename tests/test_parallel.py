@@ -7,6 +7,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from smasense.estimators import FilterModel, make_estimator
 from smasense.experiments import case_scenario, run_scenario
@@ -85,3 +87,22 @@ def test_an_empty_numba_cache_dir_means_a_first_run(monkeypatch, tmp_path):
     here.mkdir(parents=True)
     (here / "coupled.system_step-391.py311.nbi").write_bytes(b"")
     assert _kernels_cached()
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 20000), k=st.integers(0, 6),
+       before=st.integers(0, 3))
+@settings(max_examples=300, deadline=None)
+def test_the_injections_draw_is_numpys_choice(seed, n, k, before):
+    """The injection's own draw of k of n indices is ``choice(n, k, replace=False)``: the
+    same indices and the generator left in the same state (a 32-bit half buffered by an
+    earlier bounded draw included), so the filters' figures do not move."""
+    from smasense.estimators.particle import choose_without_replacement
+
+    k = min(k, n)
+    ours, numpys = np.random.default_rng(seed), np.random.default_rng(seed)
+    for rng in (ours, numpys):
+        rng.integers(0, 1000, size=before)  # (an odd count leaves half a word buffered)
+    assert np.array_equal(choose_without_replacement(ours, n, k),
+                          numpys.choice(n, size=k, replace=False))
+    assert ours.bit_generator.state == numpys.bit_generator.state
+    assert np.array_equal(ours.integers(0, 7, size=3), numpys.integers(0, 7, size=3))

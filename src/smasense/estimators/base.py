@@ -193,6 +193,9 @@ class Estimator(ABC):
         if self.calibrate:
             n = rest_samples(f.time_s.to_numpy(float), v_t, self.calibration_max_s)
             self.calibrate_resistance(r_sma[:n])
+        # the samples as Python floats: the per-sample path does scalar arithmetic, where a
+        # numpy scalar costs several times a float (issue 15; the same values)
+        v_sma, r_sma, v_t, v_r = v_sma.tolist(), r_sma.tolist(), v_t.tolist(), v_r.tolist()
         self.reset()
         self._ready = True
         t0 = float(f.time_s.iloc[0])

@@ -182,6 +182,12 @@ def propagate_particles(p, q, states, pars, prior, sample, noise, uniforms, q_st
                            mat[0], tan[0], sub[0])
 
 
+def one_block(scratch):
+    """The rows of a one-block :func:`block_scratch`, as :func:`propagate_block` takes them
+    (kept by the filter: no view is made per sample)."""
+    return tuple(a[0] for a in scratch)
+
+
 def block_scratch(p, n_blocks):
     """Scratch of each block of particles: its parameter vector (a copy of ``p`` that takes
     a particle's shift), the stepped state, the material's state and tangent, the state of
@@ -298,6 +304,16 @@ def propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std, o
             var_i = var_r + floor2 * (m_n * m_n - 1.0)
             loglik[i] = correction - 0.5 * (math.log(var_i) + LOG_2PI + resid * resid / var_i)
     return failed
+
+
+def choose_without_replacement(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
+    """``rng.choice(n, size=k, replace=False)``, the same indices and the same draws. For one
+    index that is one bounded integer: numpy's Floyd's algorithm draws one in [0, n - 1] and
+    its shuffle of a single element draws nothing. That case, the common one at small N,
+    costs a third of ``choice`` (its argument handling is most of a sample's injection)."""
+    if k == 1:
+        return np.array([rng.integers(0, n - 1, endpoint=True)])
+    return rng.choice(n, size=k, replace=False)
 
 
 @njit(cache=True)
@@ -618,7 +634,7 @@ class ParticleFilter(Estimator):
         wire = self.q_natural > 0 or self.q_shift > 0
         self._noise = np.empty((n, 7 if self.q_model_noise > 0 else 6 if wire else 4))
         self._uniforms = np.empty((n, 2))
-        self._scratch = block_scratch(self._p, 1)
+        self._scratch = one_block(block_scratch(self._p, 1))
         self._sample = np.zeros(NSM)
         self._sample[SM_DT] = m.dt
         self._sample[SM_WALK_H] = 1.0 if self.estimates_h else 0.0
@@ -669,18 +685,18 @@ class ParticleFilter(Estimator):
         w = self._weights() if w is None else w
         mom = self._moments
         weighted_moments(w, self.states, self._moment_cols, mom)
-        est = StepEstimate(self.time, mom[0, 0], mom[0, 1], mom[1, 0], mom[1, 1], mom[2, 0],
-                           mom[2, 1], loglik=loglik,
+        # (the moments as floats: a numpy scalar per field costs more than the statistics)
+        x, x_sd, t, t_sd, sig, sig_sd, *h = mom.ravel().tolist()
+        if self.companion_gap_weight > 0.0 and self._companion is not None:
+            s, k = self._companion.s, math.sqrt(self.companion_gap_weight)
+            x_sd = math.hypot(x_sd, k * (x - s[W.W_X]))
+            t_sd = math.hypot(t_sd, k * (t - s[K.S_T]))
+            sig_sd = math.hypot(sig_sd, k * (sig - s[K.S_SIG]))
+        est = StepEstimate(self.time, x, x_sd, t, t_sd, sig, sig_sd, loglik=loglik,
                            ess=float(1.0 / np.sum(w * w)) if ess is None else ess,
                            resampled=resampled, recovered=recovered)
         if self.estimates_h:
-            est.h_W_m2K, est.h_std = mom[3, 0], mom[3, 1]
-        if self.companion_gap_weight > 0.0 and self._companion is not None:
-            s, k = self._companion.s, math.sqrt(self.companion_gap_weight)
-            est.output_std = math.hypot(est.output_std, k * (est.output - s[W.W_X]))
-            est.temperature_std = math.hypot(est.temperature_std,
-                                             k * (est.temperature_K - s[K.S_T]))
-            est.stress_std = math.hypot(est.stress_std, k * (est.stress_Pa - s[K.S_SIG]))
+            est.h_W_m2K, est.h_std = h
         return est
 
     def _current(self) -> StepEstimate:
@@ -717,9 +733,10 @@ class ParticleFilter(Estimator):
         k = int(self.rng.binomial(n, self.injection_rate))
         if k == 0:
             return
-        idx = self.rng.choice(n, size=k, replace=False)
+        idx = choose_without_replacement(self.rng, n, k)
         # the Cholesky factor of the companion's (T, σ) covariance, as LAPACK's dpotrf
-        (a, b), (_, c) = ekf.P[0, :2], ekf.P[1, :2]
+        P = ekf.P
+        a, b, c = P[0, 0], P[0, 1], P[1, 1]
         if not a > 0.0:
             return
         l11 = math.sqrt(a)
@@ -792,9 +809,10 @@ class ParticleFilter(Estimator):
             return propagate_particles_parallel(self._p, self._q, states, pars, self._prior,
                                                 self._sample, noise, uniforms, self.q_std,
                                                 out_states, out_pars, loglik)
-        return propagate_particles(self._p, self._q, states, pars, self._prior, self._sample,
-                                   noise, uniforms, self.q_std, out_states, out_pars, loglik,
-                                   self._scratch)
+        p_i, tmp, mat, tan, sub = self._scratch
+        return propagate_block(self._p, self._q, states, pars, self._prior, self._sample, noise,
+                               uniforms, self.q_std, out_states, out_pars, loglik, 0,
+                               states.shape[0], p_i, tmp, mat, tan, sub)
 
     def _move(self, idx: np.ndarray) -> None:
         """Resample-move (Gilks & Berzuini 2001; D48): after resampling, particle i is a
