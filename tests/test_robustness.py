@@ -180,6 +180,21 @@ def test_the_plain_pf_follows_a_wire_whose_transformation_its_model_gets_wrong()
         "process_noise_stress_transforming_Pa"] == 0.1e6
 
 
+def assert_band_adds_the_gap(a, b, ref, kappa):
+    """Twin estimates ``a`` (κ = 0) and ``b`` (κ) of one sample: the same means, and b's
+    variance of δ, T and σ a's plus κ × the squared gap to the state ``ref``, to 1e-12.
+    Returns the gap in δ."""
+    assert (a.output, a.temperature_K, a.stress_Pa) == (b.output, b.temperature_K,
+                                                         b.stress_Pa)
+    for mean, std_a, std_b, col in ((b.output, a.output_std, b.output_std, W.W_X),
+                                    (b.temperature_K, a.temperature_std, b.temperature_std,
+                                     K.S_T),
+                                    (b.stress_Pa, a.stress_std, b.stress_std, K.S_SIG)):
+        assert std_b ** 2 == pytest.approx(std_a ** 2 + kappa * (mean - ref[col]) ** 2,
+                                           rel=1e-12, abs=1e-300)
+    return abs(b.output - ref[W.W_X])
+
+
 def test_pf_hs_band_covers_its_companions_hypothesis():
     """D57: on a wire its model is not (W02 of tolerance, seed 123, a development set),
     PF-h's reported variance adds κ = 1.5 times the squared gap to its fan-free companion
@@ -195,16 +210,7 @@ def test_pf_hs_band_covers_its_companions_hypothesis():
         f.stroke_tolerance = 0.0  # (D28's term alone, tested apart)
     gaps = []
     for a, b in zip(plain.filter(run), wide.filter(run), strict=True):
-        s = wide._companion.s
-        assert (a.output, a.temperature_K, a.stress_Pa) == (b.output, b.temperature_K,
-                                                             b.stress_Pa)
-        for mean, std_a, std_b, col in ((b.output, a.output_std, b.output_std, W.W_X),
-                                        (b.temperature_K, a.temperature_std,
-                                         b.temperature_std, K.S_T),
-                                        (b.stress_Pa, a.stress_std, b.stress_std, K.S_SIG)):
-            assert std_b ** 2 == pytest.approx(std_a ** 2 + 1.5 * (mean - s[col]) ** 2,
-                                               rel=1e-12, abs=1e-300)
-        gaps.append(abs(b.output - s[W.W_X]))
+        gaps.append(assert_band_adds_the_gap(a, b, wide._companion.s, 1.5))
     assert max(gaps) > 0.1 * float(np.abs(run.frame.true_delta_m).max())
     cov = [errors_against_truth(f.run(run), run)["coverage_2sigma"] for f in (plain, wide)]
     assert cov[0] < 0.3 and cov[1] > 0.85, cov  # measured: 17 % and 92 %
@@ -215,6 +221,43 @@ def test_a_companion_gap_weight_outside_its_range_is_refused(natural_run, weight
     with pytest.raises(InputError, match="companion_gap_weight"):
         make_estimator("pf-h", FilterModel.from_rig(natural_run.rig), particles=20,
                        companion_gap_weight=weight)
+
+
+def test_the_ekfs_band_covers_its_open_loop():
+    """D61: on a wire its model is not (W02 of tolerance, seed 123, a development set), the
+    EKF's reported variance adds κ = 0.25 times the squared gap to its open loop, exactly,
+    for δ, T and σ; the open loop is the model on the voltage alone (the ``open-loop``
+    baseline's mean); the estimate itself is untouched, and the band holds the truth more
+    often. EKF-h, the open-loop baseline and PF-h's companion carry none."""
+    run = run_scenario(case_scenario("W02/PC-L-natural", population_seed=123))
+    model = FilterModel.from_rig(run.rig)
+    plain = make_estimator("ekf", model, open_loop_gap_weight=0.0)
+    wide = make_estimator("ekf", model)
+    assert wide.describe()["open_loop_gap_weight"] == 0.25
+    assert make_estimator("ekf-h", model).describe()["open_loop_gap_weight"] == 0.0
+    assert make_estimator("open-loop", model).describe()["open_loop_gap_weight"] == 0.0
+    pfh = make_estimator("pf-h", model, particles=20)
+    pfh.current()
+    assert pfh._companion.open_loop_gap_weight == 0.0 and pfh._companion.open_loop is None
+    for f in (plain, wide):
+        f.stroke_tolerance = 0.0  # (D28's term alone, tested apart)
+    gaps, loop = [], []
+    for a, b in zip(plain.filter(run), wide.filter(run), strict=True):
+        gaps.append(assert_band_adds_the_gap(a, b, wide.open_loop, 0.25))
+        loop.append(wide.open_loop[W.W_X])
+    d_max = float(np.abs(run.frame.true_delta_m).max())
+    assert max(gaps) > 0.1 * d_max
+    baseline = make_estimator("open-loop", model).run(run).frame.delta_m.to_numpy()
+    assert np.max(np.abs(np.array(loop) - baseline)) < 1e-6 * d_max  # measured: 8e-10
+    cov = [errors_against_truth(f.run(run), run)["coverage_2sigma"] for f in (plain, wide)]
+    assert cov[0] < 0.3 and cov[1] > 0.45, cov  # measured: 19 % and 50 %
+
+
+@pytest.mark.parametrize("weight", [-1.0, math.nan, math.inf, 101.0])
+def test_an_open_loop_gap_weight_outside_its_range_is_refused(natural_run, weight):
+    with pytest.raises(InputError, match="open_loop_gap_weight"):
+        make_estimator("ekf", FilterModel.from_rig(natural_run.rig),
+                       open_loop_gap_weight=weight)
 
 
 def test_a_process_noise_that_is_no_noise_is_refused():
@@ -491,8 +534,8 @@ ROBUSTNESS_QUICK_RMS_PCT = {
 # ... and how often their ±2σ band held the truth (% of samples), the same command (PF-h's
 # with its companion's hypothesis in the band, D57)
 ROBUSTNESS_QUICK_COVERAGE_PCT = {
-    ("W01/PH-L-natural", "ekf"): 74.4, ("W01/PC-L-II-high", "ekf"): 91.4,
-    ("W02/PH-L-natural", "ekf"): 78.0, ("W02/PC-L-II-high", "ekf"): 89.3,
+    ("W01/PH-L-natural", "ekf"): 96.9, ("W01/PC-L-II-high", "ekf"): 96.5,  # (D61)
+    ("W02/PH-L-natural", "ekf"): 98.2, ("W02/PC-L-II-high", "ekf"): 97.3,
     ("W01/PH-L-natural", "pf-h"): 82.8, ("W01/PC-L-II-high", "pf-h"): 97.6,
     ("W02/PH-L-natural", "pf-h"): 94.8, ("W02/PC-L-II-high", "pf-h"): 98.1,
     ("W01/PH-L-natural", "ukf-h"): 75.6, ("W02/PC-L-II-high", "ukf-h"): 96.9,
@@ -500,9 +543,9 @@ ROBUSTNESS_QUICK_COVERAGE_PCT = {
     ("W01/PC-L-II-high", "pf-h (calibrated)"): 99.2, ("W02/PC-L-II-high", "ekf (calibrated)"):
         96.6,
     ("W01/PH-L-natural", "pf-h (self-calibrated)"): 99.1,
-    ("W01/PC-L-II-high", "ekf (self-calibrated)"): 97.1,
+    ("W01/PC-L-II-high", "ekf (self-calibrated)"): 97.4,
     ("W01/PH-L-natural", "pf-h (self-calibrated + stroke)"): 91.3,
-    ("W01/PH-L-natural", "ekf (self-calibrated + stroke)"): 73.8,
+    ("W01/PH-L-natural", "ekf (self-calibrated + stroke)"): 85.7,
     ("W01/PH-L-natural", "open-loop"): 64.8, ("W02/PC-L-II-high", "open-loop"): 75.9,
 }
 

@@ -65,6 +65,7 @@ def _open_loop(model, particles=20, resampling="systematic", seed=0, **options):
     calibrated at rest as every filter's: the baseline that shows what reading R during the
     run buys."""
     ekf = EKF(model, **{"model_noise_ohm": OPEN_LOOP_NOISE_OHM, "innovation_window_s": 0.0,
+                        "open_loop_gap_weight": 0.0,  # (it is its own open loop, D61)
                         **options})
     ekf.name = "open-loop"
     return ekf

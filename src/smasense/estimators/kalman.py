@@ -12,6 +12,11 @@ each measurement update the mean's internal state is rebuilt from the updated (T
 With ``innovation_window_s`` > 0 (the manipulator's preset: 3 s) the filters learn from
 their own innovations how much measurement variance their model leaves unexplained, and
 add it to R (D43): a model far from the wire then trusts R less instead of chasing it.
+
+The EKF's reported band also spans its open loop (D61): the model driven by the voltage
+alone runs beside it, and the variance of δ (θ), T and σ adds κ (EKF - open loop)². Where R
+has pulled the filter far from what its model predicts, the model is not the wire, and the
+filter's own covariance cannot say how far off it is. The mean is never changed.
 """
 
 from __future__ import annotations
@@ -36,6 +41,9 @@ C_MAX = 5.0
 H_REVERSION_S = 10.0  # time constant of c's return to 1 (a fan is a passing event)
 KA_BOUNDS = (0.95, 1.05)  # the austenite resistivity is known to a few percent
 IT, IS = 0, 1  # indices of T and σ in every state vector
+# D61: the EKF's band adds this share of the squared gap to its open loop, the smallest that
+# held the truth in >= 85 % of the samples on a population set not judged (seed 123)
+OPEN_LOOP_GAP_WEIGHT = 0.25
 
 
 @njit(cache=True)
@@ -172,10 +180,53 @@ class EKF(_GaussianEstimator):
     """Extended Kalman filter with forward-difference Jacobians (3.47), (3.49)."""
 
     def __init__(self, model: FilterModel, estimate_h: bool = False, fd_temperature=1e-3,
-                 fd_stress=1e3, fd_h=1e-3, fd_ka=1e-4, **kw):
+                 fd_stress=1e3, fd_h=1e-3, fd_ka=1e-4,
+                 open_loop_gap_weight: float | None = None, **kw):
         self.name = "ekf-h" if estimate_h else "ekf"
         self.fd = np.array([fd_temperature, fd_stress] + ([fd_h, fd_ka] if estimate_h else []))
+        # D61: the band spans the open loop too (None: OPEN_LOOP_GAP_WEIGHT for the EKF, 0 for
+        # EKF-h, whose h already moves where the model and R disagree)
+        if open_loop_gap_weight is None:
+            open_loop_gap_weight = 0.0 if estimate_h else OPEN_LOOP_GAP_WEIGHT
+        if not (math.isfinite(open_loop_gap_weight) and 0.0 <= open_loop_gap_weight <= 100.0):
+            raise InputError("open_loop_gap_weight", None,
+                             f"must lie in [0, 100], got {open_loop_gap_weight}")
+        self.open_loop_gap_weight = float(open_loop_gap_weight)
         super().__init__(model, estimate_h, **kw)
+
+    def reset(self) -> None:
+        super().reset()
+        # the open loop's state (D61), and the buffers its step reuses
+        self.open_loop = np.array(self.s) if self.open_loop_gap_weight > 0.0 else None
+        self.open_loop_restarts = 0
+        self._ol_point = np.empty((1, 2))
+        self._ol_out = np.empty((1, W.NW))
+        self._ol_status = np.empty(1, dtype=np.int64)
+
+    def _advance_open_loop(self, v_sma: float) -> None:
+        """One step of the model on the voltage alone, from its own state. If the model
+        fails there, the open loop restarts from the filter's mean (counted)."""
+        ol, pt = self.open_loop, self._ol_point
+        pt[0, IT], pt[0, IS] = ol[K.S_T], ol[K.S_SIG]
+        propagate_points(self._p, self._q, ol, pt, v_sma, self._dt, -1, self._ol_out,
+                         self._ol_status)
+        if self._ol_status[0] < 0:
+            ol[:] = self.s
+            self.open_loop_restarts += 1
+        else:
+            ol[:] = self._ol_out[0]
+
+    def _widen_by_open_loop(self, est: StepEstimate) -> StepEstimate:
+        """D61: the variance of δ (θ), T and σ plus κ × the squared gap to the open loop."""
+        ol, k = self.open_loop, math.sqrt(self.open_loop_gap_weight)
+        est.output_std = math.hypot(est.output_std, k * (est.output - ol[W.W_X]))
+        est.temperature_std = math.hypot(est.temperature_std, k * (est.temperature_K - ol[K.S_T]))
+        est.stress_std = math.hypot(est.stress_std, k * (est.stress_Pa - ol[K.S_SIG]))
+        return est
+
+    def describe(self) -> dict:
+        return {**super().describe(), "open_loop_gap_weight": self.open_loop_gap_weight,
+                "open_loop_restarts": self.open_loop_restarts if self._ready else 0}
 
     def linearise_process(self, v_sma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The time update from the current mean: (x_pred, F, s_pred), F the forward
@@ -224,6 +275,9 @@ class EKF(_GaussianEstimator):
         self._learn_excess(innov, s_var - var_eff, var_r)
         est = self._estimate(loglik)
         est.output_prior = prior
+        if self.open_loop is not None:
+            self._advance_open_loop(v_sma)
+            self._widen_by_open_loop(est)
         return est
 
 

@@ -664,7 +664,9 @@ class ParticleFilter(Estimator):
         if self.injection_rate > 0:
             from .kalman import EKF
 
-            self._companion = EKF(m, estimate_h=False, calibrate=False)
+            # (its band is never read: no open loop beside it, D61)
+            self._companion = EKF(m, estimate_h=False, calibrate=False,
+                                  open_loop_gap_weight=0.0)
             self._companion.current()  # (its state exists from the start: D57's band reads it)
 
     @property
