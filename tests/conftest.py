@@ -7,6 +7,7 @@ import pytest
 
 from smasense.material import Material
 from smasense.material import kernels as K
+from smasense.systems import coupled as W
 
 # (preset, hardening) pairs of the calibration tests: every hardening on a pseudoelastic
 # material (Table 2.1) and on the actuator wire (Table 4.3, which carries n1..n4).
@@ -72,3 +73,18 @@ def pytest_unconfigure(config):
 
 
 COMPILE_MODULE = pytest.StashKey[object]()
+
+
+def assert_band_adds_the_gap(a, b, ref, kappa):
+    """Twin estimates ``a`` (κ = 0) and ``b`` (κ) of one sample: the same means, and b's
+    variance of δ, T and σ a's plus κ × the squared gap to the state ``ref``, to 1e-12.
+    Returns the gap in δ."""
+    assert (a.output, a.temperature_K, a.stress_Pa) == (b.output, b.temperature_K,
+                                                         b.stress_Pa)
+    for mean, std_a, std_b, col in ((b.output, a.output_std, b.output_std, W.W_X),
+                                    (b.temperature_K, a.temperature_std, b.temperature_std,
+                                     K.S_T),
+                                    (b.stress_Pa, a.stress_std, b.stress_std, K.S_SIG)):
+        assert std_b ** 2 == pytest.approx(std_a ** 2 + kappa * (mean - ref[col]) ** 2,
+                                           rel=1e-12, abs=1e-300)
+    return abs(b.output - ref[W.W_X])

@@ -37,6 +37,8 @@ from smasense.material import kernels as K
 from smasense.parameters import load_preset
 from smasense.systems import coupled as C
 
+from .conftest import assert_band_adds_the_gap
+
 # Table 3.2 (the study's [84] wire): M_f 293, M_s 300, A_s 312, A_f 319 K, C_M 10, C_A 12 MPa/K
 PRESET = load_preset("wire-table3.2")
 M_F, M_S, A_S, A_F = 293.0, 300.0, 312.0, 319.0
@@ -221,6 +223,36 @@ def test_brinson_ekf_tracks_its_own_model(heating_run):
     span = np.max(np.abs(truth[:, B.BS_X]))
     assert span > 5e-3
     assert np.sqrt(np.mean(err**2)) / span < 0.01  # 0.13 % at this seed
+
+
+def test_the_brinson_ekfs_band_covers_its_open_loop(heating_run):
+    """D61: the Brinson-type EKF's open loop is its actuator on the voltage alone (the
+    simulator's states, bit for bit), and its reported variance of δ, T and σ adds κ times
+    the squared gap to it, exactly; the estimate itself is untouched."""
+    model = FilterModel.from_rig(heating_run.rig)
+    b = B.brinson_constants(model.actuator.preset)
+    s0 = B.initial_brinson_state(b, model.q, float(model.initial_state[K.S_T]),
+                                 float(model.initial_state[K.S_SIG]))
+    f = heating_run.frame
+    volts, r_meas = f.v_sma_V.to_numpy()[1:600], f.r_sma_ohm.to_numpy()[1:600]
+    alone = B.simulate_brinson(b, model.q, s0, volts, model.dt, C.INPUT_WIRE)
+    plain = make_estimator("brinson-ekf", model, open_loop_gap_weight=0.0)
+    wide = make_estimator("brinson-ekf", model)
+    kappa = wide.describe()["open_loop_gap_weight"]
+    assert kappa == B.BRINSON_OPEN_LOOP_GAP_WEIGHT > 0.0
+    var = 0.02**2 + plain.model_noise_ohm**2
+    gaps = []
+    for k, (v, r) in enumerate(zip(volts, r_meas, strict=True)):
+        a, e = plain.update(v, r, var), wide.update(v, r, var)
+        assert np.array_equal(wide.open_loop, alone[k + 1])
+        ref = np.zeros(max(C.W_X, K.S_T, K.S_SIG) + 1)
+        ref[C.W_X], ref[K.S_T], ref[K.S_SIG] = (wide.open_loop[B.BS_X], wide.open_loop[B.BS_T],
+                                                 wide.open_loop[B.BS_SIG])
+        gaps.append(assert_band_adds_the_gap(a, e, ref, kappa))
+    # R pulls the filter millimetres from its own model on smasense's truth (4.9 mm measured)
+    assert max(gaps) > 1e-3 and plain.open_loop is None
+    with pytest.raises(InputError, match="open_loop_gap_weight"):
+        make_estimator("brinson-ekf", model, open_loop_gap_weight=-1.0)
 
 
 def test_brinson_ekf_refuses_the_manipulator():

@@ -39,7 +39,7 @@ from smasense.parameters import load_preset
 from smasense.systems import VWireActuator
 from smasense.systems import coupled as W
 
-from .conftest import assert_rms_within_bands
+from .conftest import assert_band_adds_the_gap, assert_rms_within_bands
 
 TEMPERATURES = ("M_f_K", "M_s_K", "A_s_K", "A_f_K")
 
@@ -178,21 +178,6 @@ def test_the_plain_pf_follows_a_wire_whose_transformation_its_model_gets_wrong()
     # PF-h keeps the study's: its h already follows what the model gets wrong
     assert make_estimator("pf-h", model, particles=20).describe()[
         "process_noise_stress_transforming_Pa"] == 0.1e6
-
-
-def assert_band_adds_the_gap(a, b, ref, kappa):
-    """Twin estimates ``a`` (κ = 0) and ``b`` (κ) of one sample: the same means, and b's
-    variance of δ, T and σ a's plus κ × the squared gap to the state ``ref``, to 1e-12.
-    Returns the gap in δ."""
-    assert (a.output, a.temperature_K, a.stress_Pa) == (b.output, b.temperature_K,
-                                                         b.stress_Pa)
-    for mean, std_a, std_b, col in ((b.output, a.output_std, b.output_std, W.W_X),
-                                    (b.temperature_K, a.temperature_std, b.temperature_std,
-                                     K.S_T),
-                                    (b.stress_Pa, a.stress_std, b.stress_std, K.S_SIG)):
-        assert std_b ** 2 == pytest.approx(std_a ** 2 + kappa * (mean - ref[col]) ** 2,
-                                           rel=1e-12, abs=1e-300)
-    return abs(b.output - ref[W.W_X])
 
 
 def test_pf_hs_band_covers_its_companions_hypothesis():

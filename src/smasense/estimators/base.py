@@ -80,6 +80,18 @@ def rest_samples(time_s: np.ndarray, v_total: np.ndarray, max_s: float) -> int:
     return max(1, first - 1)
 
 
+def widen_by_gap(est: StepEstimate, weight: float, output: float, temperature_K: float,
+                 stress_Pa: float) -> StepEstimate:
+    """The reported variance of δ (θ), T and σ plus ``weight`` × the squared gap to a second
+    hypothesis of them (an open loop, D61): the band spans where R has pulled the filter
+    away from it. The mean is not changed."""
+    k = math.sqrt(weight)
+    est.output_std = math.hypot(est.output_std, k * (est.output - output))
+    est.temperature_std = math.hypot(est.temperature_std, k * (est.temperature_K - temperature_K))
+    est.stress_std = math.hypot(est.stress_std, k * (est.stress_Pa - stress_Pa))
+    return est
+
+
 class Estimator(ABC):
     """Base class: subclasses implement ``reset``, ``_current`` and ``_step``.
 

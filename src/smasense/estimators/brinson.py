@@ -24,7 +24,8 @@ it names:
   equilibrium (3.28), (3.32) and resistance (4.8)-(4.10), from the same compiled functions
   as every system; each step solves temperature and spring compression by Newton.
 - **The filter**: the EKF of Sec. 3.6 on [T, σ] with forward-difference Jacobians; the
-  mean carries the history (ξ_S, ξ_T), as the actuator EKF does (D16).
+  mean carries the history (ξ_S, ξ_T), as the actuator EKF does (D16). Its band spans its
+  open loop, the Brinson actuator on the voltage alone, as the EKF's does (D61).
 """
 
 from __future__ import annotations
@@ -34,10 +35,10 @@ import math
 import numpy as np
 from numba import njit
 
-from ..errors import SmasenseError
+from ..errors import InputError, SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as C
-from .base import Estimator, StepEstimate
+from .base import Estimator, StepEstimate, widen_by_gap
 from .gaussian import LOG_2PI, joseph_update
 from .model import FilterModel
 
@@ -49,6 +50,9 @@ NB = 13
 # the critical stresses Brinson (1993) gives for NiTi; the study's tables have none (D25)
 SIGMA_CR_START_PA = 100e6
 SIGMA_CR_FINISH_PA = 170e6
+# D61: its band's share of the squared gap to its open loop, chosen as the EKF's was (the
+# smallest >= 85 % coverage on the development set, seed 123)
+BRINSON_OPEN_LOOP_GAP_WEIGHT = 3.0
 
 # layout of a Brinson actuator state
 BS_T, BS_SIG, BS_XS, BS_XT = 0, 1, 2, 3  # temperature, stress, ξ_S, ξ_T
@@ -392,7 +396,12 @@ class BrinsonEKF(Estimator):
                  fd_stress: float = 1e3, calibrate: bool = True,
                  model_noise_ohm: float | None = None,
                  sigma_cr_start_Pa: float = SIGMA_CR_START_PA,
-                 sigma_cr_finish_Pa: float = SIGMA_CR_FINISH_PA):
+                 sigma_cr_finish_Pa: float = SIGMA_CR_FINISH_PA,
+                 open_loop_gap_weight: float = BRINSON_OPEN_LOOP_GAP_WEIGHT):
+        if not (math.isfinite(open_loop_gap_weight) and 0.0 <= open_loop_gap_weight <= 100.0):
+            raise InputError("open_loop_gap_weight", None,
+                             f"must lie in [0, 100], got {open_loop_gap_weight}")
+        self.open_loop_gap_weight = float(open_loop_gap_weight)
         if model.system != "v-wire":
             raise SmasenseError(f"the Brinson-type EKF is built on the V-wire (the study's "
                                 f"Sec. 3.9), not the {model.system}")
@@ -409,6 +418,9 @@ class BrinsonEKF(Estimator):
         self.x = np.array([self.s[BS_T], self.s[BS_SIG]])
         self.P = np.diag(1e-6 * self.x)  # Algorithm 1, Eq. (4.15)
         self.time = 0.0
+        # the Brinson actuator on the voltage alone, beside the filter (D61)
+        self.open_loop = np.array(self.s) if self.open_loop_gap_weight > 0.0 else None
+        self.open_loop_restarts = 0
 
     def _estimate(self, loglik: float = 0.0) -> StepEstimate:
         q = self.model.q
@@ -456,4 +468,15 @@ class BrinsonEKF(Estimator):
         self.x, self.P = np.array([self.s[BS_T], self.s[BS_SIG]]), p_new
         est = self._estimate(loglik)
         est.output_prior = float(s_pred[BS_X])
+        if self.open_loop is not None:
+            ol = np.empty(NBS)
+            if brinson_advance(self.b, m.q, self.open_loop, v_sma, C.INPUT_WIRE, m.dt, ol) < 0:
+                ol = np.array(self.s)  # (the model failed there: restart from the mean)
+                self.open_loop_restarts += 1
+            self.open_loop = ol
+            widen_by_gap(est, self.open_loop_gap_weight, ol[BS_X], ol[BS_T], ol[BS_SIG])
         return est
+
+    def describe(self) -> dict:
+        return {**super().describe(), "open_loop_gap_weight": self.open_loop_gap_weight,
+                "open_loop_restarts": self.open_loop_restarts if self._ready else 0}

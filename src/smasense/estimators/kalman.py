@@ -29,7 +29,7 @@ from numba import njit
 from ..errors import InputError, SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as W
-from .base import Estimator, StepEstimate
+from .base import Estimator, StepEstimate, widen_by_gap
 from .gaussian import LOG_2PI, sigma_points, unscented_correct, unscented_predict
 from .model import PRECISE_TOLERANCES, FilterModel, measured_resistance, reconstruct, step_state
 
@@ -216,14 +216,6 @@ class EKF(_GaussianEstimator):
         else:
             ol[:] = self._ol_out[0]
 
-    def _widen_by_open_loop(self, est: StepEstimate) -> StepEstimate:
-        """D61: the variance of δ (θ), T and σ plus κ × the squared gap to the open loop."""
-        ol, k = self.open_loop, math.sqrt(self.open_loop_gap_weight)
-        est.output_std = math.hypot(est.output_std, k * (est.output - ol[W.W_X]))
-        est.temperature_std = math.hypot(est.temperature_std, k * (est.temperature_K - ol[K.S_T]))
-        est.stress_std = math.hypot(est.stress_std, k * (est.stress_Pa - ol[K.S_SIG]))
-        return est
-
     def describe(self) -> dict:
         return {**super().describe(), "open_loop_gap_weight": self.open_loop_gap_weight,
                 "open_loop_restarts": self.open_loop_restarts if self._ready else 0}
@@ -277,7 +269,8 @@ class EKF(_GaussianEstimator):
         est.output_prior = prior
         if self.open_loop is not None:
             self._advance_open_loop(v_sma)
-            self._widen_by_open_loop(est)
+            ol = self.open_loop
+            widen_by_gap(est, self.open_loop_gap_weight, ol[W.W_X], ol[K.S_T], ol[K.S_SIG])
         return est
 
 
