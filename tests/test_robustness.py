@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smasense.errors import InputError
+from smasense.errors import InputError, SmasenseError
 from smasense.estimators import EstimateResult, FilterModel, errors_against_truth, make_estimator
 from smasense.estimators.base import STROKE_TOLERANCE, band_coverage
 from smasense.estimators.model import PURE_SNAP, reconstruct, step_state
@@ -705,3 +705,23 @@ def test_reading_xi_from_r_is_as_good_as_the_resistivity_ratio():
                                     f["true_r_sma_ohm"].to_numpy(float))
         errors.append(100 * np.sqrt(np.mean((x - ref) ** 2)) / np.max(np.abs(ref)))
     assert errors[0] < 1.2 and 6.0 < errors[1] < 12.0
+
+
+def test_a_sigma_point_the_model_cannot_step_is_drawn_nearer_the_mean(monkeypatch):
+    """D62: on W09 of tolerance (seed 0) the UKF's sigma point 0.5 MPa below a hot
+    austenite mean (T 374 K, σ 261 MPa) stalls the model's Newton at the kink where the
+    reverse transformation ends; the UKF redraws the set with half the spread and goes on,
+    where it used to stop the run (30 of the grid's 120 V-wire runs)."""
+    from smasense.estimators import kalman
+    from smasense.experiments import RunData
+
+    full = run_scenario(case_scenario("W09/PH-L-natural", population_seed=0))
+    run = RunData(full.frame.iloc[:440].reset_index(drop=True), full.meta)  # 22 s
+    model = FilterModel.from_rig(run.rig)
+    result = make_estimator("ukf", model).run(run)
+    assert result.meta["sigma_retries"] >= 1
+    assert np.isfinite(result.frame.delta_m).all() and len(result.frame) == 440
+    assert errors_against_truth(result, run)["rms_pct"] < 15.0
+    monkeypatch.setattr(kalman, "SIGMA_RETRIES", 0)  # the filter as it was: it stops
+    with pytest.raises(SmasenseError, match="sigma point"):
+        make_estimator("ukf", model).run(run)

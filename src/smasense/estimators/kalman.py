@@ -41,6 +41,7 @@ C_MAX = 5.0
 H_REVERSION_S = 10.0  # time constant of c's return to 1 (a fan is a passing event)
 KA_BOUNDS = (0.95, 1.05)  # the austenite resistivity is known to a few percent
 IT, IS = 0, 1  # indices of T and σ in every state vector
+SIGMA_RETRIES = 4  # D62: a failed sigma point set is redrawn with half the spread, at most
 # D61: the EKF's band adds this share of the squared gap to its open loop, the smallest that
 # held the truth in >= 85 % of the samples on a population set not judged (seed 123)
 OPEN_LOOP_GAP_WEIGHT = 0.25
@@ -413,22 +414,40 @@ class UKF(_GaussianEstimator):
         self.alpha, self.beta, self.kappa = alpha, beta, kappa
         super().__init__(model, estimate_h, **kw)
 
-    def _sigma(self, x, P):
+    def reset(self) -> None:
+        super().reset()
+        self.sigma_retries = 0  # time updates redrawn nearer the mean (D62)
+
+    def describe(self) -> dict:
+        return {**super().describe(), "sigma_retries": self.sigma_retries if self._ready else 0}
+
+    def _sigma(self, x, P, alpha=None):
+        alpha = self.alpha if alpha is None else alpha
         try:
-            X, wm, wc = sigma_points(x, P, self.alpha, self.beta, self.kappa)
+            X, wm, wc = sigma_points(x, P, alpha, self.beta, self.kappa)
         except np.linalg.LinAlgError:
             jitter = np.diag(np.maximum(np.diag(P), 1e-12)) * 1e-9
-            X, wm, wc = sigma_points(x, P + jitter, self.alpha, self.beta, self.kappa)
+            X, wm, wc = sigma_points(x, P + jitter, alpha, self.beta, self.kappa)
         # C order, as every other point set the kernels see: one compiled version (D32)
         return np.ascontiguousarray(X), wm, wc
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
         m = self.model
-        X, wm, wc = self._sigma(self.x, self.P)
-        out = np.empty((X.shape[0], W.NW))
-        status = np.empty(X.shape[0], dtype=np.int64)
-        propagate_points(m.p, m.q, self.s, X, v_sma, m.dt, self.ic, out, status)
-        if status.min() < 0:
+        out = status = None
+        # D62: a sigma point the model cannot step (Newton stalled on the kink where a
+        # transformation ends, at the Gaussian filters' tight tolerances) is drawn again
+        # nearer the mean, the spread halved up to SIGMA_RETRIES times
+        alpha = self.alpha
+        for _ in range(SIGMA_RETRIES + 1):
+            X, wm, wc = self._sigma(self.x, self.P, alpha)
+            out = np.empty((X.shape[0], W.NW))
+            status = np.empty(X.shape[0], dtype=np.int64)
+            propagate_points(m.p, m.q, self.s, X, v_sma, m.dt, self.ic, out, status)
+            if status.min() >= 0:
+                break
+            alpha *= 0.5
+            self.sigma_retries += 1
+        else:
             self._fail("for a sigma point")
         Y = self._propagate_parameters(X)
         Y[:, IT] = out[:, K.S_T]
