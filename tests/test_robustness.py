@@ -208,19 +208,22 @@ def test_a_companion_gap_weight_outside_its_range_is_refused(natural_run, weight
                        companion_gap_weight=weight)
 
 
-def test_the_ekfs_band_covers_its_open_loop():
+@pytest.mark.parametrize(("name", "kappa", "coverage"), [("ekf", 0.25, (0.3, 0.45)),
+                                                       ("ukf", 0.5, (0.3, 0.55))])
+def test_the_gaussian_filters_band_covers_their_open_loop(name, kappa, coverage):
     """D61: on a wire its model is not (W02 of tolerance, seed 123, a development set), the
-    EKF's reported variance adds κ = 0.25 times the squared gap to its open loop, exactly,
-    for δ, T and σ; the open loop is the model on the voltage alone (the ``open-loop``
-    baseline's mean); the estimate itself is untouched, and the band holds the truth more
-    often. EKF-h, the open-loop baseline and PF-h's companion carry none."""
+    EKF's (UKF's) reported variance adds κ = 0.25 (0.5) times the squared gap to its open
+    loop, exactly, for δ, T and σ; the open loop is the model on the voltage alone (the
+    ``open-loop`` baseline's mean); the estimate itself is untouched, and the band holds
+    the truth more often. EKF-h, UKF-h, the open-loop baseline and PF-h's companion carry
+    none."""
     run = run_scenario(case_scenario("W02/PC-L-natural", population_seed=123))
     model = FilterModel.from_rig(run.rig)
-    plain = make_estimator("ekf", model, open_loop_gap_weight=0.0)
-    wide = make_estimator("ekf", model)
-    assert wide.describe()["open_loop_gap_weight"] == 0.25
-    assert make_estimator("ekf-h", model).describe()["open_loop_gap_weight"] == 0.0
-    assert make_estimator("open-loop", model).describe()["open_loop_gap_weight"] == 0.0
+    plain = make_estimator(name, model, open_loop_gap_weight=0.0)
+    wide = make_estimator(name, model)
+    assert wide.describe()["open_loop_gap_weight"] == kappa
+    for other in ("ekf-h", "ukf-h", "open-loop"):
+        assert make_estimator(other, model).describe()["open_loop_gap_weight"] == 0.0
     pfh = make_estimator("pf-h", model, particles=20)
     pfh.current()
     assert pfh._companion.open_loop_gap_weight == 0.0 and pfh._companion.open_loop is None
@@ -228,21 +231,23 @@ def test_the_ekfs_band_covers_its_open_loop():
         f.stroke_tolerance = 0.0  # (D28's term alone, tested apart)
     gaps, loop = [], []
     for a, b in zip(plain.filter(run), wide.filter(run), strict=True):
-        gaps.append(assert_band_adds_the_gap(a, b, wide.open_loop, 0.25))
+        gaps.append(assert_band_adds_the_gap(a, b, wide.open_loop, kappa))
         loop.append(wide.open_loop[W.W_X])
     d_max = float(np.abs(run.frame.true_delta_m).max())
     assert max(gaps) > 0.1 * d_max
     baseline = make_estimator("open-loop", model).run(run).frame.delta_m.to_numpy()
     assert np.max(np.abs(np.array(loop) - baseline)) < 1e-6 * d_max  # measured: 8e-10
     cov = [errors_against_truth(f.run(run), run)["coverage_2sigma"] for f in (plain, wide)]
-    assert cov[0] < 0.3 and cov[1] > 0.45, cov  # measured: 19 % and 50 %
+    # measured: EKF 19 % and 50 %, UKF 19 % and 63 %
+    assert cov[0] < coverage[0] and cov[1] > coverage[1], cov
 
 
 @pytest.mark.parametrize("weight", [-1.0, math.nan, math.inf, 101.0])
 def test_an_open_loop_gap_weight_outside_its_range_is_refused(natural_run, weight):
-    with pytest.raises(InputError, match="open_loop_gap_weight"):
-        make_estimator("ekf", FilterModel.from_rig(natural_run.rig),
-                       open_loop_gap_weight=weight)
+    for name in ("ekf", "ukf"):
+        with pytest.raises(InputError, match="open_loop_gap_weight"):
+            make_estimator(name, FilterModel.from_rig(natural_run.rig),
+                           open_loop_gap_weight=weight)
 
 
 def test_a_process_noise_that_is_no_noise_is_refused():

@@ -45,6 +45,7 @@ SIGMA_RETRIES = 4  # D62: a failed sigma point set is redrawn with half the spre
 # D61: the EKF's band adds this share of the squared gap to its open loop, the smallest that
 # held the truth in >= 85 % of the samples on a population set not judged (seed 123)
 OPEN_LOOP_GAP_WEIGHT = 0.25
+UKF_OPEN_LOOP_GAP_WEIGHT = 0.5  # (D61: the UKF's, by the same rule)
 
 
 @njit(cache=True)
@@ -75,14 +76,24 @@ class _GaussianEstimator(Estimator):
     """Shared state handling of the EKF and UKF."""
 
     reports_prior = True
+    open_loop_gap_default = 0.0  # the share of D61's gap in the band (each filter's own)
 
     def __init__(self, model: FilterModel, estimate_h: bool = False,
                  q_temperature: float = 0.05, q_stress: float = 0.3e6, q_h: float = 0.003,
                  q_ka: float = 2e-4, p0_h: float = 0.02, p0_ka: float = 0.005,
                  h_reversion_s: float = H_REVERSION_S, calibrate: bool = True,
                  model_noise_ohm: float | None = None,
-                 innovation_window_s: float | None = None):
+                 innovation_window_s: float | None = None,
+                 open_loop_gap_weight: float | None = None):
         self.estimates_h = estimate_h
+        # D61: the band spans the open loop too (None: the filter's own weight, 0 for the
+        # -h variants, whose h already moves where the model and R disagree)
+        if open_loop_gap_weight is None:
+            open_loop_gap_weight = 0.0 if estimate_h else self.open_loop_gap_default
+        if not (math.isfinite(open_loop_gap_weight) and 0.0 <= open_loop_gap_weight <= 100.0):
+            raise InputError("open_loop_gap_weight", None,
+                             f"must lie in [0, 100], got {open_loop_gap_weight}")
+        self.open_loop_gap_weight = float(open_loop_gap_weight)
         # D43: the memory over which the model error the innovations reveal is learnt
         # (None: the preset's, 0 for the V-wire, 3 s for the manipulator; 0 is off)
         window = model.innovation_window_s if innovation_window_s is None \
@@ -114,6 +125,33 @@ class _GaussianEstimator(Estimator):
         self.excess_variance = 0.0
         w = self.innovation_window_s
         self._excess_rate = -math.expm1(-m.dt / w) if w > 0 else 0.0
+        # the open loop's state (D61), and the buffers its step reuses
+        self.open_loop = np.array(self.s) if self.open_loop_gap_weight > 0.0 else None
+        self.open_loop_restarts = 0
+        self._ol_point = np.empty((1, 2))
+        self._ol_out = np.empty((1, W.NW))
+        self._ol_status = np.empty(1, dtype=np.int64)
+
+    def _advance_open_loop(self, v_sma: float) -> None:
+        """One step of the model on the voltage alone, from its own state. If the model
+        fails there, the open loop restarts from the filter's mean (counted)."""
+        ol, pt = self.open_loop, self._ol_point
+        pt[0, IT], pt[0, IS] = ol[K.S_T], ol[K.S_SIG]
+        propagate_points(self._p, self._q, ol, pt, v_sma, self._dt, -1, self._ol_out,
+                         self._ol_status)
+        if self._ol_status[0] < 0:
+            ol[:] = self.s
+            self.open_loop_restarts += 1
+        else:
+            ol[:] = self._ol_out[0]
+
+    def _widen_by_open_loop(self, est: StepEstimate, v_sma: float) -> StepEstimate:
+        """D61: step the open loop, and widen the band by the gap to it."""
+        if self.open_loop is not None:
+            self._advance_open_loop(v_sma)
+            ol = self.open_loop
+            widen_by_gap(est, self.open_loop_gap_weight, ol[W.W_X], ol[K.S_T], ol[K.S_SIG])
+        return est
 
     def _learn_excess(self, innov: float, hph: float, var_r: float) -> None:
         """D43: innovation-based adaptive estimation of the measurement noise (Mehra 1970;
@@ -168,7 +206,9 @@ class _GaussianEstimator(Estimator):
         return self._estimate()
 
     def describe(self) -> dict:
-        return {**super().describe(), "innovation_window_s": self.innovation_window_s}
+        return {**super().describe(), "innovation_window_s": self.innovation_window_s,
+                "open_loop_gap_weight": self.open_loop_gap_weight,
+                "open_loop_restarts": self.open_loop_restarts if self._ready else 0}
 
     def beliefs(self, members: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
         """The mean's full state (one member: a Gaussian filter's mean is its estimate)."""
@@ -180,46 +220,13 @@ class _GaussianEstimator(Estimator):
 class EKF(_GaussianEstimator):
     """Extended Kalman filter with forward-difference Jacobians (3.47), (3.49)."""
 
+    open_loop_gap_default = OPEN_LOOP_GAP_WEIGHT  # D61
+
     def __init__(self, model: FilterModel, estimate_h: bool = False, fd_temperature=1e-3,
-                 fd_stress=1e3, fd_h=1e-3, fd_ka=1e-4,
-                 open_loop_gap_weight: float | None = None, **kw):
+                 fd_stress=1e3, fd_h=1e-3, fd_ka=1e-4, **kw):
         self.name = "ekf-h" if estimate_h else "ekf"
         self.fd = np.array([fd_temperature, fd_stress] + ([fd_h, fd_ka] if estimate_h else []))
-        # D61: the band spans the open loop too (None: OPEN_LOOP_GAP_WEIGHT for the EKF, 0 for
-        # EKF-h, whose h already moves where the model and R disagree)
-        if open_loop_gap_weight is None:
-            open_loop_gap_weight = 0.0 if estimate_h else OPEN_LOOP_GAP_WEIGHT
-        if not (math.isfinite(open_loop_gap_weight) and 0.0 <= open_loop_gap_weight <= 100.0):
-            raise InputError("open_loop_gap_weight", None,
-                             f"must lie in [0, 100], got {open_loop_gap_weight}")
-        self.open_loop_gap_weight = float(open_loop_gap_weight)
         super().__init__(model, estimate_h, **kw)
-
-    def reset(self) -> None:
-        super().reset()
-        # the open loop's state (D61), and the buffers its step reuses
-        self.open_loop = np.array(self.s) if self.open_loop_gap_weight > 0.0 else None
-        self.open_loop_restarts = 0
-        self._ol_point = np.empty((1, 2))
-        self._ol_out = np.empty((1, W.NW))
-        self._ol_status = np.empty(1, dtype=np.int64)
-
-    def _advance_open_loop(self, v_sma: float) -> None:
-        """One step of the model on the voltage alone, from its own state. If the model
-        fails there, the open loop restarts from the filter's mean (counted)."""
-        ol, pt = self.open_loop, self._ol_point
-        pt[0, IT], pt[0, IS] = ol[K.S_T], ol[K.S_SIG]
-        propagate_points(self._p, self._q, ol, pt, v_sma, self._dt, -1, self._ol_out,
-                         self._ol_status)
-        if self._ol_status[0] < 0:
-            ol[:] = self.s
-            self.open_loop_restarts += 1
-        else:
-            ol[:] = self._ol_out[0]
-
-    def describe(self) -> dict:
-        return {**super().describe(), "open_loop_gap_weight": self.open_loop_gap_weight,
-                "open_loop_restarts": self.open_loop_restarts if self._ready else 0}
 
     def linearise_process(self, v_sma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The time update from the current mean: (x_pred, F, s_pred), F the forward
@@ -268,11 +275,7 @@ class EKF(_GaussianEstimator):
         self._learn_excess(innov, s_var - var_eff, var_r)
         est = self._estimate(loglik)
         est.output_prior = prior
-        if self.open_loop is not None:
-            self._advance_open_loop(v_sma)
-            ol = self.open_loop
-            widen_by_gap(est, self.open_loop_gap_weight, ol[W.W_X], ol[K.S_T], ol[K.S_SIG])
-        return est
+        return self._widen_by_open_loop(est, v_sma)
 
 
 @njit(cache=True, inline="always")  # one call site, ekf_step: no library of its own (D39)
@@ -408,6 +411,8 @@ def ekf_step(p, q, s, x, P, fd, q_diag, h_reversion, ic, ik, v_sma, dt, r_meas, 
 class UKF(_GaussianEstimator):
     """Unscented Kalman filter (not in the study): 2n + 1 sigma points per step."""
 
+    open_loop_gap_default = UKF_OPEN_LOOP_GAP_WEIGHT  # D61
+
     def __init__(self, model: FilterModel, estimate_h: bool = False, alpha=1.0, beta=2.0,
                  kappa=None, **kw):
         self.name = "ukf-h" if estimate_h else "ukf"
@@ -468,4 +473,4 @@ class UKF(_GaussianEstimator):
         tmp_s = np.empty(W.NW)
         reconstruct(m.p, m.q, s_ref, x_pred[IT], x_pred[IS], tmp_s, 0.0)
         est.output_prior = float(tmp_s[W.W_X])
-        return est
+        return self._widen_by_open_loop(est, v_sma)
