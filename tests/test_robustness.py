@@ -480,6 +480,9 @@ ROBUSTNESS_QUICK_RMS_PCT = {
     # the open loop (D46): the nominal model on the voltage alone
     ("W01/PH-L-natural", "open-loop"): 27.99, ("W01/PC-L-II-high", "open-loop"): 15.86,
     ("W02/PH-L-natural", "open-loop"): 16.03, ("W02/PC-L-II-high", "open-loop"): 11.00,
+    # the plain UKF (D62: it finishes these runs; before, W09-like states stopped it)
+    ("W01/PH-L-natural", "ukf"): 7.656, ("W01/PC-L-II-high", "ukf"): 9.786,
+    ("W02/PH-L-natural", "ukf"): 7.018, ("W02/PC-L-II-high", "ukf"): 8.632,
     ("W01/PH-L-natural", "ekf"): 7.501, ("W01/PH-L-natural", "ekf-h"): 16.162,
     ("W01/PH-L-natural", "pf-h"): 13.621, ("W01/PH-L-natural", "ukf-h"): 10.22,
     ("W01/PH-L-natural", "brinson-ekf"): 20.032, ("W01/PH-L-natural", "poly-map"): 15.216,
@@ -537,6 +540,7 @@ ROBUSTNESS_QUICK_COVERAGE_PCT = {
     ("W01/PH-L-natural", "pf-h (self-calibrated + stroke)"): 91.3,
     ("W01/PH-L-natural", "ekf (self-calibrated + stroke)"): 85.7,
     ("W01/PH-L-natural", "open-loop"): 64.8, ("W02/PC-L-II-high", "open-loop"): 75.9,
+    ("W01/PH-L-natural", "ukf"): 97.4, ("W02/PC-L-II-high", "ukf"): 97.4,  # (D61)
 }
 
 
@@ -545,7 +549,7 @@ def test_reproduce_robustness_quick(tmp_path):
 
     rep = reproduce_robustness(tmp_path, quick=True, workers=2)
     table = pd.read_csv(tmp_path / "table_all.csv")
-    assert len(table) == 2 * 2 * (9 + 2 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
+    assert len(table) == 2 * 2 * (10 + 2 + 2 + 2) and not (tmp_path / "failed_tasks.csv").exists()
     steady = table[~table.estimator.isin(["pf", "pf-h-wire"])]
     # PF-h with W01's calibrated preset on its own calibration run follows the truth so
     # closely that round-off moves its error: the same commit gave 0.162 % on the machine of

@@ -33,9 +33,9 @@ CASES = {
     "manipulator": ("PH-NL-natural", "PC-NL-natural", "PH-NL-II-medium", "PC-NL-V-high"),
 }
 ESTIMATORS = {
-    "v-wire": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "brinson-ekf", "poly-map",
-               "open-loop"),
-    "manipulator": ("ekf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "poly-map",
+    "v-wire": ("ekf", "ukf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "brinson-ekf",
+               "poly-map", "open-loop"),
+    "manipulator": ("ekf", "ukf", "pf", "ekf-h", "pf-h", "pf-h-wire", "ukf-h", "poly-map",
                     "open-loop"),
 }
 QUICK = {"wires": 2, "cases": {"v-wire": ("PH-L-natural", "PC-L-II-high")}, "particles": 200}
