@@ -13,10 +13,12 @@ With ``innovation_window_s`` > 0 (the manipulator's preset: 3 s) the filters lea
 their own innovations how much measurement variance their model leaves unexplained, and
 add it to R (D43): a model far from the wire then trusts R less instead of chasing it.
 
-The EKF's reported band also spans its open loop (D61): the model driven by the voltage
-alone runs beside it, and the variance of δ (θ), T and σ adds κ (EKF - open loop)². Where R
-has pulled the filter far from what its model predicts, the model is not the wire, and the
-filter's own covariance cannot say how far off it is. The mean is never changed.
+The EKF's and the UKF's reported band also spans their open loop (D61): the model driven by
+the voltage alone runs beside the filter, and the variance of δ (θ), T and σ adds
+κ (filter - open loop)². Where R has pulled the filter far from what its model predicts, the
+model is not the wire, and the filter's own covariance cannot say how far off it is. The
+mean is never changed. A UKF sigma point the model cannot step is drawn again nearer the
+mean (D62).
 """
 
 from __future__ import annotations
