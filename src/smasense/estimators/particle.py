@@ -40,7 +40,7 @@ from numba import njit, prange, set_num_threads
 from ..errors import InputError, SmasenseError
 from ..material import kernels as K
 from ..systems import coupled as W
-from .base import Estimator, StepEstimate
+from .base import Estimator, StepEstimate, widen_by_gap
 from .gaussian import LOG_2PI
 from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
 from .model import PURE_SNAP, FilterModel, measured_resistance, reconstruct, step_state
@@ -689,16 +689,14 @@ class ParticleFilter(Estimator):
         weighted_moments(w, self.states, self._moment_cols, mom)
         # (the moments as floats: a numpy scalar per field costs more than the statistics)
         x, x_sd, t, t_sd, sig, sig_sd, *h = mom.ravel().tolist()
-        if self.companion_gap_weight > 0.0 and self._companion is not None:
-            s, k = self._companion.s, math.sqrt(self.companion_gap_weight)
-            x_sd = math.hypot(x_sd, k * (x - s[W.W_X]))
-            t_sd = math.hypot(t_sd, k * (t - s[K.S_T]))
-            sig_sd = math.hypot(sig_sd, k * (sig - s[K.S_SIG]))
         est = StepEstimate(self.time, x, x_sd, t, t_sd, sig, sig_sd, loglik=loglik,
                            ess=float(1.0 / np.sum(w * w)) if ess is None else ess,
                            resampled=resampled, recovered=recovered)
         if self.estimates_h:
             est.h_W_m2K, est.h_std = h
+        if self.companion_gap_weight > 0.0 and self._companion is not None:
+            s = self._companion.s.tolist()
+            widen_by_gap(est, self.companion_gap_weight, s[W.W_X], s[K.S_T], s[K.S_SIG])
         return est
 
     def _current(self) -> StepEstimate:
