@@ -255,6 +255,17 @@ def test_the_brinson_ekfs_band_covers_its_open_loop(heating_run):
         make_estimator("brinson-ekf", model, open_loop_gap_weight=-1.0)
 
 
+def test_a_jacobian_point_the_brinson_model_cannot_step_is_taken_from_the_other_side():
+    """D63: on W02/PC-L-VIII-low of tolerance (seed 123) the point 1 mK above the mean at
+    t = 53.7 s is one the Brinson actuator cannot step (the run used to stop there); the
+    filter takes that column of its Jacobian as a backward difference and goes on."""
+    full = run_scenario(case_scenario("W02/PC-L-VIII-low", population_seed=123))
+    run = RunData(full.frame.iloc[:1120].reset_index(drop=True), full.meta)  # 56 s
+    result = make_estimator("brinson-ekf", FilterModel.from_rig(run.rig)).run(run)
+    assert result.meta["backward_differences"] >= 1
+    assert len(result.frame) == 1120 and np.isfinite(result.frame.delta_m).all()
+
+
 def test_brinson_ekf_refuses_the_manipulator():
     run = run_scenario(replace(case_scenario("PH-NL-natural"), duration_s=2.0))
     with pytest.raises(Exception, match="V-wire"):

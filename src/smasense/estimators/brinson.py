@@ -52,7 +52,7 @@ SIGMA_CR_START_PA = 100e6
 SIGMA_CR_FINISH_PA = 170e6
 # D61: its band's share of the squared gap to its open loop, chosen as the EKF's was (the
 # smallest >= 85 % coverage on the development set, seed 123)
-BRINSON_OPEN_LOOP_GAP_WEIGHT = 3.0
+BRINSON_OPEN_LOOP_GAP_WEIGHT = 2.0
 
 # layout of a Brinson actuator state
 BS_T, BS_SIG, BS_XS, BS_XT = 0, 1, 2, 3  # temperature, stress, ξ_S, ξ_T
@@ -421,6 +421,7 @@ class BrinsonEKF(Estimator):
         # the Brinson actuator on the voltage alone, beside the filter (D61)
         self.open_loop = np.array(self.s) if self.open_loop_gap_weight > 0.0 else None
         self.open_loop_restarts = 0
+        self.backward_differences = 0  # Jacobian columns taken from the other side (D63)
 
     def _estimate(self, loglik: float = 0.0) -> StepEstimate:
         q = self.model.q
@@ -450,8 +451,17 @@ class BrinsonEKF(Estimator):
         for i in range(2):
             xp = self.x.copy()
             xp[i] += self.fd[i]
-            s_i = self._propagate(xp, v_sma)
-            jac[:, i] = (np.array([s_i[BS_T], s_i[BS_SIG]]) - x_pred) / self.fd[i]
+            try:
+                s_i = self._propagate(xp, v_sma)
+                step = self.fd[i]
+            except SmasenseError:
+                # D63: the model cannot step the point just past the mean (an edge of a
+                # transformation zone): the backward difference, from the other side
+                xp[i] -= 2.0 * self.fd[i]
+                s_i = self._propagate(xp, v_sma)
+                step = -self.fd[i]
+                self.backward_differences += 1
+            jac[:, i] = (np.array([s_i[BS_T], s_i[BS_SIG]]) - x_pred) / step
         p_pred = jac @ self.P @ jac.T + np.diag(self.q_diag)
         r0 = s_pred[BS_R]
         hm = np.zeros((1, 2))
@@ -479,4 +489,5 @@ class BrinsonEKF(Estimator):
 
     def describe(self) -> dict:
         return {**super().describe(), "open_loop_gap_weight": self.open_loop_gap_weight,
-                "open_loop_restarts": self.open_loop_restarts if self._ready else 0}
+                "open_loop_restarts": self.open_loop_restarts if self._ready else 0,
+                "backward_differences": self.backward_differences if self._ready else 0}
