@@ -20,8 +20,9 @@ Reported for each N and thread count:
 
 ``--breakdown``: where the whole filter's time goes, for each N and thread count: each
 compiled call the filter makes (the propagation kernel, Bayes' rule, the estimate's moments,
-the resampling's gather, the injection), each draw of its generator, the companion EKF, and
-the rest (Python), as shares of the run.
+the resampling's gather, the injection; on one core the first three and the companion EKF
+are one call, D64), each draw of its generator, the companion EKF, and the rest (Python),
+as shares of the run.
 
 ``--kernel-only --against REV``: the package of git revision REV (``git archive``), loaded
 under another name in the same process with its own numba cache, and the two propagation
@@ -94,7 +95,10 @@ def breakdown(est, run: RunData) -> tuple[float, dict]:
     if est._companion is not None:
         est._companion.advance = _timed(est._companion.advance, acc, "companion EKF")
     names = {"weigh": "Bayes' rule", "weighted_moments": "estimate's moments",
-             "gather_particles": "resampling's gather", "inject_particles": "injection"}
+             "gather_particles": "resampling's gather", "inject_particles": "injection",
+             # on one core the four above the gather are one compiled call (D64)
+             "filter_sample": "the one-core sample (companion EKF, propagation, Bayes' rule, "
+                              "moments)"}
     saved = {name: getattr(PARTICLE, name) for name in names}
     try:
         for name, label in names.items():  # the filter finds them in its module at each call

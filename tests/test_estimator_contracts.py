@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numba
 import numpy as np
 import pytest
 
@@ -281,30 +282,30 @@ def test_a_signal_estimators_update_is_its_step(short_run):
     assert a.beliefs(3) is None
 
 
-def test_a_failing_companion_is_counted_and_reported(short_run, monkeypatch):
-    """PF-h drives its companion EKF through its public ``advance``; a failure of it stops the
-    injections, is counted, and ``describe()`` says when and why (issue 12)."""
-    from smasense.estimators.kalman import EKF
-
-    calls = {"n": 0}
-    original = EKF.advance
-
-    def failing(self, v_sma, r_sma, var_r):
-        calls["n"] += 1
-        if calls["n"] == 40:
-            raise SmasenseError("planted failure")
-        return original(self, v_sma, r_sma, var_r)
-
-    monkeypatch.setattr(EKF, "advance", failing)
-    pf = make_estimator("pf-h", FilterModel.from_rig(short_run.rig), particles=30, seed=2)
-    result = pf.run(short_run)
+@pytest.mark.parametrize("particles, threads", [(30, 1), (80, 2)])
+def test_a_failing_companion_is_counted_and_reported(short_run, particles, threads):
+    """A failure of PF-h's companion EKF -- its model cannot step the state it is given, here
+    a temperature made NaN after the 40th sample -- stops the injections, is counted, and
+    ``describe()`` says when and why (issue 12): on one core, where the companion steps in
+    the sample's compiled call (D64), and on two, where it steps on its own."""
+    pf = make_estimator("pf-h", FilterModel.from_rig(short_run.rig), particles=particles,
+                        seed=2, threads=threads)
+    outputs = []
+    for k, est in enumerate(pf.filter(short_run)):
+        outputs.append(est.output)
+        if k == 40:  # (0.05 s apart)
+            pf._companion.s[K.S_T] = np.nan
+            pf._companion.x[0] = np.nan
+            injected = pf.injections
+    if numba.config.NUMBA_NUM_THREADS >= 2:
+        assert pf._serial == (threads == 1)
     info = pf.describe()
-    # the 40th sample after the first, 0.05 s apart
     assert info["companion_failures"] == 1
-    assert info["companion_failure"] == "t = 2 s: planted failure"
-    assert calls["n"] == 40  # no update after the failure: the PF went on without it
-    assert np.all(np.isfinite(result.frame.delta_m))
-    assert len(result.frame) == len(short_run.frame)
+    assert info["companion_failure"] == (
+        "t = 2.05 s: ekf: the process model failed in the time update at t = 2.05 s "
+        "(T = nan K, sigma = 1.09014e+08 Pa)")
+    assert pf._companion is None and pf.injections == injected  # none after the failure
+    assert np.all(np.isfinite(outputs)) and len(outputs) == len(short_run.frame)
 
 
 @pytest.mark.parametrize("name", ["ekf", "ekf-h"])

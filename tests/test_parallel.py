@@ -25,14 +25,20 @@ def short_forced_run():
 @pytest.mark.parametrize(("name", "options"), [("pf-h", {}), ("pf-h-wire", {}),
                                                ("pf-h", {"move_steps": 1})])  # (D48)
 def test_estimates_do_not_depend_on_the_thread_count(short_forced_run, name, options):
+    """... on one core PF-h's sample is one compiled call, the companion EKF's step in it
+    (D64); on two the companion steps on its own and the propagation runs in parallel: the
+    estimates and the companion's state are the same bit for bit."""
     model = FilterModel.from_rig(short_forced_run.rig)
-    frames = []
+    frames, companions = [], []
     for threads in (1, 2):
         est = make_estimator(name, model, particles=200, seed=4, threads=threads, **options)
         frames.append(est.run(short_forced_run).frame)
         assert est.describe()["threads"] == min(threads, numba.config.NUMBA_NUM_THREADS)
+        companions.append(np.concatenate([est._companion.x, est._companion.P.ravel(),
+                                          est._companion.s]))
     for col in ("delta_m", "delta_m_std", "temperature_K", "stress_Pa", "h_W_m2K", "ess"):
         assert np.array_equal(frames[0][col].to_numpy(), frames[1][col].to_numpy()), col
+    assert np.array_equal(*companions)
 
 
 def test_parallel_kernel_equals_the_serial_one(short_forced_run):

@@ -126,9 +126,9 @@ PLANTED = [
             "hm[IS] = 0.5 * (r[2] - r[0]) / fd[1]",
             ("tests/test_audits.py", "tests/test_estimators.py")),
     Planted("a per-step memory leak in the particle filter", "estimators/particle.py",
-            "        resampled = False\n        if ess < self.ess_threshold * n:",
+            "        resampled = False\n        if ess < self._ess_min:",
             "        self.__dict__.setdefault('_trace', []).append(w.copy())\n"
-            "        resampled = False\n        if ess < self.ess_threshold * n:",
+            "        resampled = False\n        if ess < self._ess_min:",
             ("tests/test_audits.py", "tests/test_estimators.py")),
     Planted("Newmark beta = 1/6 instead of 1/4", "systems/coupled.py",
             "NEWMARK_BETA = 0.25", "NEWMARK_BETA = 1.0 / 6.0",

@@ -179,12 +179,15 @@ class Estimator(ABC):
     def update(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
         """Advance one sample period with a measurement of known variance (what ``step``
         does after :meth:`measurement_variance`; a companion filter is driven by it)."""
-        self._ensure_ready()
-        self.time += self.model.dt
+        if not self._ready:
+            self.reset()
+            self._ready = True
+        m = self.model
+        self.time += m.dt
         est = self._step(float(v_sma), float(r_sma), float(var_r))
         est.time_s = self.time
         if self.stroke_tolerance > 0.0:
-            moved = self.stroke_tolerance * abs(est.output - self._x0)
+            moved = self.stroke_tolerance * abs(est.output - m.initial_state.item(W_X))
             est.output_std = math.hypot(est.output_std, moved)
         return est
 

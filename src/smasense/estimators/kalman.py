@@ -165,10 +165,14 @@ class _GaussianEstimator(Estimator):
             e = self.excess_variance + self._excess_rate * (excess - self.excess_variance)
             self.excess_variance = max(e, 0.0)
 
+    def failure(self, what: str) -> SmasenseError:
+        """The error of a process model that failed ``what`` at the current mean."""
+        return SmasenseError(f"{self.name}: the process model failed {what} at t = "
+                             f"{self.time:.4g} s (T = {self.x[IT]:.6g} K, "
+                             f"sigma = {self.x[IS]:.6g} Pa)")
+
     def _fail(self, what):
-        raise SmasenseError(f"{self.name}: the process model failed {what} at t = "
-                            f"{self.time:.4g} s (T = {self.x[IT]:.6g} K, "
-                            f"sigma = {self.x[IS]:.6g} Pa)")
+        raise self.failure(what)
 
     def _propagate_parameters(self, pts: np.ndarray) -> np.ndarray:
         """The time update of the parameters: c returns slowly to 1, k_A stays."""

@@ -42,7 +42,7 @@ from ..material import kernels as K
 from ..systems import coupled as W
 from .base import Estimator, StepEstimate, widen_by_gap
 from .gaussian import LOG_2PI
-from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS
+from .kalman import C_MAX, C_MIN, H_REVERSION_S, KA_BOUNDS, ekf_step
 from .model import PURE_SNAP, FilterModel, measured_resistance, reconstruct, step_state
 from .resampling import get_resampler
 
@@ -430,6 +430,46 @@ def weighted_moments(w, states, cols, out):
         out[j, 1] = math.sqrt(max(var, 0.0))
 
 
+# layout of the companion EKF's constants (``companion_constants``), read by filter_sample
+CC_H_REVERSION = 0  # the per-sample return of its c to 1 (unused: the companion has no h)
+CC_IC = 1  # its column of c, -1 for none
+CC_IK = 2  # ... of k_A
+CC_DT = 3  # its sample period [s]
+NCC = 4
+
+
+@njit(cache=True)
+def filter_sample(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
+                  out_pars, loglik, p_i, tmp, mat, tan, sub, logw, w, cols, moments, ess_min,
+                  companion, c_p, c_q, c_x, c_P, c_s, c_fd, c_q_diag, c_const, c_x_new, c_P_new,
+                  c_s_new):
+    """One sample of the filter on one core in one compiled call (D64): the companion EKF's
+    step from (``c_x``, ``c_P``, ``c_s``) into (``c_x_new``, ``c_P_new``, ``c_s_new``) if
+    ``companion`` (:func:`~smasense.estimators.kalman.ekf_step`, its constants in the layout
+    ``CC_*``), every particle's step and log-likelihood (:func:`propagate_block`, all of
+    them as one block), Bayes' rule (:func:`weigh`) and, when the effective sample size
+    asks for no resampling (>= ``ess_min``), the estimate's moments of the new particles
+    into ``moments`` (:func:`weighted_moments`). The same arithmetic as the four called
+    one by one. Returns (the failed particle steps, the companion's status (< 0: its model
+    failed, its buffers are not written), the log-likelihood increment, the effective sample
+    size, recovered, whether ``moments`` holds the estimate)."""
+    c_status = 0
+    if companion:
+        c_status = ekf_step(c_p, c_q, c_s, c_x, c_P, c_fd, c_q_diag, c_const[CC_H_REVERSION],
+                            int(c_const[CC_IC]), int(c_const[CC_IK]), sample[SM_V_SMA],
+                            c_const[CC_DT], sample[SM_R], sample[SM_VAR_R], c_x_new, c_P_new,
+                            c_s_new)[0]
+    # (the first index a variable, as the parallel kernel's: one compiled block, D32)
+    failed = propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
+                             out_states, out_pars, loglik, np.int64(0), states.shape[0], p_i,
+                             tmp, mat, tan, sub)
+    inc, ess, recovered = weigh(logw, loglik, w)
+    fresh = ess >= ess_min
+    if fresh:
+        weighted_moments(w, out_states, cols, moments)
+    return failed, c_status, inc, ess, recovered, fresh
+
+
 @njit(cache=True)
 def gather_particles(idx, states, pars, out_states, out_pars):
     """Rows ``idx`` of the particle set into the spare buffers (a resampling)."""
@@ -668,6 +708,20 @@ class ParticleFilter(Estimator):
             self._companion = EKF(m, estimate_h=False, calibrate=False,
                                   open_loop_gap_weight=0.0)
             self._companion.current()  # (its state exists from the start: D57's band reads it)
+        # the one-core sample in one compiled call (D64): the companion's constants and the
+        # buffers its next state is written into (swapped with its state at each sample);
+        # without a companion, stand-ins of the same types that are never read
+        self._serial = not (self.threads > 1 and n >= 2 * BLOCK)
+        ekf = self._companion
+        if ekf is not None:
+            self._companion_constants = (ekf._p, ekf._q, ekf.fd, ekf.q_diag, np.array(
+                [ekf.h_reversion, ekf.ic, ekf.ik, ekf._dt], dtype=float))
+            self._companion_spare = (np.empty(ekf.n), np.empty((ekf.n, ekf.n)),
+                                     np.empty(W.NW))
+        self._no_companion = (self._p, self._q, np.zeros(2), np.zeros((2, 2)), np.zeros(W.NW),
+                              np.zeros(2), np.zeros(2), np.zeros(NCC), np.zeros(2),
+                              np.zeros((2, 2)), np.zeros(W.NW))
+        self._ess_min = self.ess_threshold * n
 
     @property
     def hs(self) -> np.ndarray:
@@ -683,20 +737,24 @@ class ParticleFilter(Estimator):
         return normalised(self.logw)
 
     def _estimate(self, loglik=0.0, ess=None, resampled=False, recovered=False,
-                  w=None) -> StepEstimate:
+                  w=None, moments_ready=False) -> StepEstimate:
+        """The estimate of the current particles (``moments_ready``: their moments are
+        already in ``self._moments``, D64)."""
         w = self._weights() if w is None else w
         mom = self._moments
-        weighted_moments(w, self.states, self._moment_cols, mom)
+        if not moments_ready:
+            weighted_moments(w, self.states, self._moment_cols, mom)
         # (the moments as floats: a numpy scalar per field costs more than the statistics)
         x, x_sd, t, t_sd, sig, sig_sd, *h = mom.ravel().tolist()
-        est = StepEstimate(self.time, x, x_sd, t, t_sd, sig, sig_sd, loglik=loglik,
-                           ess=float(1.0 / np.sum(w * w)) if ess is None else ess,
-                           resampled=resampled, recovered=recovered)
-        if self.estimates_h:
-            est.h_W_m2K, est.h_std = h
+        h, h_sd = h if self.estimates_h else (math.nan, math.nan)
+        # (positional: the fields in StepEstimate's order, a third cheaper than keywords)
+        est = StepEstimate(self.time, x, x_sd, t, t_sd, sig, sig_sd, h, h_sd, loglik,
+                           float(1.0 / np.sum(w * w)) if ess is None else ess, resampled,
+                           recovered)
         if self.companion_gap_weight > 0.0 and self._companion is not None:
-            s = self._companion.s.tolist()
-            widen_by_gap(est, self.companion_gap_weight, s[W.W_X], s[K.S_T], s[K.S_SIG])
+            s = self._companion.s
+            widen_by_gap(est, self.companion_gap_weight, s.item(W.W_X), s.item(K.S_T),
+                         s.item(K.S_SIG))
         return est
 
     def _current(self) -> StepEstimate:
@@ -736,7 +794,7 @@ class ParticleFilter(Estimator):
         idx = choose_without_replacement(self.rng, n, k)
         # the Cholesky factor of the companion's (T, σ) covariance, as LAPACK's dpotrf
         P = ekf.P
-        a, b, c = P[0, 0], P[0, 1], P[1, 1]
+        a, b, c = P.item(0, 0), P.item(0, 1), P.item(1, 1)
         if not a > 0.0:
             return
         l11 = math.sqrt(a)
@@ -748,37 +806,83 @@ class ParticleFilter(Estimator):
         # the wire's parameters are shared by every hypothesis: donors drawn from the
         # posterior by inverse CDF (what Generator.choice(n, k, p=w) does with these draws)
         u = self.rng.random(k)
-        inject_particles(self._p, self._q, ekf.s, ekf.x[0], ekf.x[1], l11, l21, math.sqrt(d),
-                         z, idx, u, w, self.states, self.pars, self.logw)
+        x = ekf.x
+        inject_particles(self._p, self._q, ekf.s, x.item(0), x.item(1), l11, l21, math.sqrt(d), z,
+                         idx, u, w, self.states, self.pars, self.logw)
         self.injections += k
 
-    def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
-        n = self.n_particles
+    def _drop_companion(self, exc: SmasenseError) -> None:
+        """The companion's model failed: the PF goes on without injections, and describe()
+        says when and why."""
+        self.companion_failures += 1
+        self.companion_failure = f"t = {self.time:.4g} s: {exc}"
+        self._companion = None
+
+    def _companion_args(self) -> tuple:
+        """The companion EKF's arrays as :func:`filter_sample` takes them: its model, its
+        state, its constants and the buffers its next state goes into."""
+        ekf = self._companion
+        if ekf is None:
+            return (False, *self._no_companion)
+        c_p, c_q, c_fd, c_q_diag, c_const = self._companion_constants
+        return (True, c_p, c_q, ekf.x, ekf.P, ekf.s, c_fd, c_q_diag, c_const,
+                *self._companion_spare)
+
+    def _sample_one_core(self):
+        """:func:`filter_sample` on this sample's draws: returns (failed particle steps, the
+        increment, the ESS, recovered, whether the moments are the estimate's); the
+        particle sets and the companion's state and buffers swapped."""
+        p_i, tmp, mat, tan, sub = self._scratch
+        c_args = self._companion_args()
+        failed, c_status, inc, ess, recovered, fresh = filter_sample(
+            self._p, self._q, self.states, self.pars, self._prior, self._sample, self._noise,
+            self._uniforms, self.q_std, self._out_states, self._out_pars, self._loglik, p_i,
+            tmp, mat, tan, sub, self.logw, self._w, self._moment_cols, self._moments,
+            self._ess_min, *c_args)
+        ekf = self._companion
+        if ekf is not None:
+            ekf.time = self.time
+            if c_status < 0:
+                self._drop_companion(ekf.failure("in the time update"))
+            else:
+                self._companion_spare = (ekf.x, ekf.P, ekf.s)
+                ekf.x, ekf.P, ekf.s = c_args[-3:]
+        self.states, self._out_states = self._out_states, self.states
+        self.pars, self._out_pars = self._out_pars, self.pars
+        return failed, inc, ess, recovered, fresh
+
+    def _sample_all_cores(self, v_sma, r_sma, var_r):
+        """The same as :meth:`_sample_one_core`, the propagation on the filter's cores."""
         if self._companion is not None:
             try:
                 self._companion.time = self.time
                 self._companion.advance(v_sma, r_sma, var_r)
             except SmasenseError as exc:
-                # the companion's model failed: the PF goes on without injections, and
-                # describe() says when and why
-                self.companion_failures += 1
-                self.companion_failure = f"t = {self.time:.4g} s: {exc}"
-                self._companion = None
+                self._drop_companion(exc)
+        failed = self._propagate(self.states, self.pars, self._noise, self._uniforms,
+                                 self._out_states, self._out_pars, self._loglik)
+        self.states, self._out_states = self._out_states, self.states
+        self.pars, self._out_pars = self._out_pars, self.pars
+        inc, ess, recovered = weigh(self.logw, self._loglik, self._w)
+        return failed, inc, ess, recovered, False
+
+    def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
+        n = self.n_particles
+        # (the draws before the companion's step: it draws nothing, the stream is the same)
         self.rng.standard_normal(out=self._noise)
         self.rng.random(out=self._uniforms)
         sample = self._sample
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
-        failed = self._propagate(self.states, self.pars, self._noise, self._uniforms,
-                                 self._out_states, self._out_pars, self._loglik)
-        self.failed_particle_steps += int(failed)
-        self.states, self._out_states = self._out_states, self.states
-        self.pars, self._out_pars = self._out_pars, self.pars
-        w = self._w
-        inc, ess, recovered = weigh(self.logw, self._loglik, w)
+        if self._serial:
+            failed, inc, ess, recovered, fresh = self._sample_one_core()
+        else:
+            failed, inc, ess, recovered, fresh = self._sample_all_cores(v_sma, r_sma, var_r)
+        self.failed_particle_steps += failed
         if recovered:
             self.recoveries += 1
+        w = self._w
         resampled = False
-        if ess < self.ess_threshold * n:
+        if ess < self._ess_min:
             idx = self._resample(w, self.rng)
             if self.move_steps > 0:  # the resampled particles' ancestors, before they go
                 gather_particles(idx, self._out_states, self._out_pars, self._anc_states,
@@ -796,7 +900,7 @@ class ParticleFilter(Estimator):
         # a sample no particle can explain has probability 0 under the model: it is
         # recorded at a finite floor and flagged ``recovered`` (files hold no -inf, D20)
         est = self._estimate(inc if math.isfinite(inc) else LOGLIK_FLOOR, ess, resampled,
-                             recovered, w)
+                             recovered, w, fresh)
         if self._companion is not None:
             self._inject(w)
         return est
