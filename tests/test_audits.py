@@ -22,7 +22,14 @@ from numba import njit
 
 from smasense.estimators import FilterModel, estimator_names, estimator_spec, make_estimator
 from smasense.estimators.gaussian import ukf_filter
-from smasense.estimators.kalman import IS, IT, propagate_points, resistance_points
+from smasense.estimators.kalman import (
+    IS,
+    IT,
+    ekf_workspace,
+    point_scratch,
+    propagate_points,
+    resistance_points,
+)
 from smasense.estimators.particle import CoolingPrior, cooling_walk
 from smasense.experiments import RunData, case_scenario, run_scenario
 from smasense.experiments.runfile import REQUIRED
@@ -137,7 +144,8 @@ def _model_functions(est, v_sma, s_prev, s_pred):
     def process(x):
         out = np.empty((1, W.NW))
         status = np.empty(1, np.int64)
-        propagate_points(m.p, m.q, s_prev, x[None], v_sma, m.dt, est.ic, out, status)
+        propagate_points(m.p, m.q, s_prev, x[None], v_sma, m.dt, est.ic, out, status,
+                         *point_scratch())
         assert status[0] >= 0
         y = x.copy()
         if est.estimates_h:
@@ -196,7 +204,7 @@ def test_the_ekf_time_update_fails_if_any_of_its_points_fails(heating_run, name)
     def update(fd):
         return ekf_time_update(m.p, m.q, est.s, est.x, fd, est.h_reversion, est.ic, 5.0,
                                m.dt, np.empty(est.n), np.empty((est.n, est.n)),
-                               np.empty(W.NW))
+                               np.empty(W.NW), *ekf_workspace())
 
     assert update(est.fd) == 0
     for bad in range(2):  # T, σ (a NaN c is the model's "no factor": not a poison)
@@ -274,7 +282,7 @@ def test_actuator_ukf_equals_the_generic_ukf(heating_run, name):
         # the mean's history after the step: the propagated central point
         out = np.empty((1, W.NW))
         propagate_points(ukf.model.p, ukf.model.q, s0, x0[None], v, ukf.model.dt, ukf.ic, out,
-                         np.empty(1, np.int64))
+                         np.empty(1, np.int64), *point_scratch())
         process, measurement = _model_functions(ukf, v, s0, out[0].copy())
         means, covs, loglik = ukf_filter(lambda x, u, p=process: p(x), measurement,
                                          np.diag(ukf.q_diag), np.array([[var_r]]), x0, p0,

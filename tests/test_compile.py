@@ -132,7 +132,9 @@ def test_the_per_step_kernels_run_without_reference_counting():
     call, allocate nothing and are compiled without numba's reference counting; each array
     passed to one otherwise costs an atomic increment and decrement per call (PF-h's
     propagation kernel ran 13-20 % slower with it). D41: so do the filters' per-particle
-    and per-point functions, whose scratch is the caller's."""
+    and per-point functions, whose scratch is the caller's; D64: and the EKF step and PF-h's
+    one-core sample."""
+    from smasense.estimators import kalman as KF
     from smasense.estimators import model as M
     from smasense.estimators import particle as PF
     from smasense.material import kernels as K
@@ -141,6 +143,9 @@ def test_the_per_step_kernels_run_without_reference_counting():
     per_step = [K.material_update, K._solve_branch, K._loading_direction,
                 K.finish_transformation, K._elastic_tangent, W.system_step, W._solve_coupled,
                 W._solve_monolithic, W.kinematics, W.resistance, M.step_state, M.reconstruct,
-                M.measured_resistance, PF.propagate_block]
+                M.measured_resistance, PF.propagate_block,
+                # D64: the EKF step and PF-h's one-core sample, which calls it
+                KF.propagate_points, KF.resistance_points, KF._sandwich, KF.ekf_step,
+                PF.weigh, PF.weighted_moments, PF.filter_sample]
     counted = [f.py_func.__name__ for f in per_step if f.targetoptions.get("_nrt", True)]
     assert counted == [], "compiled with reference counting (D40): " + ", ".join(counted)

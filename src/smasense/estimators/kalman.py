@@ -50,21 +50,27 @@ OPEN_LOOP_GAP_WEIGHT = 0.25
 UKF_OPEN_LOOP_GAP_WEIGHT = 0.5  # (D61: the UKF's, by the same rule)
 
 
-@njit(cache=True)
-def propagate_points(p, q, s_ref, points, v_sma, dt, ic, out_states, status):
+# the per-point functions and the EKF step allocate nothing (their scratch is the caller's):
+# compiled without numba's reference counting (D40, D41), so that PF-h's one-core sample,
+# which calls the EKF step, is too (D64)
+@njit(cache=True, _nrt=False)
+def propagate_points(p, q, s_ref, points, v_sma, dt, ic, out_states, status, tmp, mat, tan,
+                     sub):
     """Rebuild each point (T, σ, ...) on the reference history and step it once; column
-    ``ic`` (if >= 0) holds the factor c of h."""
-    tmp = np.empty(W.NW)
-    mat = np.empty(K.NS)
-    tan = np.empty(K.NT)
-    sub = np.empty(W.NW)
+    ``ic`` (if >= 0) holds the factor c of h. ``tmp``, ``mat``, ``tan``, ``sub``: scratch
+    (:func:`point_scratch`)."""
     for j in range(points.shape[0]):
         reconstruct(p, q, s_ref, points[j, IT], points[j, IS], tmp, 0.0)
         c_h = points[j, ic] if ic >= 0 else math.nan
         status[j] = step_state(p, q, tmp, v_sma, c_h, dt, out_states[j], mat, tan, sub)
 
 
-@njit(cache=True)
+def point_scratch() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The scratch :func:`propagate_points` steps each point in."""
+    return np.empty(W.NW), np.empty(K.NS), np.empty(K.NT), np.empty(W.NW)
+
+
+@njit(cache=True, _nrt=False)
 def resistance_points(p, q, s_ref, points, ik, out_r, out_states):
     """The measured resistance of each point (T, σ, ...) rebuilt on the reference history;
     column ``ik`` (if >= 0) holds k_A."""
@@ -72,6 +78,20 @@ def resistance_points(p, q, s_ref, points, ik, out_r, out_states):
         reconstruct(p, q, s_ref, points[j, IT], points[j, IS], out_states[j], 0.0)
         k_a = points[j, ik] if ik >= 0 else 1.0
         out_r[j] = measured_resistance(q, out_states[j], k_a)
+
+
+# the EKF step's scratch (D64), for up to 4 states (the -h filters): the step's own arrays,
+# then a region the time update and the measurement use in turn
+_N_MAX = 4
+_EKF_OWN = 4 * _N_MAX + 5 * _N_MAX * _N_MAX + W.NW  # x_pred, jac, s_pred, P_pred, ..., ab
+_EKF_TIME = 2 * _N_MAX * _N_MAX + _N_MAX * W.NW + 2 * W.NW + K.NS + K.NT
+_EKF_MEASUREMENT = _N_MAX * _N_MAX + _N_MAX + _N_MAX * W.NW
+EKF_WORK_SIZE = _EKF_OWN + max(_EKF_TIME, _EKF_MEASUREMENT)
+
+
+def ekf_workspace() -> tuple[np.ndarray, np.ndarray]:
+    """The scratch of :func:`ekf_step`: floats, and the status of its time update's points."""
+    return np.empty(EKF_WORK_SIZE), np.empty(_N_MAX, dtype=np.int64)
 
 
 class _GaussianEstimator(Estimator):
@@ -133,6 +153,8 @@ class _GaussianEstimator(Estimator):
         self._ol_point = np.empty((1, 2))
         self._ol_out = np.empty((1, W.NW))
         self._ol_status = np.empty(1, dtype=np.int64)
+        self._point_scratch = point_scratch()  # (the open loop's and the UKF's points)
+        self._work, self._work_status = ekf_workspace()  # (the EKF step's, D64)
 
     def _advance_open_loop(self, v_sma: float) -> None:
         """One step of the model on the voltage alone, from its own state. If the model
@@ -140,7 +162,7 @@ class _GaussianEstimator(Estimator):
         ol, pt = self.open_loop, self._ol_point
         pt[0, IT], pt[0, IS] = ol[K.S_T], ol[K.S_SIG]
         propagate_points(self._p, self._q, ol, pt, v_sma, self._dt, -1, self._ol_out,
-                         self._ol_status)
+                         self._ol_status, *self._point_scratch)
         if self._ol_status[0] < 0:
             ol[:] = self.s
             self.open_loop_restarts += 1
@@ -241,7 +263,7 @@ class EKF(_GaussianEstimator):
         m = self.model
         x_pred, jac, s_pred = np.empty(self.n), np.empty((self.n, self.n)), np.empty(W.NW)
         if ekf_time_update(m.p, m.q, self.s, self.x, self.fd, self.h_reversion, self.ic, v_sma,
-                           m.dt, x_pred, jac, s_pred) < 0:
+                           m.dt, x_pred, jac, s_pred, *ekf_workspace()) < 0:
             self._fail("in the time update")
         return x_pred, jac, s_pred
 
@@ -251,7 +273,7 @@ class EKF(_GaussianEstimator):
         history ``s_pred``) and its forward differences (3.49) in T, σ and k_A."""
         m = self.model
         hm = np.empty(self.n)
-        r = ekf_measurement(m.p, m.q, s_pred, x_pred, self.fd, self.ik, hm)
+        r = ekf_measurement(m.p, m.q, s_pred, x_pred, self.fd, self.ik, hm, ekf_workspace()[0])
         return r, hm[None, :]
 
     def advance(self, v_sma: float, r_sma: float, var_r: float) -> tuple[float, float]:
@@ -269,7 +291,8 @@ class EKF(_GaussianEstimator):
         x, P, s = np.empty(self.n), np.empty((self.n, self.n)), np.empty(W.NW)
         status, loglik, prior, innov, s_var = ekf_step(
             self._p, self._q, self.s, self.x, self.P, self.fd, self.q_diag, self.h_reversion,
-            self.ic, self.ik, v_sma, self._dt, r_sma, var_r, x, P, s)
+            self.ic, self.ik, v_sma, self._dt, r_sma, var_r, x, P, s, self._work,
+            self._work_status)
         if status < 0:
             self._fail("in the time update")
         self.x, self.P, self.s = x, P, s
@@ -285,27 +308,36 @@ class EKF(_GaussianEstimator):
 
 
 @njit(cache=True, inline="always")  # one call site, ekf_step: no library of its own (D39)
-def ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred):
+def ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred, work,
+                    status):
     """(3.47) from the mean ``x`` on its history ``s``: fills ``x_pred``, the forward
     differences ``jac`` in T, σ and c (column ``ic``, if >= 0: it returns to 1 at the rate
     ``h_reversion``; k_A does not enter the process), and the propagated mean state
-    ``s_pred``. Returns -1 if the model failed for a point, else 0."""
+    ``s_pred``. Returns -1 if the model failed for a point, else 0. ``work``, ``status``:
+    scratch of at least ``_EKF_TIME`` floats and 4 integers."""
     n = x.size
     n_proc = 3 if ic >= 0 else 2
-    pts = np.empty((n_proc + 1, n))
-    for j in range(n_proc + 1):
+    m = n_proc + 1
+    pts = work[:m * n].reshape((m, n))
+    fx = work[m * n:2 * m * n].reshape((m, n))
+    o = 2 * m * n
+    out = work[o:o + m * W.NW].reshape((m, W.NW))
+    o += m * W.NW
+    tmp, sub = work[o:o + W.NW], work[o + W.NW:o + 2 * W.NW]
+    o += 2 * W.NW
+    mat, tan = work[o:o + K.NS], work[o + K.NS:o + K.NS + K.NT]
+    for j in range(m):
         for i in range(n):
             pts[j, i] = x[i]
     for i in range(n_proc):
         pts[i + 1, i] += fd[i]
-    out = np.empty((n_proc + 1, W.NW))
-    status = np.empty(n_proc + 1, dtype=np.int64)
-    propagate_points(p, q, s, pts, v_sma, dt, ic, out, status)
-    for j in range(n_proc + 1):
+    propagate_points(p, q, s, pts, v_sma, dt, ic, out, status, tmp, mat, tan, sub)
+    for j in range(m):
         if status[j] < 0:
             return -1
-    fx = pts.copy()
-    for j in range(n_proc + 1):
+    for j in range(m):
+        for i in range(n):
+            fx[j, i] = pts[j, i]
         if ic >= 0:
             fx[j, ic] = 1.0 + h_reversion * (pts[j, ic] - 1.0)
         fx[j, IT] = out[j, K.S_T]
@@ -322,12 +354,16 @@ def ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_p
 
 
 @njit(cache=True, inline="always")  # one call site, ekf_step: no library of its own (D39)
-def ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm):
+def ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm, work):
     """(3.49): the predicted resistance at ``x_pred`` rebuilt on ``s_pred``; fills ``hm``
-    with its forward differences in T, σ and k_A (column ``ik``, if >= 0)."""
+    with its forward differences in T, σ and k_A (column ``ik``, if >= 0). ``work``:
+    scratch of at least ``_EKF_MEASUREMENT`` floats."""
     n = x_pred.size
     rows = 4 if ik >= 0 else 3
-    mpts = np.empty((rows, n))
+    mpts = work[:rows * n].reshape((rows, n))
+    r = work[rows * n:rows * n + rows]
+    o = rows * n + rows
+    tmp = work[o:o + rows * W.NW].reshape((rows, W.NW))
     for j in range(rows):
         for i in range(n):
             mpts[j, i] = x_pred[i]
@@ -335,8 +371,6 @@ def ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm):
     mpts[2, IS] += fd[1]
     if ik >= 0:
         mpts[3, ik] += fd[3]
-    r = np.empty(rows)
-    tmp = np.empty((rows, W.NW))
     resistance_points(p, q, s_pred, mpts, ik, r, tmp)
     for i in range(n):
         hm[i] = 0.0
@@ -347,56 +381,68 @@ def ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm):
     return r[0]
 
 
-@njit(cache=True)
-def _sandwich(a, b):
-    """a b a' of small square matrices (loops: no BLAS call for a 4 x 4)."""
+@njit(cache=True, _nrt=False)
+def _sandwich(a, b, ab, out):
+    """``out`` = a b a' of small square matrices (loops: no BLAS call for a 4 x 4); ``ab``:
+    scratch of their size."""
     n = a.shape[0]
-    ab = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            ab[i, j] = 0.0
+            out[i, j] = 0.0
     for i in range(n):
         for k in range(n):
             for j in range(n):
                 ab[i, j] += a[i, k] * b[k, j]
-    out = np.zeros((n, n))
     for i in range(n):
         for j in range(n):
             for k in range(n):
                 out[i, j] += ab[i, k] * a[j, k]
-    return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def ekf_step(p, q, s, x, P, fd, q_diag, h_reversion, ic, ik, v_sma, dt, r_meas, var_r,
-             x_new, P_new, s_new):
+             x_new, P_new, s_new, work, status):
     """One EKF step (Sec. 3.6) of the actuator: the time update (3.47), the measurement
     (3.49) and the Joseph-form update of :func:`~smasense.estimators.gaussian.joseph_update`
     with a scalar R_sma; c and k_A are clipped to their bounds and the mean state rebuilt
     from the updated (T, σ) on the predicted history into ``s_new``. Returns (status, the
     log-likelihood of the measurement, the a-priori output, the innovation, its variance
-    H P⁻ H' + var_r)."""
+    H P⁻ H' + var_r). ``work``, ``status``: :func:`ekf_workspace` (nothing is allocated)."""
     n = x.size
-    x_pred, jac, s_pred = np.empty(n), np.empty((n, n)), np.empty(W.NW)
-    if ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred) < 0:
+    nn = n * n
+    x_pred, jac = work[:n], work[n:n + nn].reshape((n, n))
+    o = n + nn
+    s_pred = work[o:o + W.NW]
+    o += W.NW
+    P_pred, ikh = work[o:o + nn].reshape((n, n)), work[o + nn:o + 2 * nn].reshape((n, n))
+    joseph, ab = (work[o + 2 * nn:o + 3 * nn].reshape((n, n)),
+                  work[o + 3 * nn:o + 4 * nn].reshape((n, n)))
+    o += 4 * nn
+    hm, ph, gain = work[o:o + n], work[o + n:o + 2 * n], work[o + 2 * n:o + 3 * n]
+    rest = work[_EKF_OWN:]
+    if ekf_time_update(p, q, s, x, fd, h_reversion, ic, v_sma, dt, x_pred, jac, s_pred, rest,
+                       status) < 0:
         return -1, 0.0, 0.0, 0.0, 0.0
-    P_pred = _sandwich(jac, P)  # F P F' + Q
+    _sandwich(jac, P, ab, P_pred)  # F P F' + Q
     for i in range(n):
         P_pred[i, i] += q_diag[i]
-    hm = np.empty(n)
-    r_pred = ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm)
+    r_pred = ekf_measurement(p, q, s_pred, x_pred, fd, ik, hm, rest)
     innov = r_meas - r_pred
-    ph = np.zeros(n)  # P H'
-    for i in range(n):
+    for i in range(n):  # P H'
+        ph[i] = 0.0
         for j in range(n):
             ph[i] += P_pred[i, j] * hm[j]
     s_var = var_r
     for i in range(n):
         s_var += hm[i] * ph[i]
-    gain = ph / s_var
-    ikh = np.empty((n, n))  # I - K H
     for i in range(n):
+        gain[i] = ph[i] / s_var
+    for i in range(n):  # I - K H
         x_new[i] = x_pred[i] + gain[i] * innov
         for j in range(n):
             ikh[i, j] = (1.0 if i == j else 0.0) - gain[i] * hm[j]
-    joseph = _sandwich(ikh, P_pred)
+    _sandwich(ikh, P_pred, ab, joseph)
     for i in range(n):
         for j in range(n):
             joseph[i, j] += var_r * gain[i] * gain[j]
@@ -453,7 +499,8 @@ class UKF(_GaussianEstimator):
             X, wm, wc = self._sigma(self.x, self.P, alpha)
             out = np.empty((X.shape[0], W.NW))
             status = np.empty(X.shape[0], dtype=np.int64)
-            propagate_points(m.p, m.q, self.s, X, v_sma, m.dt, self.ic, out, status)
+            propagate_points(m.p, m.q, self.s, X, v_sma, m.dt, self.ic, out, status,
+                             *self._point_scratch)
             if status.min() >= 0:
                 break
             alpha *= 0.5

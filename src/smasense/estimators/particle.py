@@ -351,7 +351,7 @@ def inject_particles(p, q, s_ref, t_mean, s_mean, l11, l21, l22, z, idx, u, w, s
         logw[idx[j]] = mean_logw
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (allocates nothing: D40)
 def _logsumexp_compiled(a):
     m = -math.inf
     for v in a:
@@ -365,7 +365,7 @@ def _logsumexp_compiled(a):
     return m + math.log(total)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (allocates nothing: D40)
 def weigh(logw, loglik, w):
     """Bayes' rule on log-weights, in place: ``logw`` becomes the normalised posterior
     log-weights (max 0), ``w`` the normalised weights. Returns (the log-likelihood
@@ -412,7 +412,7 @@ def reweight(logw: np.ndarray, loglik: np.ndarray):
     return post, inc, ess, recovered
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # (allocates nothing: D40)
 def weighted_moments(w, states, cols, out):
     """The weighted mean and standard deviation of the state columns ``cols``: row j of
     ``out`` is (mean, std) of column cols[j]."""
@@ -438,27 +438,33 @@ CC_DT = 3  # its sample period [s]
 NCC = 4
 
 
-@njit(cache=True)
+# allocates nothing (its scratch is the caller's): no reference counting (D40, D64)
+@njit(cache=True, _nrt=False)
 def filter_sample(p, q, states, pars, prior, sample, noise, uniforms, q_std, out_states,
                   out_pars, loglik, p_i, tmp, mat, tan, sub, logw, w, cols, moments, ess_min,
-                  companion, c_p, c_q, c_x, c_P, c_s, c_fd, c_q_diag, c_const, c_x_new, c_P_new,
-                  c_s_new):
-    """One sample of the filter on one core in one compiled call (D64): the companion EKF's
-    step from (``c_x``, ``c_P``, ``c_s``) into (``c_x_new``, ``c_P_new``, ``c_s_new``) if
-    ``companion`` (:func:`~smasense.estimators.kalman.ekf_step`, its constants in the layout
-    ``CC_*``), every particle's step and log-likelihood (:func:`propagate_block`, all of
-    them as one block), Bayes' rule (:func:`weigh`) and, when the effective sample size
-    asks for no resampling (>= ``ess_min``), the estimate's moments of the new particles
-    into ``moments`` (:func:`weighted_moments`). The same arithmetic as the four called
-    one by one. Returns (the failed particle steps, the companion's status (< 0: its model
-    failed, its buffers are not written), the log-likelihood increment, the effective sample
-    size, recovered, whether ``moments`` holds the estimate)."""
+                  companion, c_p, c_q, c_x, c_P, c_s, c_fd, c_q_diag, c_const, c_work,
+                  c_status_work, c_x_new, c_P_new, c_s_new):
+    """One sample of the filter on one core in one compiled call (D64):
+
+    - the companion EKF's step from (``c_x``, ``c_P``, ``c_s``) into (``c_x_new``,
+      ``c_P_new``, ``c_s_new``) if ``companion``
+      (:func:`~smasense.estimators.kalman.ekf_step`, its constants in the layout ``CC_*``,
+      its scratch ``c_work`` and ``c_status_work``);
+    - every particle's step and log-likelihood (:func:`propagate_block`, all as one block);
+    - Bayes' rule (:func:`weigh`);
+    - when the effective sample size asks for no resampling (>= ``ess_min``), the
+      estimate's moments of the new particles into ``moments`` (:func:`weighted_moments`).
+
+    The same arithmetic as the four called one by one. Returns (the failed particle steps,
+    the companion's status (< 0: its model failed, its buffers are not written), the
+    log-likelihood increment, the effective sample size, recovered, whether ``moments``
+    holds the estimate)."""
     c_status = 0
     if companion:
         c_status = ekf_step(c_p, c_q, c_s, c_x, c_P, c_fd, c_q_diag, c_const[CC_H_REVERSION],
                             int(c_const[CC_IC]), int(c_const[CC_IK]), sample[SM_V_SMA],
                             c_const[CC_DT], sample[SM_R], sample[SM_VAR_R], c_x_new, c_P_new,
-                            c_s_new)[0]
+                            c_s_new, c_work, c_status_work)[0]
     # (the first index a variable, as the parallel kernel's: one compiled block, D32)
     failed = propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
                              out_states, out_pars, loglik, np.int64(0), states.shape[0], p_i,
@@ -715,12 +721,14 @@ class ParticleFilter(Estimator):
         ekf = self._companion
         if ekf is not None:
             self._companion_constants = (ekf._p, ekf._q, ekf.fd, ekf.q_diag, np.array(
-                [ekf.h_reversion, ekf.ic, ekf.ik, ekf._dt], dtype=float))
+                [ekf.h_reversion, ekf.ic, ekf.ik, ekf._dt], dtype=float), ekf._work,
+                ekf._work_status)
             self._companion_spare = (np.empty(ekf.n), np.empty((ekf.n, ekf.n)),
                                      np.empty(W.NW))
         self._no_companion = (self._p, self._q, np.zeros(2), np.zeros((2, 2)), np.zeros(W.NW),
-                              np.zeros(2), np.zeros(2), np.zeros(NCC), np.zeros(2),
-                              np.zeros((2, 2)), np.zeros(W.NW))
+                              np.zeros(2), np.zeros(2), np.zeros(NCC), np.zeros(1),
+                              np.zeros(1, dtype=np.int64), np.zeros(2), np.zeros((2, 2)),
+                              np.zeros(W.NW))
         self._ess_min = self.ess_threshold * n
 
     @property
@@ -824,8 +832,8 @@ class ParticleFilter(Estimator):
         ekf = self._companion
         if ekf is None:
             return (False, *self._no_companion)
-        c_p, c_q, c_fd, c_q_diag, c_const = self._companion_constants
-        return (True, c_p, c_q, ekf.x, ekf.P, ekf.s, c_fd, c_q_diag, c_const,
+        c_p, c_q, c_fd, c_q_diag, c_const, c_work, c_status = self._companion_constants
+        return (True, c_p, c_q, ekf.x, ekf.P, ekf.s, c_fd, c_q_diag, c_const, c_work, c_status,
                 *self._companion_spare)
 
     def _sample_one_core(self):
