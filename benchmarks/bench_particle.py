@@ -254,7 +254,8 @@ def companion_cost(model, run: RunData) -> float:
     """Seconds per sample of PF-h's companion EKF alone (its share of the fixed cost)."""
     from smasense.estimators.kalman import EKF
 
-    ekf = EKF(model, estimate_h=False, calibrate=False)
+    # (PF-h's companion: no open loop beside it, D61)
+    ekf = EKF(model, estimate_h=False, calibrate=False, open_loop_gap_weight=0.0)
     f = run.without_truth().frame
     v, r = f.v_sma_V.to_numpy(), f.r_sma_ohm.to_numpy()
     ekf.reset()
