@@ -32,6 +32,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 WARM_SAMPLES = 400
+FILTERS = ("pf-h", "pf", "pf-h-wire", "ekf", "ekf-h", "ukf", "ukf-h")  # (built from the run)
 
 
 def child(estimator: str, particles: int, samples: int, count: bool) -> None:
@@ -95,7 +96,7 @@ def package_source(rev: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--estimator", default="pf-h")
+    ap.add_argument("--estimator", default="pf-h", choices=FILTERS)
     ap.add_argument("--particles", type=int, default=20)
     ap.add_argument("--samples", type=int, default=800)
     ap.add_argument("--against", metavar="REV")
@@ -110,6 +111,10 @@ def main() -> None:
     for tool in ("valgrind", "callgrind_control"):
         if shutil.which(tool) is None:
             ap.error(f"{tool} is not installed (Debian: apt install valgrind)")
+    if args.against and subprocess.run(
+            ["git", "rev-parse", "--verify", "--quiet", f"{args.against}^{{commit}}"], cwd=ROOT,
+            capture_output=True).returncode != 0:
+        ap.error(f"--against {args.against}: not a commit of this repository")
     here = counted(args)
     what = f"{args.estimator}" + (f", N = {args.particles}" if args.estimator.startswith("pf")
                                   else "")
