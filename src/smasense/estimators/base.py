@@ -131,7 +131,7 @@ class Estimator(ABC):
     @property
     def _x0(self) -> float:
         """The output at the known initial state (δ_0 = 0, θ_0)."""
-        return float(self.model.initial_state[W_X])
+        return self.model.initial_state.item(W_X)  # (a float: no numpy scalar per sample)
 
     def calibrate_resistance(self, r_rest: np.ndarray) -> None:
         """Scale the model's resistance to the run's measured R at rest (the known initial
@@ -179,15 +179,12 @@ class Estimator(ABC):
     def update(self, v_sma: float, r_sma: float, var_r: float) -> StepEstimate:
         """Advance one sample period with a measurement of known variance (what ``step``
         does after :meth:`measurement_variance`; a companion filter is driven by it)."""
-        if not self._ready:
-            self.reset()
-            self._ready = True
-        m = self.model
-        self.time += m.dt
+        self._ensure_ready()
+        self.time += self.model.dt
         est = self._step(float(v_sma), float(r_sma), float(var_r))
         est.time_s = self.time
         if self.stroke_tolerance > 0.0:
-            moved = self.stroke_tolerance * abs(est.output - m.initial_state.item(W_X))
+            moved = self.stroke_tolerance * abs(est.output - self._x0)
             est.output_std = math.hypot(est.output_std, moved)
         return est
 
