@@ -11,6 +11,8 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from smasense.cli import main
 from smasense.errors import InputError
@@ -150,6 +152,25 @@ def test_the_compiled_logsumexp_is_scipys_at_any_offset(offset):
     from smasense.estimators.particle import normalised
 
     np.testing.assert_allclose(normalised(a), softmax(a), rtol=1e-13, atol=1e-300)
+
+
+@given(prior=st.lists(st.one_of(st.floats(-800.0, 0.0), st.just(-math.inf)), min_size=1,
+                      max_size=40),
+       loglik=st.lists(st.one_of(st.floats(-2e3, 50.0), st.just(-math.inf),
+                                 st.just(math.nan)), min_size=40, max_size=40))
+@settings(max_examples=300, deadline=None)
+def test_weighing_returns_the_log_sum_exp_of_its_new_log_weights(prior, loglik):
+    """The log-sum-exp ``weigh`` returns is what the compiled log-sum-exp of the new
+    log-weights gives, bit for bit, on finite, -inf and NaN likelihoods and when every
+    particle fails (recovered): the injection takes it instead of N exponentials (D66)."""
+    from smasense.estimators.particle import _logsumexp_compiled, weigh
+
+    logw = np.array(prior)
+    w = np.empty(logw.size)
+    _, _, recovered, lse = weigh(logw, np.array(loglik[:logw.size]), w)
+    assert lse == _logsumexp_compiled(logw)
+    if recovered:
+        assert lse == math.log(logw.size)
 
 
 # -- the actuator estimators --------------------------------------------------------------

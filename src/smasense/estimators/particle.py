@@ -318,13 +318,14 @@ def choose_without_replacement(rng: np.random.Generator, n: int, k: int) -> np.n
 
 @njit(cache=True)
 def inject_particles(p, q, s_ref, t_mean, s_mean, l11, l21, l22, z, idx, u, w, states, pars,
-                     logw):
+                     logw, lse):
     """Defensive injection: the particles ``idx`` are rebuilt at (T, σ) drawn from the
     companion's posterior -- the mean plus its Cholesky factor (l11, l21, l22) times the
     standard normals ``z`` -- on its history ``s_ref``, with the fan off (c = 1), the wire
     parameters (k_A, c_n, the shift, the ΔC_v form, the model-error scale) of donors drawn
     from the weights ``w`` by the uniforms ``u``, and the mean weight of the set before they
-    replace anything."""
+    replace anything: ``lse``, the log-sum-exp of ``logw`` when the caller knows it (the one
+    :func:`weigh` returned, D66), else NaN."""
     n = w.size
     cdf = np.empty(n)
     total = 0.0
@@ -334,7 +335,9 @@ def inject_particles(p, q, s_ref, t_mean, s_mean, l11, l21, l22, z, idx, u, w, s
     for i in range(n):
         cdf[i] /= total
     donors = np.searchsorted(cdf, u, side="right")
-    mean_logw = _logsumexp_compiled(logw) - math.log(logw.size)
+    if math.isnan(lse):
+        lse = _logsumexp_compiled(logw)
+    mean_logw = lse - math.log(logw.size)
     given = np.empty((idx.shape[0], NPP))  # the donors' values before any is replaced
     for j in range(idx.shape[0]):
         for col in range(NPP):
@@ -369,8 +372,10 @@ def _logsumexp_compiled(a):
 def weigh(logw, loglik, w):
     """Bayes' rule on log-weights, in place: ``logw`` becomes the normalised posterior
     log-weights (max 0), ``w`` the normalised weights. Returns (the log-likelihood
-    increment of the measurement, the effective sample size, recovered): see
-    :func:`reweight`."""
+    increment of the measurement, the effective sample size, recovered, the log-sum-exp of
+    the new ``logw``): see :func:`reweight`. The last is what :func:`_logsumexp_compiled`
+    of the new ``logw`` gives, bit for bit (their maximum is 0, the sum is the same sum in
+    the same order), so the injection need not take N exponentials again (D66)."""
     n = logw.size
     lse_prior = _logsumexp_compiled(logw)
     top = -math.inf
@@ -385,7 +390,7 @@ def weigh(logw, loglik, w):
         for i in range(n):
             logw[i] = 0.0
             w[i] = 1.0 / n
-        return -math.inf, float(n), True
+        return -math.inf, float(n), True, 0.0 + math.log(float(n))
     total = 0.0
     for i in range(n):
         logw[i] = w[i] - top
@@ -396,7 +401,7 @@ def weigh(logw, loglik, w):
     for i in range(n):
         w[i] /= total
         sq += w[i] * w[i]
-    return inc, 1.0 / sq, False
+    return inc, 1.0 / sq, False, 0.0 + math.log(total)
 
 
 def reweight(logw: np.ndarray, loglik: np.ndarray):
@@ -408,7 +413,7 @@ def reweight(logw: np.ndarray, loglik: np.ndarray):
     increment is -inf; nothing becomes NaN.
     """
     post = np.array(logw, dtype=float)
-    inc, ess, recovered = weigh(post, np.asarray(loglik, dtype=float), np.empty(post.size))
+    inc, ess, recovered, _ = weigh(post, np.asarray(loglik, dtype=float), np.empty(post.size))
     return post, inc, ess, recovered
 
 
@@ -458,7 +463,7 @@ def filter_sample(p, q, states, pars, prior, sample, noise, uniforms, q_std, out
     The same arithmetic as the four called one by one. Returns (the failed particle steps,
     the companion's status (< 0: its model failed, its buffers are not written), the
     log-likelihood increment, the effective sample size, recovered, whether ``moments``
-    holds the estimate)."""
+    holds the estimate, the log-sum-exp of the new ``logw``)."""
     c_status = 0
     if companion:
         c_status = ekf_step(c_p, c_q, c_s, c_x, c_P, c_fd, c_q_diag, c_const[CC_H_REVERSION],
@@ -469,11 +474,11 @@ def filter_sample(p, q, states, pars, prior, sample, noise, uniforms, q_std, out
     failed = propagate_block(p, q, states, pars, prior, sample, noise, uniforms, q_std,
                              out_states, out_pars, loglik, np.int64(0), states.shape[0], p_i,
                              tmp, mat, tan, sub)
-    inc, ess, recovered = weigh(logw, loglik, w)
+    inc, ess, recovered, lse = weigh(logw, loglik, w)
     fresh = ess >= ess_min
     if fresh:
         weighted_moments(w, out_states, cols, moments)
-    return failed, c_status, inc, ess, recovered, fresh
+    return failed, c_status, inc, ess, recovered, fresh, lse
 
 
 @njit(cache=True)
@@ -791,9 +796,10 @@ class ParticleFilter(Estimator):
             out.append((p_i, np.array(self.states[i]), c))
         return out
 
-    def _inject(self, w: np.ndarray) -> None:
+    def _inject(self, w: np.ndarray, lse: float = math.nan) -> None:
         """Redraw a few particles from the companion EKF's posterior (fan off, c = 1);
-        ``w``: the current normalised weights."""
+        ``w``: the current normalised weights, ``lse``: the log-sum-exp of the log-weights
+        if known (NaN: computed, D66)."""
         ekf = self._companion
         n = self.n_particles
         k = int(self.rng.binomial(n, self.injection_rate))
@@ -816,7 +822,7 @@ class ParticleFilter(Estimator):
         u = self.rng.random(k)
         x = ekf.x
         inject_particles(self._p, self._q, ekf.s, x.item(0), x.item(1), l11, l21, math.sqrt(d), z,
-                         idx, u, w, self.states, self.pars, self.logw)
+                         idx, u, w, self.states, self.pars, self.logw, lse)
         self.injections += k
 
     def _drop_companion(self, exc: SmasenseError) -> None:
@@ -838,11 +844,12 @@ class ParticleFilter(Estimator):
 
     def _sample_one_core(self):
         """:func:`filter_sample` on this sample's draws: returns (failed particle steps, the
-        increment, the ESS, recovered, whether the moments are the estimate's); the
-        particle sets and the companion's state and buffers swapped."""
+        increment, the ESS, recovered, whether the moments are the estimate's, the
+        log-sum-exp of the log-weights); the particle sets and the companion's state and
+        buffers swapped."""
         p_i, tmp, mat, tan, sub = self._scratch
         c_args = self._companion_args()
-        failed, c_status, inc, ess, recovered, fresh = filter_sample(
+        failed, c_status, inc, ess, recovered, fresh, lse = filter_sample(
             self._p, self._q, self.states, self.pars, self._prior, self._sample, self._noise,
             self._uniforms, self.q_std, self._out_states, self._out_pars, self._loglik, p_i,
             tmp, mat, tan, sub, self.logw, self._w, self._moment_cols, self._moments,
@@ -857,7 +864,7 @@ class ParticleFilter(Estimator):
                 ekf.x, ekf.P, ekf.s = c_args[-3:]
         self.states, self._out_states = self._out_states, self.states
         self.pars, self._out_pars = self._out_pars, self.pars
-        return failed, inc, ess, recovered, fresh
+        return failed, inc, ess, recovered, fresh, lse
 
     def _sample_all_cores(self, v_sma, r_sma, var_r):
         """The same as :meth:`_sample_one_core`, the propagation on the filter's cores."""
@@ -871,8 +878,8 @@ class ParticleFilter(Estimator):
                                  self._out_states, self._out_pars, self._loglik)
         self.states, self._out_states = self._out_states, self.states
         self.pars, self._out_pars = self._out_pars, self.pars
-        inc, ess, recovered = weigh(self.logw, self._loglik, self._w)
-        return failed, inc, ess, recovered, False
+        inc, ess, recovered, lse = weigh(self.logw, self._loglik, self._w)
+        return failed, inc, ess, recovered, False, lse
 
     def _step(self, v_sma, r_sma, var_r) -> StepEstimate:
         n = self.n_particles
@@ -882,9 +889,10 @@ class ParticleFilter(Estimator):
         sample = self._sample
         sample[SM_V_SMA], sample[SM_R], sample[SM_VAR_R] = v_sma, r_sma, var_r
         if self._serial:
-            failed, inc, ess, recovered, fresh = self._sample_one_core()
+            failed, inc, ess, recovered, fresh, lse = self._sample_one_core()
         else:
-            failed, inc, ess, recovered, fresh = self._sample_all_cores(v_sma, r_sma, var_r)
+            failed, inc, ess, recovered, fresh, lse = self._sample_all_cores(v_sma, r_sma,
+                                                                             var_r)
         self.failed_particle_steps += failed
         if recovered:
             self.recoveries += 1
@@ -901,6 +909,7 @@ class ParticleFilter(Estimator):
             self.pars, self._out_pars = self._out_pars, self.pars
             self.logw[:] = 0.0
             w[:] = 1.0 / n
+            lse = math.nan  # (the injection's mean weight from the reset ones, D66)
             resampled = True
             self.resamplings += 1
             if self.move_steps > 0:
@@ -910,7 +919,7 @@ class ParticleFilter(Estimator):
         est = self._estimate(inc if math.isfinite(inc) else LOGLIK_FLOOR, ess, resampled,
                              recovered, w, fresh)
         if self._companion is not None:
-            self._inject(w)
+            self._inject(w, lse)
         return est
 
     def _propagate(self, states, pars, noise, uniforms, out_states, out_pars, loglik) -> int:
