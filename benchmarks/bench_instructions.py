@@ -28,6 +28,7 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,14 +50,52 @@ def child(estimator: str, particles: int, samples: int, count: bool) -> None:
     steps = est.filter(run)
     for _ in range(WARM_SAMPLES):
         next(steps)
+    with counting(count):
+        for _ in range(samples):
+            next(steps)
+
+
+@contextmanager
+def counting(count: bool = True, dump: str | None = None):
+    """valgrind counts the instructions of the block alone (``callgrind_control -i on``,
+    then ``off``); ``dump``: then writes the count so far as a part of that name and
+    starts again from zero (the parts of one run, :func:`collected_parts`)."""
     pid = str(os.getpid())
     if count:
         subprocess.run(["callgrind_control", "-i", "on", pid], capture_output=True, check=True)
-    for _ in range(samples):
-        next(steps)
-    if count:
-        subprocess.run(["callgrind_control", "-i", "off", pid], capture_output=True,
-                       check=True)
+    try:
+        yield
+    finally:
+        if count:
+            subprocess.run(["callgrind_control", "-i", "off", pid], capture_output=True,
+                           check=True)
+            if dump:
+                subprocess.run(["callgrind_control", f"--dump={dump}", pid],
+                               capture_output=True, check=True)
+
+
+def collected_parts(cmd: list[str], env: dict, who: str) -> dict[str, int]:
+    """Run ``cmd`` under valgrind's callgrind, counting only inside its :func:`counting`
+    blocks: {part: instructions} of the parts it dumped, and under "" all it counted.
+    ``who``: the benchmark that asks, for the one-line error."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "callgrind.out")
+        proc = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
+                               f"--callgrind-out-file={out}", *cmd], env=env,
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            sys.exit(f"{who}: valgrind failed: {proc.stderr[-500:]}")
+        parts = {}
+        for f in Path(tmp).glob("callgrind.out.*"):  # a part per dump: "Trigger: dump NAME"
+            text = f.read_text(errors="replace")
+            label = re.search(r"^desc: Trigger: dump (.*)$", text, re.M)
+            total = re.search(r"^totals: (\d+)", text, re.M)
+            if label and total:
+                parts[label.group(1).strip()] = int(total.group(1))
+        match = re.search(r"Collected\s*:\s*(\d+)", proc.stderr)
+        if match:
+            parts[""] = int(match.group(1))
+    return parts
 
 
 def counted(args, pythonpath: str | None = None) -> float:
@@ -71,15 +110,7 @@ def counted(args, pythonpath: str | None = None) -> float:
                 "--particles", str(args.particles), "--samples", str(args.samples)]
     # the kernels compiled (or loaded) outside valgrind, where compiling takes seconds
     subprocess.run(workload + ["--no-count"], env=env, check=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        out = os.path.join(tmp, "callgrind.out")
-        proc = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
-                               f"--callgrind-out-file={out}", *workload], env=env,
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            sys.exit(f"bench_instructions: valgrind failed: {proc.stderr[-500:]}")
-        match = re.search(r"Collected\s*:\s*(\d+)", proc.stderr)
-    return int(match.group(1)) / args.samples
+    return collected_parts(workload, env, "bench_instructions")[""] / args.samples
 
 
 def package_source(rev: str) -> str:

@@ -1,6 +1,7 @@
 """Material updates per second along a long cyclic path, on one core.
 
 Run:  python benchmarks/bench_material.py [--steps 1000000] [--repeat 5] [--against REV]
+      [--instructions]
 
 The path is a strain-controlled pseudoelastic cycle with nested minor loops at 295 K on the
 Table 2.1 material (modified model, cosine hardening, exponential Y_f), repeated until it has
@@ -10,6 +11,11 @@ per step (no storage of the path). Reported: best of ``--repeat`` runs, in updat
 the share of steps that transformed. Each path is also timed driven the other way: the
 stress (strain) history the strain-driven (stress-driven) run went through, as the input of
 a stress-driven (strain-driven) run, so that the two kinds of update compare on one path.
+
+``--instructions``: instead of timing, valgrind's count of the instructions per update of
+each of the four runs (each path driven each way, ``--steps`` 200000 by default), which is
+the same in any hour: the figure to compare the two drives by on this machine, whose speed
+varies by half between hours. Each count takes about a minute.
 
 ``--against REV``: the material kernels of git revision REV (``git show
 REV:src/smasense/material/kernels.py``, compiled into a temporary directory) timed in the
@@ -22,6 +28,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -127,15 +134,86 @@ def report(rates: tuple[float, float], rev: str) -> None:
           f"(ratio {here / there:.3f})")
 
 
+# the four runs of --instructions: each path, driven as the benchmark drives it and the
+# other way (by the history it went through)
+RUNS = ("pseudoelastic strain-driven", "pseudoelastic stress-driven",
+        "thermal stress-driven", "thermal strain-driven")
+
+
+def run_inputs(name: str, steps: int):
+    """(material, initial state, drive, temperatures, strain_driven) of one of ``RUNS``."""
+    if name.startswith("pseudoelastic"):
+        m = Material.from_preset("branco-table2.1", "modified", "cosine", "exponential")
+        drive, temps = strain_cycle(steps)
+        s0, strain_driven = m.initial_state(295.0), True
+    else:
+        m = Material.from_preset("wire-table4.3", "modified", "smooth", "exponential")
+        drive, temps = thermal_cycle(steps, m)
+        s0, strain_driven = m.initial_state(temps[0], xi=1.0, stress=150e6), False
+    if name.endswith("strain-driven") != strain_driven:  # driven the other way
+        states = K.run_path(m.p, s0, drive, temps, strain_driven)[0]
+        drive = np.ascontiguousarray(states[1:, K.S_SIG] if strain_driven
+                                     else states[1:, K.S_EPS])
+        strain_driven = not strain_driven
+    return m, s0, drive, temps, strain_driven
+
+
+def count_child(steps: int) -> None:
+    """The workload valgrind runs: each of ``RUNS``, counted and dumped as a part."""
+    from bench_instructions import counting
+
+    for name in RUNS:
+        m, s0, drive, temps, strain_driven = run_inputs(name, steps)
+        K.count_cycle_updates(m.p, s0, drive[:10], temps[:10], strain_driven)  # (loaded)
+        with counting(dump=name.replace(" ", "_")):
+            K.count_cycle_updates(m.p, s0, drive, temps, strain_driven)
+
+
+def count_instructions(steps: int) -> None:
+    from bench_instructions import collected_parts
+
+    env = dict(os.environ, NUMBA_NUM_THREADS="1", PYTHONHASHSEED="0")
+    child = [sys.executable, __file__, "--count-child", "--steps", str(steps)]
+    # the kernels compiled (or loaded) outside valgrind, where compiling takes seconds
+    subprocess.run(child + ["--no-count"], env=env, check=True)
+    parts = collected_parts(child, env, "bench_material")
+    for name in RUNS:
+        print(f"{name}: {parts[name.replace(' ', '_')] / steps:.0f} instructions per update "
+              f"(valgrind, over {steps} updates)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--steps", type=int, default=None,
+                    help="updates per run (default 1000000; 200000 with --instructions)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--against", metavar="REV", help="also time the kernels of git revision "
                     "REV, alternately with this tree's, and print the ratio")
+    ap.add_argument("--instructions", action="store_true",
+                    help="count the instructions per update under valgrind instead of timing")
+    ap.add_argument("--count-child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--no-count", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.steps is None:
+        args.steps = 200_000 if args.instructions or args.count_child else 1_000_000
     if args.steps < 1000 or args.repeat < 1:
         ap.error("--steps must be >= 1000 and --repeat >= 1")
+    if args.count_child:
+        if args.no_count:  # (compile or load the kernels outside valgrind)
+            for name in RUNS:
+                m, s0, drive, temps, strain_driven = run_inputs(name, 1000)
+                K.count_cycle_updates(m.p, s0, drive, temps, strain_driven)
+        else:
+            count_child(args.steps)
+        return
+    if args.instructions:
+        for tool in ("valgrind", "callgrind_control"):
+            if shutil.which(tool) is None:
+                ap.error(f"{tool} is not installed (Debian: apt install valgrind)")
+        if args.against:
+            ap.error("--instructions counts this tree alone; --against times two trees")
+        count_instructions(args.steps)
+        return
     other = kernels_at(args.against) if args.against else None
 
     pe = Material.from_preset("branco-table2.1", "modified", "cosine", "exponential")
