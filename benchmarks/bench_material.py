@@ -111,12 +111,19 @@ def transforming_share(m, s0, drive, temps, strain_driven) -> float:
     return float(np.mean(branch[1:] > 0))
 
 
+def other_drive(m: Material, s0, drive, temps, strain_driven: bool):
+    """(the run's states, the drive of the same path by the other variable: the stress
+    (strain) history the strain-driven (stress-driven) run went through)."""
+    states, _, _, n = K.run_path(m.p, s0, drive, temps, strain_driven)
+    assert n == drive.size + 1
+    return states, np.ascontiguousarray(states[1:, K.S_SIG] if strain_driven
+                                        else states[1:, K.S_EPS])
+
+
 def the_other_way(m: Material, s0, drive, temps, strain_driven: bool, repeat: int):
     """Updates/s on the same path driven by the other variable (the history the run went
     through), and the largest difference in ξ from the original run."""
-    states, branch, _, n = K.run_path(m.p, s0, drive, temps, strain_driven)
-    assert n == drive.size + 1
-    other = np.ascontiguousarray(states[1:, K.S_SIG] if strain_driven else states[1:, K.S_EPS])
+    states, other = other_drive(m, s0, drive, temps, strain_driven)
     rate = time_it(m, s0, other, temps, not strain_driven, repeat)
     again = K.run_path(m.p, s0, other, temps, not strain_driven)[0]
     return rate, float(np.max(np.abs(again[:, K.S_XI] - states[:, K.S_XI])))
@@ -151,9 +158,7 @@ def run_inputs(name: str, steps: int):
         drive, temps = thermal_cycle(steps, m)
         s0, strain_driven = m.initial_state(temps[0], xi=1.0, stress=150e6), False
     if name.endswith("strain-driven") != strain_driven:  # driven the other way
-        states = K.run_path(m.p, s0, drive, temps, strain_driven)[0]
-        drive = np.ascontiguousarray(states[1:, K.S_SIG] if strain_driven
-                                     else states[1:, K.S_EPS])
+        drive = other_drive(m, s0, drive, temps, strain_driven)[1]
         strain_driven = not strain_driven
     return m, s0, drive, temps, strain_driven
 
