@@ -924,8 +924,9 @@ class ParticleFilter(Estimator):
 
     def _propagate(self, states, pars, noise, uniforms, out_states, out_pars, loglik) -> int:
         """One model step of every particle on the filter's cores (the same result for any
-        count); returns the number of failed particle steps."""
-        if self.threads > 1 and states.shape[0] >= 2 * BLOCK:
+        count); returns the number of failed particle steps. (Every set it steps has the
+        filter's N particles: the move's ancestors too.)"""
+        if not self._serial:
             set_num_threads(self.threads)
             return propagate_particles_parallel(self._p, self._q, states, pars, self._prior,
                                                 self._sample, noise, uniforms, self.q_std,
